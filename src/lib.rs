@@ -1,0 +1,11 @@
+//! holesight: measures screw and punch holes with a robot-carried laser + LED sensor.
+//!
+//! The pipeline, one module per stage (see `ARCHITECTURE.md`): [`vision`] turns pixels into
+//! observations, [`geometry`] turns them into millimetres in the sensor frame, [`measure`]
+//! joins them into a hole.
+#![warn(missing_docs)]
+
+pub mod calib;
+pub mod geometry;
+pub mod synth;
+pub mod vision;

@@ -1,0 +1,278 @@
+//! Locating the hole in the LED image (Gao et al. 2018, "FCCSP"): median filter, Otsu
+//! threshold, 8-connected blob analysis with size and aspect filters, then the FCCSP
+//! centre of the chosen blob as the first sub-pixel estimate.
+//!
+//! The blob search runs on a 4 x 4 box-averaged copy of the image (which also removes most
+//! of the noise), so that it costs well under a millisecond on a 1300 x 1030 image; FCCSP
+//! then runs at full resolution inside the blob's window.
+
+use super::image::Gray;
+use nalgebra::{Matrix3, Point2, Vector3};
+
+/// Factor of the reduced image used for the blob search.
+const REDUCE: usize = 4;
+
+/// A dark blob of the LED image, in full-resolution pixels.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Blob {
+    /// Area centroid, px.
+    pub centroid_px: [f64; 2],
+    /// Area, px².
+    pub area_px2: f64,
+    /// Semi-axes of the moment ellipse (major, minor), px.
+    pub semi_axes_px: [f64; 2],
+    /// Angle of the major axis from the u axis, rad.
+    pub angle_rad: f64,
+    /// Bounding box `[u_min, v_min, u_max, v_max]`, px.
+    pub bbox_px: [f64; 4],
+    /// The blob touches the image border.
+    pub touches_border: bool,
+}
+
+impl Blob {
+    /// The centroid as a point.
+    pub fn centroid(&self) -> Point2<f64> {
+        Point2::new(self.centroid_px[0], self.centroid_px[1])
+    }
+
+    /// Minor over major semi-axis.
+    pub fn aspect(&self) -> f64 {
+        self.semi_axes_px[1] / self.semi_axes_px[0].max(1e-9)
+    }
+}
+
+/// The blob analysis of an LED image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BlobAnalysis {
+    /// Otsu threshold on the filtered image (grey level).
+    pub threshold: f32,
+    /// Median level of the pixels above the threshold (the lit surface).
+    pub lit_level: f32,
+    /// Median level of the pixels below the threshold (the hole).
+    pub dark_level: f32,
+    /// All dark blobs larger than the smallest area considered, largest first.
+    pub blobs: Vec<Blob>,
+}
+
+/// Box-averages by [`REDUCE`] and median-filters 3 x 3.
+fn reduced_median(img: &Gray) -> (Vec<f32>, usize, usize) {
+    let (w, h) = (img.width / REDUCE, img.height / REDUCE);
+    let mut small = vec![0f32; w * h];
+    for y in 0..h {
+        for dy in 0..REDUCE {
+            let row = &img.data[(y * REDUCE + dy) * img.width..];
+            for x in 0..w {
+                let s: f32 = row[x * REDUCE..x * REDUCE + REDUCE].iter().sum();
+                small[y * w + x] += s;
+            }
+        }
+    }
+    let scale = 1.0 / (REDUCE * REDUCE) as f32;
+    small.iter_mut().for_each(|v| *v *= scale);
+    let mut filtered = small.clone();
+    let mut window = [0f32; 9];
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w.saturating_sub(1) {
+            let mut k = 0;
+            for dy in 0..3 {
+                for dx in 0..3 {
+                    window[k] = small[(y + dy - 1) * w + x + dx - 1];
+                    k += 1;
+                }
+            }
+            window.select_nth_unstable_by(4, f32::total_cmp);
+            filtered[y * w + x] = window[4];
+        }
+    }
+    (filtered, w, h)
+}
+
+/// Otsu's threshold over a 256-bin histogram spanning `0..=full_scale`.
+pub fn otsu_threshold(values: &[f32], full_scale: f32) -> f32 {
+    let mut hist = [0u64; 256];
+    let scale = 255.0 / full_scale;
+    for &v in values {
+        hist[((v * scale) as usize).min(255)] += 1;
+    }
+    let total: u64 = hist.iter().sum();
+    let sum_all: f64 = hist.iter().enumerate().map(|(i, &c)| i as f64 * c as f64).sum();
+    let (mut w0, mut sum0, mut best, mut best_t) = (0u64, 0f64, -1f64, 0usize);
+    for (t, &c) in hist.iter().enumerate() {
+        w0 += c;
+        if w0 == 0 {
+            continue;
+        }
+        let w1 = total - w0;
+        if w1 == 0 {
+            break;
+        }
+        sum0 += t as f64 * c as f64;
+        let m0 = sum0 / w0 as f64;
+        let m1 = (sum_all - sum0) / w1 as f64;
+        let between = w0 as f64 * w1 as f64 * (m0 - m1).powi(2);
+        if between > best {
+            best = between;
+            best_t = t;
+        }
+    }
+    (best_t as f32 + 1.0) / scale
+}
+
+/// Finds the dark blobs of an LED image: median filter, Otsu, 8-connected components.
+/// Blobs smaller than `min_area_px2` (full-resolution px²) are dropped.
+pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
+    let (small, w, h) = reduced_median(img);
+    let threshold = otsu_threshold(&small, img.full_scale);
+    let mut lit: Vec<f32> = small.iter().copied().filter(|&v| v >= threshold).step_by(3).collect();
+    let mut dark: Vec<f32> = small.iter().copied().filter(|&v| v < threshold).step_by(3).collect();
+    let lit_level = median_f32(&mut lit);
+    let dark_level = median_f32(&mut dark);
+    let mut labels = vec![u32::MAX; w * h];
+    let mut blobs = Vec::new();
+    let mut stack = Vec::new();
+    let cell = (REDUCE * REDUCE) as f64;
+    for start in 0..w * h {
+        if labels[start] != u32::MAX || small[start] >= threshold {
+            continue;
+        }
+        let label = blobs.len() as u32;
+        labels[start] = label;
+        stack.push(start);
+        let (mut n, mut su, mut sv, mut suu, mut svv, mut suv) = (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
+        let (mut umin, mut vmin, mut umax, mut vmax) = (usize::MAX, usize::MAX, 0, 0);
+        while let Some(i) = stack.pop() {
+            let (x, y) = (i % w, i / w);
+            // Full-resolution centre of this reduced cell.
+            let (u, v) = ((x * REDUCE) as f64 + 1.5, (y * REDUCE) as f64 + 1.5);
+            n += 1.0;
+            su += u;
+            sv += v;
+            suu += u * u;
+            svv += v * v;
+            suv += u * v;
+            umin = umin.min(x);
+            vmin = vmin.min(y);
+            umax = umax.max(x);
+            vmax = vmax.max(y);
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                        continue;
+                    }
+                    let j = ny as usize * w + nx as usize;
+                    if labels[j] == u32::MAX && small[j] < threshold {
+                        labels[j] = label;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        let area = n * cell;
+        let (mu, mv) = (su / n, sv / n);
+        // Cell variance (REDUCE^2 / 12) added back for the quantisation of the reduced grid.
+        let q = (REDUCE * REDUCE) as f64 / 12.0;
+        let (cuu, cvv, cuv) = (suu / n - mu * mu + q, svv / n - mv * mv + q, suv / n - mu * mv);
+        let tr = cuu + cvv;
+        let disc = ((cuu - cvv).powi(2) / 4.0 + cuv * cuv).sqrt();
+        let (l0, l1) = (tr / 2.0 + disc, (tr / 2.0 - disc).max(0.0));
+        let angle = 0.5 * (2.0 * cuv).atan2(cuu - cvv);
+        blobs.push(Blob {
+            centroid_px: [mu, mv],
+            area_px2: area,
+            semi_axes_px: [2.0 * l0.sqrt(), 2.0 * l1.sqrt()],
+            angle_rad: angle,
+            bbox_px: [
+                (umin * REDUCE) as f64 - 0.5,
+                (vmin * REDUCE) as f64 - 0.5,
+                ((umax + 1) * REDUCE) as f64 - 0.5,
+                ((vmax + 1) * REDUCE) as f64 - 0.5,
+            ],
+            touches_border: umin == 0 || vmin == 0 || umax + 1 >= w || vmax + 1 >= h,
+        });
+    }
+    let mut blobs: Vec<Blob> = blobs.into_iter().filter(|b| b.area_px2 >= min_area_px2).collect();
+    blobs.sort_by(|a, b| b.area_px2.total_cmp(&a.area_px2));
+    BlobAnalysis { threshold, lit_level, dark_level, blobs }
+}
+
+fn median_f32(values: &mut [f32]) -> f32 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let mid = values.len() / 2;
+    *values.select_nth_unstable_by(mid, f32::total_cmp).1
+}
+
+/// FCCSP centre of a dark region: in the window, the count `m_j` of pixels darker than
+/// `threshold` in each row satisfies `m_j^2 = 4 r^2 - 4 (s_j - o_y)^2`, a quadratic in the
+/// row coordinate; the least-squares quadratic gives `o_y = -c1 / (2 c2)`, and columns give
+/// `o_x` likewise. `None` when either fit is degenerate.
+pub fn fccsp_center(img: &Gray, bbox_px: [f64; 4], threshold: f32) -> Option<Point2<f64>> {
+    let clamp = |x: f64, n: usize| (x.round().max(0.0) as usize).min(n - 1);
+    let (u0, v0) = (clamp(bbox_px[0], img.width), clamp(bbox_px[1], img.height));
+    let (u1, v1) = (clamp(bbox_px[2], img.width), clamp(bbox_px[3], img.height));
+    let mut rows = vec![0f64; v1 - v0 + 1];
+    let mut cols = vec![0f64; u1 - u0 + 1];
+    for v in v0..=v1 {
+        for u in u0..=u1 {
+            if img.at(u, v) < threshold {
+                rows[v - v0] += 1.0;
+                cols[u - u0] += 1.0;
+            }
+        }
+    }
+    let centre = |counts: &[f64], offset: usize| -> Option<f64> {
+        let mut ata = Matrix3::zeros();
+        let mut atb = Vector3::zeros();
+        // Rows that only graze the blob are dominated by noise: use the inner part.
+        let max = counts.iter().copied().fold(0.0, f64::max);
+        for (k, &m) in counts.iter().enumerate().filter(|(_, m)| **m > 0.25 * max) {
+            let s = (k + offset) as f64;
+            let row = Vector3::new(1.0, s, s * s);
+            ata += row * row.transpose();
+            atb += row * (m * m);
+        }
+        let c = ata.lu().solve(&atb)?;
+        (c.z < 0.0).then(|| -c.y / (2.0 * c.z))
+    };
+    Some(Point2::new(centre(&cols, u0)?, centre(&rows, v0)?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn disc_image(cu: f64, cv: f64, r: f64) -> Gray {
+        let (w, h) = (320, 240);
+        let mut img = Gray::new(w, h, 150.0, 255.0);
+        for v in 0..h {
+            for u in 0..w {
+                if ((u as f64 - cu).powi(2) + (v as f64 - cv).powi(2)).sqrt() < r {
+                    img.data[v * w + u] = 5.0;
+                }
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn finds_the_disc_and_its_fccsp_centre() {
+        let img = disc_image(170.3, 110.6, 40.0);
+        let analysis = find_dark_blobs(&img, 100.0);
+        assert_eq!(analysis.blobs.len(), 1);
+        let blob = &analysis.blobs[0];
+        assert!((blob.centroid() - Point2::new(170.3, 110.6)).norm() < 1.5);
+        assert!((blob.semi_axes_px[0] - 40.0).abs() < 2.0 && blob.aspect() > 0.9);
+        assert!(!blob.touches_border);
+        let c = fccsp_center(&img, blob.bbox_px, analysis.threshold).unwrap();
+        assert!((c - Point2::new(170.3, 110.6)).norm() < 0.3, "{c}");
+    }
+
+    #[test]
+    fn otsu_splits_two_levels() {
+        let values: Vec<f32> = (0..1000).map(|i| if i % 3 == 0 { 10.0 } else { 200.0 }).collect();
+        let t = otsu_threshold(&values, 255.0);
+        assert!(t > 10.0 && t <= 200.0);
+    }
+}

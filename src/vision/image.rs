@@ -1,0 +1,203 @@
+//! Grayscale images as the pipeline sees them: `f32` grey levels in the image's own digital
+//! numbers (0..=255 for 8-bit, 0..=65535 for 16-bit), row-major, with the full-scale level.
+//!
+//! Decoding (PNG and TIFF through `image`) checks the declared dimensions against a limit
+//! before the pixels are decoded, so a decompression bomb costs nothing.
+
+use nalgebra::Point2;
+
+/// Which of the two images of a capture; used to name the image in errors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ImageRole {
+    /// The laser image (both laser lines on, LED off).
+    Laser,
+    /// The LED image (LED on, lasers off).
+    Led,
+}
+
+impl std::fmt::Display for ImageRole {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ImageRole::Laser => "laser image",
+            ImageRole::Led => "LED image",
+        })
+    }
+}
+
+/// Why an image could not be used.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum ImageError {
+    /// Not a PNG or TIFF, truncated, or corrupt.
+    #[error("{role}: cannot decode: {message}")]
+    Decode {
+        /// Which image.
+        role: ImageRole,
+        /// The decoder's message.
+        message: String,
+    },
+    /// Declared dimensions beyond the limit (checked before decoding).
+    #[error("{role}: declared size {width} x {height} px exceeds the limit of {max_pixels} pixels")]
+    TooLarge {
+        /// Which image.
+        role: ImageRole,
+        /// Declared width.
+        width: u32,
+        /// Declared height.
+        height: u32,
+        /// The limit.
+        max_pixels: u64,
+    },
+    /// The image size differs from the calibration's.
+    #[error("{role}: size {width} x {height} px differs from the calibration's {expected_width} x {expected_height} px")]
+    SizeMismatch {
+        /// Which image.
+        role: ImageRole,
+        /// Actual width.
+        width: u32,
+        /// Actual height.
+        height: u32,
+        /// Calibrated width.
+        expected_width: u32,
+        /// Calibrated height.
+        expected_height: u32,
+    },
+}
+
+/// A grayscale image in `f32` grey levels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gray {
+    /// Width, px.
+    pub width: usize,
+    /// Height, px.
+    pub height: usize,
+    /// Row-major grey levels.
+    pub data: Vec<f32>,
+    /// The full-scale level: 255 for 8-bit, 65535 for 16-bit images.
+    pub full_scale: f32,
+}
+
+impl Gray {
+    /// A constant image.
+    pub fn new(width: usize, height: usize, value: f32, full_scale: f32) -> Self {
+        Self { width, height, data: vec![value; width * height], full_scale }
+    }
+
+    /// Grey level at integer pixel `(u, v)`.
+    #[inline]
+    pub fn at(&self, u: usize, v: usize) -> f32 {
+        self.data[v * self.width + u]
+    }
+
+    /// Bilinear interpolation at a sub-pixel position (pixel centres at integers); `None`
+    /// outside the image's pixel centres.
+    #[inline]
+    pub fn sample(&self, pixel: Point2<f64>) -> Option<f32> {
+        let (x, y) = (pixel.x, pixel.y);
+        if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64) {
+            return None;
+        }
+        let (x0, y0) = ((x as usize).min(self.width - 2), (y as usize).min(self.height - 2));
+        let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+        let i = y0 * self.width + x0;
+        let (a, b, c, d) = (self.data[i], self.data[i + 1], self.data[i + self.width], self.data[i + self.width + 1]);
+        Some((a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy)
+    }
+
+    /// Decodes PNG or TIFF bytes (8 or 16 bit; colour read as luminance).
+    ///
+    /// # Errors
+    /// Undecodable data, or declared dimensions over `max_pixels`.
+    pub fn decode(bytes: &[u8], role: ImageRole, max_pixels: u64) -> Result<Self, ImageError> {
+        let decode_err = |message: String| ImageError::Decode { role, message };
+        let open = || {
+            image::ImageReader::new(std::io::Cursor::new(bytes))
+                .with_guessed_format()
+                .map_err(|e| decode_err(e.to_string()))
+        };
+        let reader = open()?;
+        match reader.format() {
+            Some(image::ImageFormat::Png | image::ImageFormat::Tiff) => {}
+            Some(other) => return Err(decode_err(format!("{other:?} is not supported (PNG or TIFF)"))),
+            None => return Err(decode_err("not a PNG or TIFF file".into())),
+        }
+        let (width, height) = reader.into_dimensions().map_err(|e| decode_err(e.to_string()))?;
+        if u64::from(width) * u64::from(height) > max_pixels {
+            return Err(ImageError::TooLarge { role, width, height, max_pixels });
+        }
+        let mut reader = open()?;
+        let mut limits = image::Limits::default();
+        limits.max_image_width = Some(width);
+        limits.max_image_height = Some(height);
+        limits.max_alloc = Some(max_pixels.saturating_mul(16).max(1 << 20));
+        reader.limits(limits);
+        let decoded = reader.decode().map_err(|e| decode_err(e.to_string()))?;
+        let sixteen = matches!(
+            decoded.color(),
+            image::ColorType::L16 | image::ColorType::La16 | image::ColorType::Rgb16 | image::ColorType::Rgba16
+        );
+        let (w, h) = (decoded.width() as usize, decoded.height() as usize);
+        if sixteen {
+            let luma = decoded.into_luma16();
+            Ok(Self { width: w, height: h, data: luma.into_raw().into_iter().map(f32::from).collect(), full_scale: 65535.0 })
+        } else {
+            let luma = decoded.into_luma8();
+            Ok(Self { width: w, height: h, data: luma.into_raw().into_iter().map(f32::from).collect(), full_scale: 255.0 })
+        }
+    }
+
+    /// Checks the size against the calibration.
+    ///
+    /// # Errors
+    /// [`ImageError::SizeMismatch`].
+    pub fn check_size(&self, role: ImageRole, width: u32, height: u32) -> Result<(), ImageError> {
+        if self.width as u32 == width && self.height as u32 == height {
+            Ok(())
+        } else {
+            Err(ImageError::SizeMismatch {
+                role,
+                width: self.width as u32,
+                height: self.height as u32,
+                expected_width: width,
+                expected_height: height,
+            })
+        }
+    }
+
+    /// Rounds to 8-bit PNG bytes (clipping at 0 and 255).
+    pub fn to_png_8bit(&self) -> Vec<u8> {
+        let raw: Vec<u8> = self.data.iter().map(|&v| v.round().clamp(0.0, 255.0) as u8).collect();
+        let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, raw).expect("buffer size");
+        let mut out = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).expect("PNG encoding to memory");
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn png_round_trip_and_bilinear_sampling() {
+        let mut img = Gray::new(4, 3, 0.0, 255.0);
+        img.data[5] = 200.0; // (u, v) = (1, 1)
+        let png = img.to_png_8bit();
+        let back = Gray::decode(&png, ImageRole::Led, 1 << 20).unwrap();
+        assert_eq!(back, img);
+        assert_eq!(back.sample(Point2::new(1.5, 1.0)), Some(100.0));
+        assert_eq!(back.sample(Point2::new(1.0, 0.5)), Some(100.0));
+        assert_eq!(back.sample(Point2::new(3.5, 1.0)), None);
+    }
+
+    #[test]
+    fn refuses_truncated_and_oversized_images() {
+        let png = Gray::new(64, 64, 10.0, 255.0).to_png_8bit();
+        let err = Gray::decode(&png[..png.len() / 2], ImageRole::Laser, 1 << 20).unwrap_err();
+        assert!(matches!(err, ImageError::Decode { role: ImageRole::Laser, .. }), "{err}");
+        let err = Gray::decode(&png, ImageRole::Led, 1000).unwrap_err();
+        assert!(matches!(err, ImageError::TooLarge { width: 64, height: 64, .. }));
+        let err = Gray::decode(b"not an image at all", ImageRole::Led, 1000).unwrap_err();
+        assert_eq!(err.to_string(), "LED image: cannot decode: not a PNG or TIFF file");
+    }
+}

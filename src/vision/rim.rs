@@ -1,0 +1,233 @@
+//! Sub-pixel top-rim edgels of the hole in the LED image.
+//!
+//! Rays leave a point inside the hole. Walking outwards, the profile is dark (the hole,
+//! or the background seen through it), may rise to an intermediate level (the inner wall
+//! that a tilted, thick plate shows), and finally rises to the lit surface. The top rim is
+//! that last rise, from whatever lies inside to the surface: the first point outwards where
+//! the profile reaches most of the surface level, refined to the peak of the derivative
+//! just inside it. Its sub-pixel position is the centroid of the derivative over that one
+//! edge (bounded where the derivative stops falling away from its peak, so that a nearby
+//! bottom-rim edge does not pull it): for a box-filtered step, the centroid of the
+//! derivative of the interpolated profile is the step itself, whatever its phase.
+
+use super::image::Gray;
+use nalgebra::{Point2, Vector2};
+
+/// Options of the rim search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RimOptions {
+    /// Number of rays.
+    pub rays: usize,
+    /// The rise that counts as "reaching the surface", as a fraction from the dark level to
+    /// the surface level.
+    pub surface_fraction: f32,
+    /// Sample step along the ray for the sub-pixel refinement, px.
+    pub fine_step_px: f64,
+}
+
+impl Default for RimOptions {
+    fn default() -> Self {
+        Self { rays: 720, surface_fraction: 0.72, fine_step_px: 0.25 }
+    }
+}
+
+/// Where to search: a point inside the hole and the range of distances to the rim.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RimSearch {
+    /// A point inside the hole, px.
+    pub inside_px: Point2<f64>,
+    /// Nearest distance from `inside_px` at which the rim may lie, px.
+    pub min_radius_px: f64,
+    /// Farthest distance, px.
+    pub max_radius_px: f64,
+    /// Grey level of the lit surface around the hole.
+    pub surface_level: f32,
+    /// Grey level inside the hole.
+    pub dark_level: f32,
+}
+
+/// One top-rim edgel.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RimEdgel {
+    /// Sub-pixel position, px.
+    pub pixel: Point2<f64>,
+    /// Ray angle from the u axis, rad.
+    pub angle_rad: f64,
+    /// Grey level 3 px outside the edge (the lit surface).
+    pub outer_level: f32,
+    /// Grey level 3 px inside the edge.
+    pub inner_level: f32,
+    /// The surface just outside the edge is clipped.
+    pub outer_clipped: bool,
+}
+
+/// The rim search over all rays.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RimTrace {
+    /// The edgels found.
+    pub edgels: Vec<RimEdgel>,
+    /// Rays that left the image before reaching the surface.
+    pub rays_leaving_image: usize,
+    /// Rays that found no rise to the surface.
+    pub rays_without_edge: usize,
+}
+
+/// Traces the top rim along `options.rays` rays.
+pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTrace {
+    let span = search.surface_level - search.dark_level;
+    let rise_level = search.dark_level + options.surface_fraction * span;
+    let clip = img.full_scale - 0.5;
+    let mut trace = RimTrace { edgels: Vec::with_capacity(options.rays), rays_leaving_image: 0, rays_without_edge: 0 };
+    let mut fine = Vec::with_capacity(64);
+    let mut grad = Vec::with_capacity(64);
+    for k in 0..options.rays {
+        let angle = std::f64::consts::TAU * k as f64 / options.rays as f64;
+        let dir = Vector2::new(angle.cos(), angle.sin());
+        let at = |r: f64| img.sample(search.inside_px + dir * r);
+        // Coarse walk at 1 px: the first place where three consecutive samples are lit.
+        let mut r = search.min_radius_px;
+        let mut lit_run = 0;
+        let mut found = None;
+        let mut left = false;
+        while r <= search.max_radius_px {
+            match at(r) {
+                None => {
+                    left = true;
+                    break;
+                }
+                Some(value) if value >= rise_level => {
+                    lit_run += 1;
+                    if lit_run == 3 {
+                        found = Some(r - 2.0);
+                        break;
+                    }
+                }
+                Some(_) => lit_run = 0,
+            }
+            r += 1.0;
+        }
+        let Some(r_lit) = found else {
+            if left {
+                trace.rays_leaving_image += 1;
+            } else {
+                trace.rays_without_edge += 1;
+            }
+            continue;
+        };
+        // Fine profile from 6 px inside to 3 px outside the first lit sample.
+        let step = options.fine_step_px;
+        let (r_from, r_to) = (r_lit - 6.0, r_lit + 3.0);
+        fine.clear();
+        let mut s = r_from - 1.0;
+        while s <= r_to + 1.0 + 1e-9 {
+            fine.push(at(s));
+            s += step;
+        }
+        if fine.iter().any(Option::is_none) {
+            trace.rays_leaving_image += 1;
+            continue;
+        }
+        // Central difference over +-1 px.
+        let half = (1.0 / step).round() as usize;
+        grad.clear();
+        for i in half..fine.len() - half {
+            grad.push(fine[i + half].unwrap_or(0.0) - fine[i - half].unwrap_or(0.0));
+        }
+        // grad[j] is at radius r_from - 1 + (j + half) * step = r_from + j * step.
+        let radius_of = |j: f64| r_from + j * step;
+        // Peak of the derivative in the last 4 px before (and 1 px after) the lit sample.
+        let j_lo = ((r_lit - 4.0 - r_from) / step).round().max(0.0) as usize;
+        let j_hi = (((r_lit + 1.0 - r_from) / step).round() as usize).min(grad.len() - 1);
+        let Some(j_peak) = (j_lo..=j_hi).max_by(|&a, &b| grad[a].total_cmp(&grad[b])) else {
+            trace.rays_without_edge += 1;
+            continue;
+        };
+        let peak = grad[j_peak];
+        if !(peak > 0.0) {
+            trace.rays_without_edge += 1;
+            continue;
+        }
+        let floor = 0.1 * peak;
+        let mut lo = j_peak;
+        while lo > 0 && grad[lo - 1] > floor && grad[lo - 1] <= grad[lo] {
+            lo -= 1;
+        }
+        let mut hi = j_peak;
+        while hi + 1 < grad.len() && grad[hi + 1] > floor && grad[hi + 1] <= grad[hi] {
+            hi += 1;
+        }
+        let (mut sw, mut swr) = (0f64, 0f64);
+        for (j, &g) in grad.iter().enumerate().take(hi + 1).skip(lo) {
+            let w = f64::from(g - floor);
+            sw += w;
+            swr += w * radius_of(j as f64);
+        }
+        if sw <= 0.0 {
+            trace.rays_without_edge += 1;
+            continue;
+        }
+        let r_edge = swr / sw;
+        let outer = at(r_edge + 3.0).unwrap_or(0.0);
+        let inner = at(r_edge - 3.0).unwrap_or(0.0);
+        trace.edgels.push(RimEdgel {
+            pixel: search.inside_px + dir * r_edge,
+            angle_rad: angle,
+            outer_level: outer,
+            inner_level: inner,
+            outer_clipped: outer >= clip || at(r_edge + 1.5).is_some_and(|v| v >= clip),
+        });
+    }
+    trace
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A dark disc on a lit surface, each pixel the exact-ish area fraction (16 x 16 samples).
+    fn disc(cu: f64, cv: f64, r: f64) -> Gray {
+        let (w, h) = (200, 200);
+        let mut img = Gray::new(w, h, 0.0, 255.0);
+        for v in 0..h {
+            for u in 0..w {
+                let mut inside = 0;
+                for sy in 0..16 {
+                    for sx in 0..16 {
+                        let x = u as f64 - 0.5 + (sx as f64 + 0.5) / 16.0;
+                        let y = v as f64 - 0.5 + (sy as f64 + 0.5) / 16.0;
+                        if (x - cu).powi(2) + (y - cv).powi(2) < r * r {
+                            inside += 1;
+                        }
+                    }
+                }
+                img.data[v * w + u] = 160.0 - 150.0 * inside as f32 / 256.0;
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn edgels_lie_on_the_true_circle() {
+        let (cu, cv, r) = (101.3, 98.7, 55.25);
+        let img = disc(cu, cv, r);
+        let search = RimSearch {
+            inside_px: Point2::new(100.0, 100.0),
+            min_radius_px: 20.0,
+            max_radius_px: 90.0,
+            surface_level: 160.0,
+            dark_level: 10.0,
+        };
+        let trace = trace_rim(&img, &search, &RimOptions::default());
+        assert_eq!(trace.edgels.len(), 720);
+        let mut worst = 0f64;
+        let mut mean = 0.0;
+        for e in &trace.edgels {
+            let d = ((e.pixel.x - cu).powi(2) + (e.pixel.y - cv).powi(2)).sqrt() - r;
+            worst = worst.max(d.abs());
+            mean += d / trace.edgels.len() as f64;
+        }
+        assert!(worst < 0.12, "worst radial error {worst} px, mean {mean}");
+        eprintln!("worst {worst} mean {mean}");
+        assert!(mean.abs() < 0.01, "mean radial error {mean} px");
+    }
+}
