@@ -7,5 +7,8 @@
 
 pub mod calib;
 pub mod geometry;
+pub mod measure;
+pub mod robot;
+pub mod dataset;
 pub mod synth;
 pub mod vision;

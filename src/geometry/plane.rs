@@ -186,7 +186,10 @@ fn least_median_start(points: &[Point3<f64>], candidates: usize) -> Option<Plane
         let (a, b, c) = (rng.below(n), rng.below(n), rng.below(n));
         let (pa, pb, pc) = (points[a], points[b], points[c]);
         let normal = (pb - pa).cross(&(pc - pa));
-        if normal.norm() < 1e-9 * (pb - pa).norm().max(1.0) * (pc - pa).norm().max(1.0) {
+        // Thin triangles (three points of one laser line) define no surface: require the
+        // smallest height to be at least a tenth of the longest side.
+        let longest2 = (pb - pa).norm_squared().max((pc - pa).norm_squared()).max((pc - pb).norm_squared());
+        if !(longest2 > 0.0) || normal.norm() < 0.1 * longest2 {
             continue;
         }
         let candidate = Plane::through(&pa, Unit::new_normalize(normal));

@@ -1,0 +1,182 @@
+//! Recorded inspection datasets, `gauge-dataset/1` (`shared/spec/gauge-dataset.md`):
+//! reading exactly the interchange format (unknown fields ignored) and writing it.
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The dataset format this code reads and writes.
+pub const DATASET_FORMAT: &str = "gauge-dataset/1";
+
+/// Why a dataset cannot be read as a whole.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// `dataset.json` is missing or unreadable.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// `dataset.json` is not valid JSON of the format.
+    #[error("{path}: {message}")]
+    Json {
+        /// The file.
+        path: String,
+        /// Where and what.
+        message: String,
+    },
+    /// A field has a value the format does not allow.
+    #[error("{path}: field {field}: {message}")]
+    Field {
+        /// The file.
+        path: String,
+        /// The field, as a JSON path.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// The frame of a truth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Frame {
+    /// The robot base frame (`base_link` of the URDF, or the configured base).
+    Base,
+    /// The sensor (camera optical) frame.
+    Sensor,
+}
+
+/// The true hole of a capture.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Truth {
+    /// Frame of `center_mm` and `normal`.
+    pub frame: Frame,
+    /// Centre of the top rim, mm.
+    pub center_mm: [f64; 3],
+    /// Unit normal, out of the material towards the sensor.
+    pub normal: [f64; 3],
+    /// Diameter of the top rim, mm.
+    pub diameter_mm: f64,
+}
+
+/// The robot block of `dataset.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotRef {
+    /// URDF path relative to the dataset folder.
+    pub urdf: String,
+    /// Base link name.
+    #[serde(default = "default_base_link")]
+    pub base_link: String,
+    /// Sensor link name.
+    #[serde(default = "default_sensor_link")]
+    pub sensor_link: String,
+}
+
+fn default_base_link() -> String {
+    "base_link".into()
+}
+
+fn default_sensor_link() -> String {
+    "sensor_optical_frame".into()
+}
+
+/// One recorded capture.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Capture {
+    /// Unique id in the dataset.
+    pub id: String,
+    /// The hole's name (a label).
+    pub feature: String,
+    /// Laser image path, relative to the dataset folder.
+    pub laser_image: String,
+    /// LED image path, relative to the dataset folder.
+    pub led_image: String,
+    /// Joint positions by name (rad; mm for prismatic joints).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joints: Option<BTreeMap<String, f64>>,
+    /// Flange pose instead of joints.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub flange_pose: Option<crate::robot::FlangePose>,
+    /// The true hole, when known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<Truth>,
+}
+
+/// `dataset.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Dataset {
+    /// `gauge-dataset/1`.
+    pub format: String,
+    /// Dataset name.
+    pub name: String,
+    /// Sensor calibration path, relative to the dataset folder.
+    pub sensor: String,
+    /// Robot, when the captures carry poses.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<RobotRef>,
+    /// The captures.
+    pub captures: Vec<Capture>,
+}
+
+/// A dataset with the folder it was read from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetDir {
+    /// The folder.
+    pub dir: PathBuf,
+    /// Its `dataset.json`.
+    pub dataset: Dataset,
+}
+
+impl DatasetDir {
+    /// Reads `DIR/dataset.json` and checks what concerns the dataset as a whole: the format
+    /// version, unique capture ids, and that the sensor file (and URDF) exist.
+    ///
+    /// # Errors
+    /// A [`DatasetError`] naming the file and field.
+    pub fn open(dir: &Path) -> Result<Self, DatasetError> {
+        let path = dir.join("dataset.json");
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(&path).map_err(|source| DatasetError::Io { path: p.clone(), source })?;
+        let dataset: Dataset = serde_json::from_str(&text)
+            .map_err(|e| DatasetError::Json { path: p.clone(), message: e.to_string() })?;
+        let field = |field: &str, message: String| DatasetError::Field { path: p.clone(), field: field.into(), message };
+        if dataset.format != DATASET_FORMAT {
+            return Err(field("format", format!("unknown format {:?} (this build reads {DATASET_FORMAT:?})", dataset.format)));
+        }
+        let sensor = dir.join(&dataset.sensor);
+        if !sensor.is_file() {
+            return Err(field("sensor", format!("sensor calibration {} not found", sensor.display())));
+        }
+        if let Some(robot) = &dataset.robot {
+            let urdf = dir.join(&robot.urdf);
+            if !urdf.is_file() {
+                return Err(field("robot.urdf", format!("URDF {} not found", urdf.display())));
+            }
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for (i, c) in dataset.captures.iter().enumerate() {
+            if !seen.insert(c.id.as_str()) {
+                return Err(field(&format!("captures[{i}].id"), format!("capture id {:?} is not unique", c.id)));
+            }
+        }
+        Ok(Self { dir: dir.to_path_buf(), dataset })
+    }
+
+    /// Path of a file named in the dataset.
+    pub fn path(&self, relative: &str) -> PathBuf {
+        self.dir.join(relative)
+    }
+
+    /// Writes `dataset.json` (pretty-printed) into `dir`.
+    ///
+    /// # Errors
+    /// I/O errors.
+    pub fn write_json(dir: &Path, dataset: &Dataset) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(dataset).map_err(std::io::Error::other)?;
+        std::fs::write(dir.join("dataset.json"), text + "\n")
+    }
+}

@@ -1,0 +1,125 @@
+//! Why a capture could not be measured: the stage, a stable machine-readable kind, and a
+//! message with the numbers.
+
+use serde::Serialize;
+
+/// The pipeline stage at which a measurement failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    /// Reading and decoding the images.
+    Decode,
+    /// Finding the laser stripes.
+    LaserLines,
+    /// Fitting the surface plane.
+    SurfacePlane,
+    /// Locating the hole in the LED image.
+    HoleLocation,
+    /// Tracing the top rim.
+    Rim,
+    /// Fitting the circle (or conic) to the back-projected rim.
+    Fit,
+    /// A quality gate refused the result.
+    QualityGate,
+    /// The two images disagree.
+    Consistency,
+    /// Moving the result to the robot base frame.
+    Robot,
+}
+
+impl Stage {
+    /// The snake_case name used in JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Decode => "decode",
+            Stage::LaserLines => "laser_lines",
+            Stage::SurfacePlane => "surface_plane",
+            Stage::HoleLocation => "hole_location",
+            Stage::Rim => "rim",
+            Stage::Fit => "fit",
+            Stage::QualityGate => "quality_gate",
+            Stage::Consistency => "consistency",
+            Stage::Robot => "robot",
+        }
+    }
+}
+
+/// What went wrong, stable for programs (`kind` in JSON).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorKind {
+    /// An image is not a decodable PNG or TIFF (or is truncated).
+    ImageDecode,
+    /// An image declares more pixels than allowed.
+    ImageTooLarge,
+    /// An image size differs from the calibration.
+    SizeMismatch,
+    /// An image file is missing.
+    ImageMissing,
+    /// The laser image has nothing bright in it.
+    LaserImageBlack,
+    /// One laser line was not found.
+    LaserLineMissing,
+    /// The surface plane is not determined (only one laser line on the surface).
+    PlaneUndetermined,
+    /// No hole of the expected size in the LED image.
+    NoHole,
+    /// The hole is cut by the image border.
+    HoleCutByBorder,
+    /// The LED image is saturated: its rim has no usable contrast.
+    LedSaturated,
+    /// The LED image has too little contrast at the rim.
+    RimContrastLow,
+    /// Too little of the rim was found.
+    RimCoverageLow,
+    /// A fit did not converge or was degenerate.
+    FitFailed,
+    /// The laser points scatter too much about the plane.
+    PlaneResidualHigh,
+    /// The rim points scatter too much about the circle.
+    CircleResidualHigh,
+    /// Too much of the rim is clipped in the LED image.
+    RimClipped,
+    /// The laser gap and the LED rim disagree: the robot moved between the shots.
+    RobotMoved,
+    /// The robot pose is not usable.
+    BadPose,
+}
+
+impl ErrorKind {
+    /// The snake_case name used in JSON.
+    pub fn name(self) -> String {
+        serde_json::to_value(self).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default()
+    }
+}
+
+/// A measurement failure.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
+#[error("{stage_name}: {message}", stage_name = stage.name())]
+pub struct MeasureError {
+    /// Where it failed.
+    pub stage: Stage,
+    /// What happened.
+    pub kind: ErrorKind,
+    /// A sentence with the numbers.
+    pub message: String,
+}
+
+impl MeasureError {
+    /// A new error.
+    pub fn new(stage: Stage, kind: ErrorKind, message: impl Into<String>) -> Self {
+        Self { stage, kind, message: message.into() }
+    }
+}
+
+impl From<crate::vision::ImageError> for MeasureError {
+    fn from(e: crate::vision::ImageError) -> Self {
+        use crate::vision::ImageError as E;
+        let kind = match e {
+            E::Decode { .. } => ErrorKind::ImageDecode,
+            E::TooLarge { .. } => ErrorKind::ImageTooLarge,
+            E::SizeMismatch { .. } => ErrorKind::SizeMismatch,
+        };
+        Self::new(Stage::Decode, kind, e.to_string())
+    }
+}

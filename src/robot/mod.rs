@@ -1,0 +1,127 @@
+//! The robot: URDF chains, forward kinematics, flange-pose conventions, and the mapping of a
+//! measurement from the sensor frame to the base frame. The only place that knows `urdf-rs`.
+
+pub mod chain;
+pub mod pose;
+
+pub use chain::{Chain, JointPositions, LimitTolerance, RobotError, UrdfModel};
+pub use pose::{FlangePose, PoseConventions};
+
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// How a capture's robot pose was given.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RobotPose {
+    /// Joint positions, rad (mm for prismatic joints).
+    Joints(BTreeMap<String, f64>),
+    /// Joint positions with revolute joints in degrees (prismatic in mm).
+    JointsDeg(BTreeMap<String, f64>),
+    /// A flange pose from the controller.
+    FlangePose(FlangePose),
+}
+
+/// A robot ready for forward kinematics: the base-to-sensor chain, with the names used.
+#[derive(Debug, Clone)]
+pub struct Robot {
+    /// The URDF.
+    pub model: UrdfModel,
+    /// `base_from_sensor(q)`.
+    pub base_from_sensor_chain: Chain,
+    /// Base link name.
+    pub base_link: String,
+    /// Sensor link name.
+    pub sensor_link: String,
+    /// Flange link name for [`Robot::base_from_flange`].
+    pub flange_link: String,
+    /// Limit tolerance.
+    pub limits: LimitTolerance,
+    movable: Vec<String>,
+}
+
+/// The poses of one robot configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotFrames {
+    /// `base_from_sensor`, mm.
+    pub base_from_sensor: Isometry3<f64>,
+    /// `base_from_flange`, mm, when the flange link is on the chain.
+    pub base_from_flange: Option<Isometry3<f64>>,
+}
+
+impl Robot {
+    /// Builds the chain `base_link -> sensor_link` of a URDF file.
+    ///
+    /// # Errors
+    /// Parse errors, unknown links, no path, zero axes, naming the file.
+    pub fn load(path: &std::path::Path, base_link: &str, sensor_link: &str, flange_link: &str) -> Result<Self, RobotError> {
+        Self::from_model(UrdfModel::load(path)?, base_link, sensor_link, flange_link)
+    }
+
+    /// As [`Robot::load`], from a parsed model.
+    ///
+    /// # Errors
+    /// As [`Robot::load`].
+    pub fn from_model(model: UrdfModel, base_link: &str, sensor_link: &str, flange_link: &str) -> Result<Self, RobotError> {
+        let chain = model.chain(base_link, sensor_link)?;
+        let movable = model.movable_joint_names();
+        Ok(Self {
+            model,
+            base_from_sensor_chain: chain,
+            base_link: base_link.into(),
+            sensor_link: sensor_link.into(),
+            flange_link: flange_link.into(),
+            limits: LimitTolerance::default(),
+            movable,
+        })
+    }
+
+    /// Joint positions in rad/mm from a pose given in degrees (revolute and continuous
+    /// joints converted, prismatic kept in mm).
+    pub fn joints_from_deg(&self, joints_deg: &BTreeMap<String, f64>) -> JointPositions {
+        joints_deg
+            .iter()
+            .map(|(name, &v)| {
+                let prismatic = self
+                    .base_from_sensor_chain
+                    .joints
+                    .iter()
+                    .any(|j| &j.name == name && j.kind == chain::JointKind::Prismatic);
+                (name.clone(), if prismatic { v } else { v.to_radians() })
+            })
+            .collect()
+    }
+
+    /// `base_from_sensor` (and `base_from_flange`) for a robot pose.
+    ///
+    /// # Errors
+    /// Bad joints (missing, unknown, not finite, out of limits) or a bad flange pose.
+    pub fn frames(&self, pose: &RobotPose) -> Result<RobotFrames, RobotError> {
+        match pose {
+            RobotPose::Joints(q) => self.frames_at_joints(q),
+            RobotPose::JointsDeg(q) => self.frames_at_joints(&self.joints_from_deg(q)),
+            RobotPose::FlangePose(f) => {
+                let frame_from_flange = f.frame_from_flange()?;
+                let base_from_frame = self.model.chain(&self.base_link, &f.frame_link)?.rigid()?;
+                let flange_from_sensor = self.model.chain(&f.flange_link, &self.sensor_link)?.rigid()?;
+                let base_from_flange = base_from_frame * frame_from_flange;
+                Ok(RobotFrames { base_from_sensor: base_from_flange * flange_from_sensor, base_from_flange: Some(base_from_flange) })
+            }
+        }
+    }
+
+    fn frames_at_joints(&self, q: &JointPositions) -> Result<RobotFrames, RobotError> {
+        let values = self.base_from_sensor_chain.resolve(q, &self.movable, self.limits)?;
+        let base_from_sensor = self.base_from_sensor_chain.forward_with(&values);
+        // The flange is usually on the way to the sensor: its pose is the sensor's times
+        // the rigid mount, when that part of the chain is rigid.
+        let base_from_flange = self
+            .model
+            .chain(&self.sensor_link, &self.flange_link)
+            .ok()
+            .and_then(|c| c.rigid().ok())
+            .map(|sensor_from_flange| base_from_sensor * sensor_from_flange);
+        Ok(RobotFrames { base_from_sensor, base_from_flange })
+    }
+}
