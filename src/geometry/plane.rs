@@ -149,11 +149,16 @@ pub struct RobustPlaneFit {
 /// Total least squares with rejection of off-plane points: a least-median-of-squares start
 /// over deterministic three-point samples, then trimming at `reject_sigmas` robust sigmas
 /// until the inlier set is stable. `None` when no plane is determined.
-pub fn fit_plane_robust(points: &[Point3<f64>], options: &RobustPlaneOptions) -> Option<RobustPlaneFit> {
+///
+/// `groups` labels points that come from one line (a laser line): a line is a degenerate
+/// structure for a plane, and one holding most of the points would win a plain median on
+/// its own. With groups, a candidate's score is the worst of its per-group medians, so the
+/// start must fit every group.
+pub fn fit_plane_robust(points: &[Point3<f64>], groups: Option<&[usize]>, options: &RobustPlaneOptions) -> Option<RobustPlaneFit> {
     if points.len() < 3 {
         return None;
     }
-    let mut plane = least_median_start(points, options.candidates)?;
+    let mut plane = least_median_start(points, groups, options.candidates)?;
     let mut inliers = vec![true; points.len()];
     let mut rms_mm = 0.0;
     for _ in 0..12 {
@@ -174,14 +179,23 @@ pub fn fit_plane_robust(points: &[Point3<f64>], options: &RobustPlaneOptions) ->
     Some(RobustPlaneFit { plane, inliers, rms_mm })
 }
 
-fn least_median_start(points: &[Point3<f64>], candidates: usize) -> Option<Plane> {
+fn least_median_start(points: &[Point3<f64>], groups: Option<&[usize]>, candidates: usize) -> Option<Plane> {
     let n = points.len();
-    // Score on at most ~400 points: the median needs no more.
-    let stride = (n / 400).max(1);
-    let scored: Vec<&Point3<f64>> = points.iter().step_by(stride).collect();
+    let labels: Vec<usize> = groups.map(<[usize]>::to_vec).unwrap_or_else(|| vec![0; n]);
+    let group_count = labels.iter().copied().max().unwrap_or(0) + 1;
+    // Score on at most ~300 points per group: the median needs no more.
+    let mut scored: Vec<Vec<&Point3<f64>>> = vec![Vec::new(); group_count];
+    for (p, &g) in points.iter().zip(&labels) {
+        scored[g].push(p);
+    }
+    for group in &mut scored {
+        let stride = (group.len() / 300).max(1);
+        *group = group.iter().step_by(stride).copied().collect();
+    }
+    let scored: Vec<Vec<&Point3<f64>>> = scored.into_iter().filter(|g| !g.is_empty()).collect();
     let mut rng = crate::synth::rng::SplitMix64::new(0x5eed_0f_91a7e);
     let mut best: Option<(f64, Plane)> = None;
-    let mut residuals = Vec::with_capacity(scored.len());
+    let mut residuals = Vec::with_capacity(300);
     for _ in 0..candidates {
         let (a, b, c) = (rng.below(n), rng.below(n), rng.below(n));
         let (pa, pb, pc) = (points[a], points[b], points[c]);
@@ -193,9 +207,15 @@ fn least_median_start(points: &[Point3<f64>], candidates: usize) -> Option<Plane
             continue;
         }
         let candidate = Plane::through(&pa, Unit::new_normalize(normal));
-        residuals.clear();
-        residuals.extend(scored.iter().map(|p| candidate.signed_distance(p).abs()));
-        let score = median(&mut residuals);
+        let mut score = 0f64;
+        for group in &scored {
+            residuals.clear();
+            residuals.extend(group.iter().map(|p| candidate.signed_distance(p).abs()));
+            score = score.max(median(&mut residuals));
+            if best.as_ref().is_some_and(|(s, _)| score >= *s) {
+                break;
+            }
+        }
         if best.as_ref().is_none_or(|(s, _)| score < *s) {
             best = Some((score, candidate));
         }
@@ -239,7 +259,7 @@ mod tests {
         let (truth, points) = tilted_points();
         let paper = fit_plane_paper(&points).unwrap().facing_origin();
         let (tls, rms) = fit_plane_tls(&points).unwrap();
-        let robust = fit_plane_robust(&points, &RobustPlaneOptions::default()).unwrap();
+        let robust = fit_plane_robust(&points, None, &RobustPlaneOptions::default()).unwrap();
         for plane in [paper, tls.facing_origin(), robust.plane.facing_origin()] {
             assert!(plane.angle_to(&truth) < 1e-12);
             assert!((plane.offset_mm - truth.facing_origin().offset_mm).abs() < 1e-9);
@@ -254,7 +274,7 @@ mod tests {
         for (i, p) in points.iter_mut().enumerate().filter(|(i, _)| i % 10 < 3) {
             *p -= truth.normal.into_inner() * (0.5 + (i % 7) as f64 * 0.25);
         }
-        let robust = fit_plane_robust(&points, &RobustPlaneOptions::default()).unwrap();
+        let robust = fit_plane_robust(&points, None, &RobustPlaneOptions::default()).unwrap();
         assert!(robust.plane.angle_to(&truth) < 1e-9);
         assert_eq!(robust.inliers.iter().filter(|k| !**k).count(), 60);
         let (tls, _) = fit_plane_tls(&points).unwrap();
@@ -262,10 +282,34 @@ mod tests {
     }
 
     #[test]
+    fn a_line_holding_most_points_does_not_win_the_start() {
+        // Two lines on the plane z = 100 + 0.3 y; line a holds 60 % of the points, and 30 % of
+        // line b lies 1 mm behind (the wall of a hole). A plain median start would take any
+        // plane through line a.
+        let mut points = Vec::new();
+        let mut groups = Vec::new();
+        for i in 0..600 {
+            let x = -12.0 + 24.0 * i as f64 / 600.0;
+            points.push(Point3::new(x, 0.5, 100.15));
+            groups.push(0);
+        }
+        for i in 0..400 {
+            let y = -10.0 + 20.0 * i as f64 / 400.0;
+            let behind = if i % 10 < 3 { 1.0 } else { 0.0 };
+            points.push(Point3::new(0.2, y, 100.0 + 0.3 * y + behind));
+            groups.push(1);
+        }
+        let fit = fit_plane_robust(&points, Some(&groups), &RobustPlaneOptions::default()).unwrap();
+        let truth = Plane::through(&Point3::new(0.0, 0.0, 100.0), Unit::new_normalize(Vector3::new(0.0, 0.3, -1.0)));
+        assert!(fit.plane.angle_to(&truth) < 1e-9);
+        assert_eq!(fit.inliers.iter().filter(|k| !**k).count(), 120);
+    }
+
+    #[test]
     fn collinear_points_determine_no_plane() {
         let points: Vec<_> = (0..50).map(|i| Point3::new(i as f64, 2.0 * i as f64, 100.0)).collect();
         assert!(fit_plane_tls(&points).is_none());
-        assert!(fit_plane_robust(&points, &RobustPlaneOptions::default()).is_none());
+        assert!(fit_plane_robust(&points, None, &RobustPlaneOptions::default()).is_none());
     }
 
     #[test]

@@ -13,6 +13,7 @@
 //! 6. quality gates, and the consistency of the laser gap with the LED rim.
 
 pub mod error;
+pub mod overlay;
 
 use crate::calib::{LaserId, SensorCalibration};
 use crate::geometry::circle::{fit_circle_robust, CircleFitOptions};
@@ -20,7 +21,7 @@ use crate::geometry::conic::fit_ellipse_paper;
 use crate::geometry::plane::{fit_plane_paper, fit_plane_robust, RobustPlaneOptions};
 use crate::geometry::Plane;
 use crate::vision::hole::{fccsp_center, find_dark_blobs, Blob};
-use crate::vision::laser::{background_level, detect_stripe, LineRun, StripeOptions, StripePoint};
+use crate::vision::laser::{background_level, detect_stripe, LineRun, StripeOptions};
 use crate::vision::rim::{trace_rim, RimEdgel, RimOptions, RimSearch};
 use crate::vision::Gray;
 pub use error::{ErrorKind, MeasureError, Stage};
@@ -74,7 +75,7 @@ pub struct QualityGates {
     pub max_rim_clipped_fraction: f64,
     /// Smallest rim contrast (surface minus hole level), as a fraction of full scale.
     pub min_rim_contrast_fraction: f64,
-    /// Largest distance between a laser gap end and the LED rim, px.
+    /// Deepest a laser stripe centre on the surface may lie inside the LED rim, px.
     pub max_gap_mismatch_px: f64,
     /// Fewest laser points per line on the surface plane.
     pub min_points_per_line: usize,
@@ -88,7 +89,7 @@ impl Default for QualityGates {
             min_rim_coverage: 0.6,
             max_rim_clipped_fraction: 0.25,
             min_rim_contrast_fraction: 0.06,
-            max_gap_mismatch_px: 5.0,
+            max_gap_mismatch_px: 4.0,
             min_points_per_line: 30,
         }
     }
@@ -142,8 +143,9 @@ pub struct LineDiagnostics {
     pub peak_level: f64,
     /// Clipped pixels in the detected stripe runs.
     pub clipped_px: usize,
-    /// Largest distance between an end of the line's gap over the hole and the LED rim, px;
-    /// `None` when the line does not cross the hole.
+    /// How deep inside the LED rim the deepest stripe centre on the surface plane lies, px
+    /// (the ends of the line's gap over the hole must lie on the rim); `None` when the line
+    /// does not cross the hole.
     pub gap_mismatch_px: Option<f64>,
 }
 
@@ -244,7 +246,6 @@ pub struct SensorMeasurement {
 
 struct LineObservation {
     id: LaserId,
-    stripe: Vec<StripePoint>,
     points: Vec<Point3<f64>>,
     pixels: Vec<Point2<f64>>,
 }
@@ -315,14 +316,15 @@ pub fn measure(
         d.points_detected = points.len();
         d.peak_level = median_f64(kept.iter().map(|s| f64::from(s.peak)).collect());
         d.clipped_px = kept.iter().map(|s| usize::from(s.clipped)).sum();
-        lines.push(LineObservation { id, stripe: kept, points, pixels });
+        lines.push(LineObservation { id, points, pixels });
     }
     diag.timings.laser_ms = ms(t);
 
     // 2. First plane: all laser points, robust.
     let t = Instant::now();
     let all_points: Vec<Point3<f64>> = lines.iter().flat_map(|l| l.points.iter().copied()).collect();
-    let first_plane = fit_plane_robust(&all_points, &RobustPlaneOptions::default())
+    let all_groups: Vec<usize> = lines.iter().flat_map(|l| std::iter::repeat_n(l.id.index(), l.points.len())).collect();
+    let first_plane = fit_plane_robust(&all_points, Some(&all_groups), &RobustPlaneOptions::default())
         .ok_or_else(|| {
             MeasureError::new(
                 Stage::SurfacePlane,
@@ -380,10 +382,11 @@ pub fn measure(
         }
     }
     let selected: Vec<Point3<f64>> = candidates.iter().map(|&(li, pi)| lines[li].points[pi]).collect();
+    let selected_groups: Vec<usize> = candidates.iter().map(|&(li, _)| lines[li].id.index()).collect();
     let undetermined = |why: String| MeasureError::new(Stage::SurfacePlane, ErrorKind::PlaneUndetermined, why);
     let (plane, used) = match options.method {
         Method::Robust => {
-            let fit = fit_plane_robust(&selected, &RobustPlaneOptions::default())
+            let fit = fit_plane_robust(&selected, Some(&selected_groups), &RobustPlaneOptions::default())
                 .ok_or_else(|| undetermined("the laser points around the hole do not determine a plane".into()))?;
             (fit.plane, fit.inliers)
         }
@@ -398,7 +401,7 @@ pub fn measure(
     let mut sum_sq = 0.0;
     let mut n_used = 0usize;
     let mut laser_px: [Vec<(Point2<f64>, bool)>; 2] = [Vec::new(), Vec::new()];
-    for (li, line) in lines.iter().enumerate() {
+    for line in &lines {
         laser_px[line.id.index()] = line.pixels.iter().map(|p| (*p, false)).collect();
     }
     for (k, &(li, pi)) in candidates.iter().enumerate() {
@@ -460,8 +463,20 @@ pub fn measure(
 
     // 6. Consistency of the two images and quality gates.
     let fitted_rim = RimShape::from_polyline(observations.center_px.unwrap_or(search.inside_px), &observations.fitted_rim_px);
-    for line in &lines {
-        let mismatch = gap_mismatch(line, &plane, diag.plane_rms_um / 1000.0, &fitted_rim, calib);
+    let stripes: Vec<(LineRun, Vec<(f64, f64)>)> = lines
+        .iter()
+        .map(|l| {
+            let run = line_run(calib, l.id);
+            (run, on_plane_stripe(l, run, &plane, diag.plane_rms_um / 1000.0))
+        })
+        .collect();
+    let reach = 3.0 * fitted_rim.radius_by_degree.iter().copied().fold(0.0, f64::max);
+    let image_lines: Vec<Option<ImageLine>> =
+        stripes.iter().map(|(run, pts)| ImageLine::fit(*run, pts, &fitted_rim.center, reach)).collect();
+    for (k, line) in lines.iter().enumerate() {
+        let mismatch = image_lines[k]
+            .as_ref()
+            .and_then(|il| gap_mismatch(&stripes[k].1, il, &fitted_rim));
         line_diag_mut(&mut diag, line.id).gap_mismatch_px = mismatch;
     }
     diag.timings.total_ms = ms(started);
@@ -729,70 +744,87 @@ fn project_circle(calib: &SensorCalibration, plane: &Plane, hole: &SensorHole) -
         .collect()
 }
 
-/// Where a laser line crosses the hole, the ends of its gap on the surface must lie on the
-/// rim seen in the LED image. Returns the larger distance of the two gap ends from the rim
-/// along the line, px, or `None` when the line does not cross the hole.
-fn gap_mismatch(
-    line: &LineObservation,
-    plane: &Plane,
-    plane_rms_mm: f64,
-    rim: &RimShape,
-    calib: &SensorCalibration,
-) -> Option<f64> {
-    let run = line_run(calib, line.id);
-    let split = |p: &Point2<f64>| match run {
-        LineRun::AlongU => (p.x, p.y),
-        LineRun::AlongV => (p.y, p.x),
-    };
+/// A laser line near the hole as a straight line in the image: `across = mc + slope (along - ma)`.
+#[derive(Debug, Clone, Copy)]
+struct ImageLine {
+    run: LineRun,
+    ma: f64,
+    mc: f64,
+    slope: f64,
+}
+
+impl ImageLine {
+    fn split(run: LineRun, p: &Point2<f64>) -> (f64, f64) {
+        match run {
+            LineRun::AlongU => (p.x, p.y),
+            LineRun::AlongV => (p.y, p.x),
+        }
+    }
+
+    fn point_at(&self, along: f64) -> Point2<f64> {
+        let across = self.mc + self.slope * (along - self.ma);
+        match self.run {
+            LineRun::AlongU => Point2::new(along, across),
+            LineRun::AlongV => Point2::new(across, along),
+        }
+    }
+
+    /// Least-squares line through the points within `reach` px of `center`.
+    fn fit(run: LineRun, points: &[(f64, f64)], center: &Point2<f64>, reach: f64) -> Option<Self> {
+        let (ca, cc) = Self::split(run, center);
+        let near: Vec<(f64, f64)> = points.iter().copied().filter(|(a, c)| (a - ca).abs() < reach && (c - cc).abs() < reach).collect();
+        if near.len() < 10 {
+            return None;
+        }
+        let n = near.len() as f64;
+        let (ma, mc) = near.iter().fold((0.0, 0.0), |(sa, sc), (a, c)| (sa + a / n, sc + c / n));
+        let (saa, sac) = near.iter().fold((0.0, 0.0), |(saa, sac), (a, c)| (saa + (a - ma).powi(2), sac + (a - ma) * (c - mc)));
+        (saa > 0.0).then(|| Self { run, ma, mc, slope: sac / saa })
+    }
+}
+
+/// The on-plane stripe centres of a line, as (along, across) in its scan coordinates.
+fn on_plane_stripe(line: &LineObservation, run: LineRun, plane: &Plane, plane_rms_mm: f64) -> Vec<(f64, f64)> {
     let on_plane_tol = (4.0 * plane_rms_mm).max(0.02);
-    let on_plane: Vec<(f64, f64)> = line
-        .points
+    line.points
         .iter()
         .zip(&line.pixels)
         .filter(|(p, _)| plane.signed_distance(p).abs() < on_plane_tol)
-        .map(|(_, px)| split(px))
-        .collect();
-    if on_plane.len() < 10 {
-        return None;
-    }
-    // The line near the hole, as a straight line across = a + b along, from on-plane points
-    // within 3 rim radii of the rim centre.
+        .map(|(_, px)| ImageLine::split(run, px))
+        .collect()
+}
+
+/// Where a laser line crosses the hole, its stripe on the surface must stop at the rim seen
+/// in the LED image: no stripe centre on the surface plane can lie inside the hole. Returns
+/// how deep inside the LED rim the deepest on-plane stripe centre lies, px (0 when none),
+/// or `None` when the line does not cross the hole. A robot that moved between the shots
+/// shifts the LED rim against the laser gap, and one end of the gap then lies inside it.
+/// (Stripe centres on the inner wall within the plane tolerance lie within a pixel of the
+/// rim, and the stripe crossing of the two lines leaves no centres at all.)
+fn gap_mismatch(on_plane: &[(f64, f64)], line: &ImageLine, rim: &RimShape) -> Option<f64> {
     let r_max = rim.radius_by_degree.iter().copied().fold(0.0, f64::max);
-    let (ca, cc) = split(&rim.center);
-    let near: Vec<(f64, f64)> = on_plane.iter().copied().filter(|(a, c)| (a - ca).abs() < 3.0 * r_max && (c - cc).abs() < 3.0 * r_max).collect();
-    if near.len() < 10 {
-        return None;
-    }
-    let n = near.len() as f64;
-    let (ma, mc) = near.iter().fold((0.0, 0.0), |(sa, sc), (a, c)| (sa + a / n, sc + c / n));
-    let (saa, sac) = near.iter().fold((0.0, 0.0), |(saa, sac), (a, c)| (saa + (a - ma).powi(2), sac + (a - ma) * (c - mc)));
-    let slope = sac / saa.max(1e-9);
-    let unsplit = |a: f64, c: f64| match run {
-        LineRun::AlongU => Point2::new(a, c),
-        LineRun::AlongV => Point2::new(c, a),
-    };
-    // Entry and exit of the predicted line through the LED rim, at 0.25 px steps.
-    let mut inside: Vec<f64> = Vec::new();
+    let (ca, _) = ImageLine::split(line.run, &rim.center);
+    // Does the predicted line pass through the LED rim over more than 8 px?
     let mut a = ca - 1.2 * r_max;
+    let mut inside_len = 0.0;
     while a <= ca + 1.2 * r_max {
-        let px = unsplit(a, mc + slope * (a - ma));
-        let (d, r) = rim.polar(&px);
+        let (d, r) = rim.polar(&line.point_at(a));
         if d < r {
-            inside.push(a);
+            inside_len += 0.25;
         }
         a += 0.25;
     }
-    let (&entry, &exit) = (inside.first()?, inside.last()?);
-    if exit - entry < 8.0 {
-        return None; // grazes the rim: no usable gap
+    if inside_len < 8.0 {
+        return None;
     }
-    // The gap in the on-plane detections around the middle of the crossing.
-    let mid = 0.5 * (entry + exit);
-    let gap_lo = on_plane.iter().map(|(a, _)| *a).filter(|a| *a < mid).fold(f64::NEG_INFINITY, f64::max);
-    let gap_hi = on_plane.iter().map(|(a, _)| *a).filter(|a| *a > mid).fold(f64::INFINITY, f64::min);
-    let lo_err = if gap_lo.is_finite() { (gap_lo - entry).abs() } else { 0.0 };
-    let hi_err = if gap_hi.is_finite() { (gap_hi - exit).abs() } else { 0.0 };
-    Some(lo_err.max(hi_err))
+    let unsplit = |(a, c): (f64, f64)| match line.run {
+        LineRun::AlongU => Point2::new(a, c),
+        LineRun::AlongV => Point2::new(c, a),
+    };
+    Some(on_plane.iter().map(|&ac| {
+        let (d, r) = rim.polar(&unsplit(ac));
+        (r - d).max(0.0)
+    }).fold(0.0, f64::max))
 }
 
 fn check_gates(diag: &Diagnostics, full_scale: f32, gates: &QualityGates) -> Result<(), MeasureError> {
@@ -804,7 +836,7 @@ fn check_gates(diag: &Diagnostics, full_scale: f32, gates: &QualityGates) -> Res
                     Stage::Consistency,
                     ErrorKind::RobotMoved,
                     format!(
-                        "the gap of laser line {id} over the hole ends {m:.1} px from the rim seen in the LED image (at most {:.1} px): the robot moved between the shots",
+                        "laser line {id} lies on the surface {m:.1} px inside the hole's rim seen in the LED image (at most {:.1} px): the robot moved between the shots",
                         gates.max_gap_mismatch_px
                     ),
                 ));

@@ -1,4 +1,146 @@
 //! Synthetic captures with known truth: a physically motivated renderer of a plate with a
-//! through hole as the sensor sees it, and writers of gauge datasets.
+//! through hole as the sensor sees it ([`plate`]), seeded sets of such captures, and the
+//! writer of gauge datasets (`shared/spec/gauge-dataset.md`) with the truth in the sensor
+//! frame.
 
+pub mod plate;
 pub mod rng;
+
+use crate::calib::SensorCalibration;
+use crate::dataset::{Capture, Dataset, DatasetDir, Frame, Truth, DATASET_FORMAT};
+use nalgebra::{Point2, Point3, Unit, Vector3};
+use plate::{render, PlateScene, RenderOptions, RenderedCapture};
+use rayon::prelude::*;
+use rng::SplitMix64;
+use std::path::Path;
+
+/// One synthetic capture: the scene, the sensor behaviour, and a name.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlateCase {
+    /// Capture id.
+    pub id: String,
+    /// The scene.
+    pub scene: PlateScene,
+    /// Render options (seeded noise).
+    pub options: RenderOptions,
+}
+
+impl PlateCase {
+    /// The truth of the measured hole, sensor frame.
+    pub fn truth(&self) -> Truth {
+        let c = self.scene.center_in_sensor();
+        let n = self.scene.normal_in_sensor();
+        Truth { frame: Frame::Sensor, center_mm: [c.x, c.y, c.z], normal: [n.x, n.y, n.z], diameter_mm: self.scene.diameter_mm }
+    }
+
+    /// Renders the two images.
+    pub fn render(&self, calib: &SensorCalibration) -> RenderedCapture {
+        render(calib, &self.scene, &self.options)
+    }
+}
+
+/// Parameters of one plate capture, as the CLI takes them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlateParams {
+    /// Hole diameter, mm.
+    pub diameter_mm: f64,
+    /// Plate thickness, mm.
+    pub thickness_mm: f64,
+    /// Angle between the hole normal and the optical axis (towards the sensor), deg.
+    pub tilt_deg: f64,
+    /// Direction of the tilt in the image, deg from +u.
+    pub tilt_azimuth_deg: f64,
+    /// Depth of the hole centre, mm.
+    pub distance_mm: f64,
+    /// Where the hole centre is seen, px from the principal point.
+    pub offset_px: [f64; 2],
+}
+
+/// A scene from plate parameters: the hole centre lies on the ray of the pixel at
+/// `offset_px` from the principal point, at depth `distance_mm`.
+pub fn scene_from_params(calib: &SensorCalibration, p: &PlateParams) -> PlateScene {
+    let cam = &calib.camera;
+    let pixel = Point2::new(cam.cx + p.offset_px[0], cam.cy + p.offset_px[1]);
+    let ray = cam.ray_in_sensor(pixel).unwrap_or_else(Vector3::z);
+    let center = Point3::from(ray * p.distance_mm);
+    let (tilt, az) = (p.tilt_deg.to_radians(), p.tilt_azimuth_deg.to_radians());
+    let normal = Unit::new_normalize(Vector3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), -tilt.cos()));
+    PlateScene::new(center, normal, p.diameter_mm, p.thickness_mm)
+}
+
+/// True when the whole top rim projects into the image with `margin_px` to spare.
+pub fn rim_fits(calib: &SensorCalibration, scene: &PlateScene, margin_px: f64) -> bool {
+    let c = scene.center_in_sensor();
+    let rot = scene.sensor_from_plate.rotation;
+    let r = scene.diameter_mm / 2.0;
+    (0..72).all(|k| {
+        let a = std::f64::consts::TAU * k as f64 / 72.0;
+        let p = c + rot * Vector3::new(r * a.cos(), r * a.sin(), 0.0);
+        calib.camera.project(&p).is_some_and(|px| {
+            px.x >= margin_px
+                && px.y >= margin_px
+                && px.x <= calib.camera.width as f64 - 1.0 - margin_px
+                && px.y <= calib.camera.height as f64 - 1.0 - margin_px
+        })
+    })
+}
+
+/// A seeded set of plate captures: diameters 5-16 mm, tilts 0-35°, distances 90-110 mm,
+/// plates 1-3 mm, noise as [`RenderOptions::default`]; mostly the taught case (the hole within
+/// 40 px of the principal point), every fifth off-centre (up to 250 px). Cases whose rim
+/// would not fit in the image with 30 px to spare are drawn again.
+pub fn seeded_plate_set(calib: &SensorCalibration, count: usize, seed: u64) -> Vec<PlateCase> {
+    let mut rng = SplitMix64::new(seed);
+    let mut cases = Vec::with_capacity(count);
+    while cases.len() < count {
+        let k = cases.len();
+        let off_centre = k % 5 == 4;
+        let reach = if off_centre { 250.0 } else { 40.0 };
+        let params = PlateParams {
+            diameter_mm: rng.range(5.0, 16.0),
+            thickness_mm: rng.range(1.0, 3.0),
+            tilt_deg: rng.range(0.0, 35.0),
+            tilt_azimuth_deg: rng.range(0.0, 360.0),
+            distance_mm: rng.range(90.0, 110.0),
+            offset_px: [rng.range(-reach, reach), rng.range(-reach, reach)],
+        };
+        let scene = scene_from_params(calib, &params);
+        if !rim_fits(calib, &scene, 30.0) {
+            continue;
+        }
+        let options = RenderOptions { seed: seed.wrapping_mul(1000).wrapping_add(k as u64), ..RenderOptions::default() };
+        cases.push(PlateCase { id: format!("P{:03}", k + 1), scene, options });
+    }
+    cases
+}
+
+/// Renders cases into a gauge dataset in `dir` (truth in the sensor frame), in parallel.
+///
+/// # Errors
+/// I/O errors.
+pub fn write_plate_dataset(dir: &Path, name: &str, calib: &SensorCalibration, cases: &[PlateCase]) -> std::io::Result<Dataset> {
+    std::fs::create_dir_all(dir.join("images"))?;
+    std::fs::write(dir.join("sensor.toml"), calib.to_toml())?;
+    let captures = cases
+        .par_iter()
+        .map(|case| {
+            let rendered = case.render(calib);
+            let laser = format!("images/{}-laser.png", case.id);
+            let led = format!("images/{}-led.png", case.id);
+            std::fs::write(dir.join(&laser), rendered.laser.to_png_8bit())?;
+            std::fs::write(dir.join(&led), rendered.led.to_png_8bit())?;
+            Ok(Capture {
+                id: case.id.clone(),
+                feature: case.id.clone(),
+                laser_image: laser,
+                led_image: led,
+                joints: None,
+                flange_pose: None,
+                truth: Some(case.truth()),
+            })
+        })
+        .collect::<std::io::Result<Vec<_>>>()?;
+    let dataset = Dataset { format: DATASET_FORMAT.into(), name: name.into(), sensor: "sensor.toml".into(), robot: None, captures };
+    DatasetDir::write_json(dir, &dataset)?;
+    Ok(dataset)
+}

@@ -192,7 +192,8 @@ fn brightest_run_centre(
 /// Drops detections that do not continue the line: the neighbours within ±12 scan lines,
 /// seen from the point, must lie on a line through it (median slope) to within
 /// `tolerance_px` (median absolute residual). One-sided neighbourhoods at the end of a
-/// segment work as well as symmetric ones, for any slant up to 45 degrees.
+/// segment work as well as symmetric ones. Chains steeper than 50° from the run axis are
+/// dropped: they are the other laser line, seen along its length.
 fn keep_continuous(points: Vec<StripePoint>, run: LineRun, tolerance_px: f64) -> Vec<StripePoint> {
     let split = |p: &StripePoint| match run {
         LineRun::AlongU => (p.pixel.x, p.pixel.y),
@@ -221,6 +222,11 @@ fn keep_continuous(points: Vec<StripePoint>, run: LineRun, tolerance_px: f64) ->
         slopes.clear();
         slopes.extend(deltas.iter().map(|(da, dc)| dc / da));
         let slope = median_f64(&mut slopes);
+        // A line running more than 50° away from the scan's run axis belongs to the other
+        // scan (it is the other laser line crossing these scan lines).
+        if slope.abs() > 1.2 {
+            continue;
+        }
         slopes.clear();
         slopes.extend(deltas.iter().map(|(da, dc)| (dc - slope * da).abs()));
         if median_f64(&mut slopes) <= tolerance_px {

@@ -21,13 +21,15 @@ pub struct RimOptions {
     /// The rise that counts as "reaching the surface", as a fraction from the dark level to
     /// the surface level.
     pub surface_fraction: f32,
+    /// The level of the surface plateau outside the rim, as the same fraction.
+    pub plateau_fraction: f32,
     /// Sample step along the ray for the sub-pixel refinement, px.
     pub fine_step_px: f64,
 }
 
 impl Default for RimOptions {
     fn default() -> Self {
-        Self { rays: 720, surface_fraction: 0.72, fine_step_px: 0.25 }
+        Self { rays: 720, surface_fraction: 0.6, plateau_fraction: 0.85, fine_step_px: 0.25 }
     }
 }
 
@@ -75,37 +77,48 @@ pub struct RimTrace {
 /// Traces the top rim along `options.rays` rays.
 pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTrace {
     let span = search.surface_level - search.dark_level;
-    let rise_level = search.dark_level + options.surface_fraction * span;
     let clip = img.full_scale - 0.5;
     let mut trace = RimTrace { edgels: Vec::with_capacity(options.rays), rays_leaving_image: 0, rays_without_edge: 0 };
     let mut fine = Vec::with_capacity(64);
+    let mut coarse: Vec<f32> = Vec::with_capacity(1024);
     let mut grad = Vec::with_capacity(64);
     for k in 0..options.rays {
         let angle = std::f64::consts::TAU * k as f64 / options.rays as f64;
         let dir = Vector2::new(angle.cos(), angle.sin());
         let at = |r: f64| img.sample(search.inside_px + dir * r);
-        // Coarse walk at 1 px: the first place where three consecutive samples are lit.
+        // Coarse profile at 1 px. The surface level of this ray is taken from its outer
+        // quarter (LED shading varies across a tilted plate), never below the global level's
+        // half.
+        coarse.clear();
         let mut r = search.min_radius_px;
-        let mut lit_run = 0;
-        let mut found = None;
         let mut left = false;
         while r <= search.max_radius_px {
             match at(r) {
+                Some(value) => coarse.push(value),
                 None => {
                     left = true;
                     break;
                 }
-                Some(value) if value >= rise_level => {
-                    lit_run += 1;
-                    if lit_run == 3 {
-                        found = Some(r - 2.0);
-                        break;
-                    }
-                }
-                Some(_) => lit_run = 0,
             }
             r += 1.0;
         }
+        let outer_from = coarse.len() * 3 / 4;
+        let mut outer: Vec<f32> = coarse[outer_from..].to_vec();
+        let ray_surface = if outer.len() >= 4 {
+            let mid = outer.len() / 2;
+            (*outer.select_nth_unstable_by(mid, f32::total_cmp).1).max(search.dark_level + 0.5 * span)
+        } else {
+            search.surface_level
+        };
+        let rise_level = search.dark_level + options.surface_fraction * (ray_surface - search.dark_level);
+        // The first place where three consecutive samples are lit; a bright inner wall can
+        // pass that test, so go on to where five consecutive samples reach the surface
+        // plateau: the top rim is the rise just before it.
+        let plateau_level = search.dark_level + options.plateau_fraction * (ray_surface - search.dark_level);
+        let found = coarse.windows(3).position(|w| w.iter().all(|&v| v >= rise_level)).and_then(|k| {
+            coarse[k..].windows(5).position(|w| w.iter().all(|&v| v >= plateau_level)).map(|j| k + j)
+        });
+        let found = found.map(|k| search.min_radius_px + k as f64);
         let Some(r_lit) = found else {
             if left {
                 trace.rays_leaving_image += 1;

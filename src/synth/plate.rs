@@ -1,0 +1,520 @@
+//! A renderer of captures of a plate with a through hole, as the sensor sees it.
+//!
+//! The scene, in the plate frame (origin at the centre of the hole's top rim, `z` out of
+//! the material towards the sensor): a slab of thickness `t` (`-t <= z <= 0`) of finite
+//! size, with straight cylindrical through holes, and behind it a dark background plane.
+//! Each pixel's viewing ray comes from the calibration (undistorted normalised coordinates,
+//! OpenCV model), so the image carries the calibration's distortion exactly.
+//!
+//! Radiometry, kept simple but physical: Lambertian surfaces; the LED is a ring of point
+//! sources in the lens plane (`z = 0` of the sensor), irradiance `cos(i) / r^2`; each laser
+//! is a sheet whose irradiance is Gaussian in the distance from its calibrated plane
+//! (`exp(-2 d^2 / w^2)`, `w` the 1/e² half-thickness), spreading as `1 / r` along its fan,
+//! from an emitter on the sheet in the lens plane; an optional Phong lobe makes specular
+//! glints that clip. Shadows: light reaching a point must not cross the plate's material
+//! (so the inner wall is lit only through the top opening, and the bottom rim casts light
+//! and shade correctly). Pixels are integrated over their area: pixels where the material
+//! changes, or where a stripe is, take 4 x 4 samples. Then defocus (a Gaussian whose sigma
+//! grows with the distance from the focus plane, per pixel), shot noise, read noise and
+//! quantisation to 8 bits with clipping.
+
+use super::rng::SplitMix64;
+use crate::calib::{LaserId, SensorCalibration};
+use crate::vision::Gray;
+use nalgebra::{Isometry3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector2, Vector3};
+use rayon::prelude::*;
+
+/// A hole in the plate, in the plate frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlateHole {
+    /// Centre in the plate's top face, mm (plate frame x, y).
+    pub center_mm: [f64; 2],
+    /// Diameter, mm.
+    pub diameter_mm: f64,
+}
+
+/// The scene: where the plate is and what it looks like.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlateScene {
+    /// Maps plate coordinates into sensor coordinates; the plate origin is the centre of the
+    /// measured hole's top rim.
+    pub sensor_from_plate: Isometry3<f64>,
+    /// Diameter of the measured hole, mm.
+    pub diameter_mm: f64,
+    /// Plate thickness, mm.
+    pub thickness_mm: f64,
+    /// Other holes in the plate.
+    pub other_holes: Vec<PlateHole>,
+    /// Centre of the plate in its own frame, mm (the measured hole need not be central).
+    pub plate_center_mm: [f64; 2],
+    /// Half the side of the square plate, mm.
+    pub plate_half_size_mm: f64,
+    /// Depth of the background plane in the sensor frame, mm.
+    pub background_z_mm: f64,
+    /// Diffuse reflectance of the background.
+    pub background_albedo: f64,
+    /// Diffuse reflectance of the plate.
+    pub albedo: f64,
+}
+
+impl PlateScene {
+    /// A plate whose hole's top rim is centred at `center_in_sensor` with the given normal
+    /// (towards the sensor); the plate's x axis is the sensor x projected into the plate.
+    pub fn new(center_in_sensor: Point3<f64>, normal_in_sensor: Unit<Vector3<f64>>, diameter_mm: f64, thickness_mm: f64) -> Self {
+        let z = normal_in_sensor.into_inner();
+        let mut x = Vector3::x() - z * z.dot(&Vector3::x());
+        if x.norm() < 1e-6 {
+            x = Vector3::y() - z * z.dot(&Vector3::y());
+        }
+        let x = x.normalize();
+        let y = z.cross(&x);
+        let rotation = UnitQuaternion::from_basis_unchecked(&[x, y, z]);
+        Self {
+            sensor_from_plate: Isometry3::from_parts(Translation3::from(center_in_sensor.coords), rotation),
+            diameter_mm,
+            thickness_mm,
+            other_holes: Vec::new(),
+            plate_center_mm: [0.0, 0.0],
+            plate_half_size_mm: 40.0,
+            background_z_mm: 600.0,
+            background_albedo: 0.03,
+            albedo: 0.5,
+        }
+    }
+
+    /// The measured hole's centre in the sensor frame, mm.
+    pub fn center_in_sensor(&self) -> Point3<f64> {
+        Point3::from(self.sensor_from_plate.translation.vector)
+    }
+
+    /// The measured hole's normal in the sensor frame (towards the sensor).
+    pub fn normal_in_sensor(&self) -> Unit<Vector3<f64>> {
+        Unit::new_normalize(self.sensor_from_plate.rotation * Vector3::z())
+    }
+
+    fn holes(&self) -> impl Iterator<Item = PlateHole> + '_ {
+        std::iter::once(PlateHole { center_mm: [0.0, 0.0], diameter_mm: self.diameter_mm }).chain(self.other_holes.iter().copied())
+    }
+
+    fn in_plate(&self, x: f64, y: f64) -> bool {
+        (x - self.plate_center_mm[0]).abs() <= self.plate_half_size_mm && (y - self.plate_center_mm[1]).abs() <= self.plate_half_size_mm
+    }
+
+    fn hole_at(&self, x: f64, y: f64) -> Option<PlateHole> {
+        self.holes().find(|h| (x - h.center_mm[0]).powi(2) + (y - h.center_mm[1]).powi(2) < (h.diameter_mm / 2.0).powi(2))
+    }
+
+    /// Material at (x, y) of a face of the slab.
+    fn solid_at(&self, x: f64, y: f64) -> bool {
+        self.in_plate(x, y) && self.hole_at(x, y).is_none()
+    }
+
+    /// True when the segment from `a` to `b` (plate frame) crosses plate material.
+    fn blocked(&self, a: &Point3<f64>, b: &Point3<f64>) -> bool {
+        let t = self.thickness_mm;
+        for face in [0.0, -t] {
+            let (za, zb) = (a.z - face, b.z - face);
+            if za * zb < 0.0 {
+                let s = za / (za - zb);
+                let q = a + (b - a) * s;
+                if self.solid_at(q.x, q.y) {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+}
+
+/// How the sensor and its lights behave.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderOptions {
+    /// Stripe peak on a frontal plate at 100 mm, grey levels.
+    pub laser_peak_dn: f64,
+    /// 1/e² half-thickness of the laser sheets, mm.
+    pub laser_half_thickness_mm: f64,
+    /// Which lasers are on, by [`LaserId::index`].
+    pub lasers_on: [bool; 2],
+    /// Strength of the specular glint of the lasers (0: none), in peaks.
+    pub glint: f64,
+    /// Phong exponent of the glint.
+    pub glint_shininess: f64,
+    /// Ambient level of the lit plate in the laser image, grey levels.
+    pub ambient_dn: f64,
+    /// LED level of a frontal plate at 100 mm, grey levels.
+    pub led_level_dn: f64,
+    /// Radius of the LED ring in the lens plane, mm.
+    pub led_ring_radius_mm: f64,
+    /// Read noise sigma, grey levels.
+    pub read_noise_dn: f64,
+    /// Conversion gain, electrons per grey level (shot noise); 0 disables shot noise.
+    pub gain_e_per_dn: f64,
+    /// Depth in focus, mm.
+    pub focus_z_mm: f64,
+    /// Defocus sigma at the focus plane, px.
+    pub blur_sigma_px: f64,
+    /// Growth of the defocus sigma with the distance from the focus plane, px per mm.
+    pub blur_px_per_mm: f64,
+    /// Noise seed.
+    pub seed: u64,
+    /// Shift of the plate between the laser and the LED shot, mm in the sensor frame (a
+    /// robot that moved).
+    pub led_shift_mm: [f64; 3],
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self {
+            laser_peak_dn: 230.0,
+            laser_half_thickness_mm: 0.075,
+            lasers_on: [true, true],
+            glint: 0.0,
+            glint_shininess: 200.0,
+            ambient_dn: 5.0,
+            led_level_dn: 140.0,
+            led_ring_radius_mm: 16.0,
+            read_noise_dn: 2.0,
+            gain_e_per_dn: 32.0,
+            focus_z_mm: 100.0,
+            blur_sigma_px: 0.4,
+            blur_px_per_mm: 0.03,
+            seed: 1,
+            led_shift_mm: [0.0; 3],
+        }
+    }
+}
+
+/// A rendered capture.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderedCapture {
+    /// The laser image.
+    pub laser: Gray,
+    /// The LED image.
+    pub led: Gray,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Material {
+    Surface,
+    Wall,
+    Background,
+}
+
+/// What a viewing ray sees.
+struct Hit {
+    material: Material,
+    /// Point in the plate frame.
+    point: Point3<f64>,
+    /// Surface normal in the plate frame.
+    normal: Vector3<f64>,
+    /// Depth in the sensor frame, mm.
+    depth_mm: f64,
+}
+
+struct Lights {
+    /// LED sources in the plate frame.
+    leds: Vec<Point3<f64>>,
+    /// The lasers, in the plate frame.
+    lasers: Vec<Laser>,
+    /// The camera centre in the plate frame.
+    camera: Point3<f64>,
+    led_norm: f64,
+}
+
+struct Laser {
+    emitter: Point3<f64>,
+    sheet_normal: Vector3<f64>,
+    sheet_offset_mm: f64,
+    /// `cos(i) / r` on a frontal plate where the sheet crosses the optical axis.
+    reference: f64,
+}
+
+fn trace(scene: &PlateScene, plate_from_sensor: &Isometry3<f64>, ray_in_sensor: &Vector3<f64>) -> Hit {
+    let origin = plate_from_sensor * Point3::origin();
+    let dir = plate_from_sensor * ray_in_sensor;
+    let background = || {
+        let t = scene.background_z_mm / ray_in_sensor.z;
+        let p_sensor = Point3::from(ray_in_sensor * t);
+        Hit {
+            material: Material::Background,
+            point: plate_from_sensor * p_sensor,
+            normal: plate_from_sensor * -Vector3::z(),
+            depth_mm: p_sensor.z,
+        }
+    };
+    if dir.z >= 0.0 {
+        return background();
+    }
+    let t0 = -origin.z / dir.z;
+    let p0 = origin + dir * t0;
+    if !scene.in_plate(p0.x, p0.y) {
+        return background();
+    }
+    let Some(hole) = scene.hole_at(p0.x, p0.y) else {
+        return Hit { material: Material::Surface, point: p0, normal: Vector3::z(), depth_mm: (ray_in_sensor * t0).z };
+    };
+    // Inside the hole: where does the ray leave the cylinder?
+    let c = Vector2::new(hole.center_mm[0], hole.center_mm[1]);
+    let r = hole.diameter_mm / 2.0;
+    let (o2, d2) = (Vector2::new(origin.x, origin.y) - c, Vector2::new(dir.x, dir.y));
+    let a = d2.norm_squared();
+    let t_exit = if a > 1e-18 {
+        let b = 2.0 * o2.dot(&d2);
+        let cc = o2.norm_squared() - r * r;
+        let disc = (b * b - 4.0 * a * cc).max(0.0);
+        (-b + disc.sqrt()) / (2.0 * a)
+    } else {
+        f64::INFINITY
+    };
+    let p_exit = origin + dir * t_exit;
+    if p_exit.z >= -scene.thickness_mm {
+        let radial = Vector2::new(p_exit.x, p_exit.y) - c;
+        let normal = -Vector3::new(radial.x, radial.y, 0.0).normalize();
+        return Hit { material: Material::Wall, point: p_exit, normal, depth_mm: (ray_in_sensor * t_exit).z };
+    }
+    background()
+}
+
+impl Lights {
+    fn new(calib: &SensorCalibration, scene: &PlateScene, options: &RenderOptions, plate_from_sensor: &Isometry3<f64>) -> Self {
+        let n_leds = 12;
+        let leds = (0..n_leds)
+            .map(|k| {
+                let a = std::f64::consts::TAU * k as f64 / n_leds as f64;
+                plate_from_sensor * Point3::new(options.led_ring_radius_mm * a.cos(), options.led_ring_radius_mm * a.sin(), 0.0)
+            })
+            .collect::<Vec<_>>();
+        // Irradiance of a frontal plate at 100 mm on the axis, for normalisation.
+        let led_norm = (0..n_leds)
+            .map(|k| {
+                let a = std::f64::consts::TAU * k as f64 / n_leds as f64;
+                let l = Vector3::new(0.0, 0.0, 100.0) - Vector3::new(options.led_ring_radius_mm * a.cos(), options.led_ring_radius_mm * a.sin(), 0.0);
+                (l.z / l.norm()) / l.norm_squared()
+            })
+            .sum::<f64>();
+        let mut lasers = Vec::new();
+        // Plane n . p_s = d in the sensor frame; with p_s = R p_p + t (sensor_from_plate):
+        // (R^T n) . p_p = d - n . t.
+        let t = scene.sensor_from_plate.translation.vector;
+        for id in LaserId::BOTH {
+            let plane = calib.laser(id);
+            let n = plane.normal.into_inner();
+            // The emitter: the point of the sheet in the lens plane nearest the optical axis.
+            let lateral = n.x * n.x + n.y * n.y;
+            let emitter = Point3::new(plane.offset_mm * n.x / lateral, plane.offset_mm * n.y / lateral, 0.0);
+            // Irradiance factor on a frontal plate where the sheet crosses the optical axis.
+            let reference = Vector3::new(0.0, 0.0, plane.offset_mm / n.z) - emitter.coords;
+            let reference = (reference.z / reference.norm()) / reference.norm();
+            lasers.push(Laser {
+                emitter: plate_from_sensor * emitter,
+                sheet_normal: plate_from_sensor * n,
+                sheet_offset_mm: plane.offset_mm - n.dot(&t),
+                reference,
+            });
+        }
+        Self { leds, lasers, camera: plate_from_sensor * Point3::origin(), led_norm }
+    }
+}
+
+/// Radiance (grey levels) of a hit in the laser image and in the LED image.
+fn shade(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: &Hit) -> (f64, f64) {
+    let albedo = match hit.material {
+        Material::Background => scene.background_albedo,
+        _ => scene.albedo,
+    } / 0.5;
+    let p = hit.point;
+    let n = hit.normal;
+    // LED.
+    let mut led = 0.0;
+    for source in &lights.leds {
+        let l = source - p;
+        let cos_i = n.dot(&l) / l.norm();
+        if cos_i > 0.0 && !scene.blocked(&p, source) {
+            led += cos_i / l.norm_squared();
+        }
+    }
+    let led = options.led_level_dn * albedo * led / lights.led_norm;
+    // Lasers.
+    let view = (lights.camera - p).normalize();
+    let mut laser = if hit.material == Material::Surface { options.ambient_dn * albedo } else { 0.0 };
+    let w = options.laser_half_thickness_mm;
+    for (k, laser_light) in lights.lasers.iter().enumerate() {
+        if !options.lasers_on[k] {
+            continue;
+        }
+        let emitter = &laser_light.emitter;
+        let d = laser_light.sheet_normal.dot(&p.coords) - laser_light.sheet_offset_mm;
+        if d.abs() > 3.0 * w {
+            continue;
+        }
+        let l = emitter - p;
+        let dist = l.norm();
+        let l = l / dist;
+        let cos_i = n.dot(&l);
+        if cos_i <= 0.0 || scene.blocked(&p, emitter) {
+            continue;
+        }
+        let profile = (-2.0 * d * d / (w * w)).exp();
+        let mut value = options.laser_peak_dn * albedo * profile * (cos_i / dist) / laser_light.reference;
+        if options.glint > 0.0 {
+            let h = (l + view).normalize();
+            value += options.laser_peak_dn * options.glint * profile * n.dot(&h).max(0.0).powf(options.glint_shininess);
+        }
+        laser += value;
+    }
+    (laser, led)
+}
+
+/// Renders the laser and LED images of a scene.
+pub fn render(calib: &SensorCalibration, scene: &PlateScene, options: &RenderOptions) -> RenderedCapture {
+    let cam = &calib.camera;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let shifted = |shift: [f64; 3]| {
+        let mut s = scene.clone();
+        s.sensor_from_plate.translation.vector += Vector3::from(shift);
+        s
+    };
+    let scene_led = shifted(options.led_shift_mm);
+    // Rays of pixel centres, row by row.
+    let rays: Vec<Vector3<f64>> = (0..w * h)
+        .into_par_iter()
+        .map(|i| {
+            let px = Point2::new((i % w) as f64, (i / w) as f64);
+            cam.ray_in_sensor(px).unwrap_or_else(|| Vector3::new(0.0, 0.0, 1.0))
+        })
+        .collect();
+    let (laser, depth_l) = render_one(calib, scene, options, &rays, true);
+    let (led, depth_e) = render_one(calib, &scene_led, options, &rays, false);
+    let mut rng = SplitMix64::new(options.seed);
+    let laser = finish(laser, &depth_l, w, h, options, &mut rng);
+    let led = finish(led, &depth_e, w, h, options, &mut rng);
+    RenderedCapture { laser, led }
+}
+
+/// Integrates one image over the pixel areas; returns radiance and depth per pixel.
+fn render_one(
+    calib: &SensorCalibration,
+    scene: &PlateScene,
+    options: &RenderOptions,
+    rays: &[Vector3<f64>],
+    laser_image: bool,
+) -> (Vec<f64>, Vec<f64>) {
+    let cam = &calib.camera;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let plate_from_sensor = scene.sensor_from_plate.inverse();
+    let lights = Lights::new(calib, scene, options, &plate_from_sensor);
+    let pick = |s: (f64, f64)| if laser_image { s.0 } else { s.1 };
+    // First pass: centre samples, materials.
+    let centre: Vec<(Material, f64, f64)> = rays
+        .par_iter()
+        .map(|ray| {
+            let hit = trace(scene, &plate_from_sensor, ray);
+            (hit.material, pick(shade(scene, options, &lights, &hit)), hit.depth_mm)
+        })
+        .collect();
+    let stripe_level = 0.002 * options.laser_peak_dn;
+    let values: Vec<f64> = (0..w * h)
+        .into_par_iter()
+        .map(|i| {
+            let (u, v) = (i % w, i / w);
+            let (material, value, _) = centre[i];
+            let mut edge = laser_image && value > options.ambient_dn * 2.0 + stripe_level;
+            if !edge {
+                'n: for dv in -1i64..=1 {
+                    for du in -1i64..=1 {
+                        let (nu, nv) = (u as i64 + du, v as i64 + dv);
+                        if nu < 0 || nv < 0 || nu >= w as i64 || nv >= h as i64 {
+                            continue;
+                        }
+                        let j = nv as usize * w + nu as usize;
+                        if centre[j].0 != material || (laser_image && centre[j].1 > options.ambient_dn * 2.0 + stripe_level) {
+                            edge = true;
+                            break 'n;
+                        }
+                    }
+                }
+            }
+            if !edge {
+                return value;
+            }
+            // 4 x 4 samples over the pixel; rays from the local Jacobian of the ray field.
+            let ray = rays[i];
+            let du_ray = if u + 1 < w { rays[i + 1] - ray } else { ray - rays[i - 1] };
+            let dv_ray = if v + 1 < h { rays[i + w] - ray } else { ray - rays[i - w] };
+            let mut sum = 0.0;
+            for sy in 0..4 {
+                for sx in 0..4 {
+                    let (ox, oy) = ((sx as f64 + 0.5) / 4.0 - 0.5, (sy as f64 + 0.5) / 4.0 - 0.5);
+                    let r = ray + du_ray * ox + dv_ray * oy;
+                    let hit = trace(scene, &plate_from_sensor, &r);
+                    sum += pick(shade(scene, options, &lights, &hit));
+                }
+            }
+            sum / 16.0
+        })
+        .collect();
+    (values, centre.into_iter().map(|c| c.2).collect())
+}
+
+/// Defocus, noise and quantisation.
+fn finish(values: Vec<f64>, depth: &[f64], w: usize, h: usize, options: &RenderOptions, rng: &mut SplitMix64) -> Gray {
+    let sigma_of = |z: f64| options.blur_sigma_px + options.blur_px_per_mm * (z.min(options.focus_z_mm * 3.0) - options.focus_z_mm).abs();
+    // Depth range of the plate (the background is far out of focus but nearly black).
+    let plate_depths = depth.iter().copied().filter(|z| *z < options.focus_z_mm * 3.0);
+    let (z_min, z_max) = plate_depths.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), z| (a.min(z), b.max(z)));
+    let (s_a, s_b) = if z_min.is_finite() {
+        let (a, b) = (sigma_of(z_min), sigma_of(z_max));
+        let s_focus = if (z_min..=z_max).contains(&options.focus_z_mm) { options.blur_sigma_px } else { a.min(b) };
+        (s_focus, a.max(b))
+    } else {
+        (options.blur_sigma_px, options.blur_sigma_px)
+    };
+    let blurred_a = gaussian_blur(&values, w, h, s_a);
+    let blurred_b = if (s_b - s_a).abs() > 1e-3 { gaussian_blur(&values, w, h, s_b) } else { blurred_a.clone() };
+    let mut data = Vec::with_capacity(w * h);
+    for i in 0..w * h {
+        let s = sigma_of(depth[i]).clamp(s_a, s_b);
+        let f = if s_b > s_a { (s - s_a) / (s_b - s_a) } else { 0.0 };
+        let mut x = blurred_a[i] * (1.0 - f) + blurred_b[i] * f;
+        if options.gain_e_per_dn > 0.0 {
+            x += (x.max(0.0) / options.gain_e_per_dn).sqrt() * rng.normal();
+        }
+        x += options.read_noise_dn * rng.normal();
+        data.push(x.round().clamp(0.0, 255.0) as f32);
+    }
+    Gray { width: w, height: h, data, full_scale: 255.0 }
+}
+
+/// Separable Gaussian blur (sigma in px; no blur below 0.05 px).
+fn gaussian_blur(values: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
+    if sigma < 0.05 {
+        return values.to_vec();
+    }
+    let radius = (3.5 * sigma).ceil() as i64;
+    let kernel: Vec<f64> = (-radius..=radius).map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp()).collect();
+    let norm: f64 = kernel.iter().sum();
+    let kernel: Vec<f64> = kernel.iter().map(|k| k / norm).collect();
+    let mut tmp = vec![0.0; w * h];
+    tmp.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
+        for (u, out) in row.iter_mut().enumerate() {
+            let mut s = 0.0;
+            for (k, kv) in kernel.iter().enumerate() {
+                let x = (u as i64 + k as i64 - radius).clamp(0, w as i64 - 1) as usize;
+                s += kv * values[v * w + x];
+            }
+            *out = s;
+        }
+    });
+    let mut out = vec![0.0; w * h];
+    out.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
+        for (u, o) in row.iter_mut().enumerate() {
+            let mut s = 0.0;
+            for (k, kv) in kernel.iter().enumerate() {
+                let y = (v as i64 + k as i64 - radius).clamp(0, h as i64 - 1) as usize;
+                s += kv * tmp[y * w + u];
+            }
+            *o = s;
+        }
+    });
+    out
+}
