@@ -6,9 +6,9 @@
 #![warn(missing_docs)]
 
 pub mod calib;
+pub mod dataset;
 pub mod geometry;
 pub mod measure;
 pub mod robot;
-pub mod dataset;
 pub mod synth;
 pub mod vision;

@@ -1,3 +1,314 @@
-fn main() {
-    println!("Hello, world!");
+//! `holesight`: the command line. Configuration, wiring and output; the only user of anyhow.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use holesight::calib::SensorCalibration;
+use holesight::dataset::Frame;
+use holesight::measure::record::{CaptureInput, CaptureOutcome, measure_capture};
+use holesight::measure::{MeasureOptions, Method};
+use holesight::robot::{PoseConventions, Robot, RobotPose};
+use nalgebra::Point2;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "holesight",
+    version,
+    about = "Measures screw and punch holes with a robot-carried laser + LED sensor"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Measure one capture (laser image + LED image) and print the result as JSON.
+    Measure(MeasureArgs),
+    /// Forward kinematics: print base_from_sensor and base_from_flange for joint positions.
+    Fk(FkArgs),
+    /// Render synthetic captures with known truth as a gauge dataset.
+    #[command(subcommand)]
+    Synth(SynthCommand),
+}
+
+#[derive(Args, Clone)]
+struct RobotArgs {
+    /// Robot URDF with the sensor mount as a fixed joint (metres, radians).
+    #[arg(long)]
+    urdf: Option<PathBuf>,
+    /// Base link of the chain.
+    #[arg(long, default_value = "base_link")]
+    base_link: String,
+    /// Sensor link (the camera optical frame).
+    #[arg(long, default_value = "sensor_optical_frame")]
+    sensor_link: String,
+    /// Flange link (for flange poses and base_from_flange).
+    #[arg(long, default_value = "tool0")]
+    flange_link: String,
+    /// Joint positions as JSON by name: rad (mm for prismatic joints), e.g. '{"shoulder_pan_joint":0.1,...}'.
+    #[arg(long, conflicts_with_all = ["joints_deg", "flange_pose"])]
+    joints: Option<String>,
+    /// Joint positions as JSON by name, revolute joints in degrees (prismatic in mm).
+    #[arg(long, conflicts_with = "flange_pose")]
+    joints_deg: Option<String>,
+    /// A flange pose as JSON: {"frame_link":"base_link","flange_link":"tool0","position_mm":[x,y,z],
+    /// and one of "quaternion_wxyz", "kuka_abc_deg", "fanuc_wpr_deg", "rotation_vector"}.
+    #[arg(long)]
+    flange_pose: Option<String>,
+}
+
+impl RobotArgs {
+    fn pose(&self) -> Result<Option<RobotPose>> {
+        let joints = |text: &str, what: &str| -> Result<BTreeMap<String, f64>> {
+            serde_json::from_str(text).with_context(|| {
+                format!("--{what}: expected a JSON object of joint name to number")
+            })
+        };
+        Ok(match (&self.joints, &self.joints_deg, &self.flange_pose) {
+            (Some(j), _, _) => Some(RobotPose::Joints(joints(j, "joints")?)),
+            (_, Some(j), _) => Some(RobotPose::JointsDeg(joints(j, "joints-deg")?)),
+            (_, _, Some(f)) => Some(RobotPose::FlangePose(
+                serde_json::from_str(f).context("--flange-pose: not a flange pose")?,
+            )),
+            _ => None,
+        })
+    }
+
+    fn robot(&self) -> Result<Option<Robot>> {
+        self.urdf
+            .as_ref()
+            .map(|path| Robot::load(path, &self.base_link, &self.sensor_link, &self.flange_link))
+            .transpose()
+            .map_err(Into::into)
+    }
+}
+
+#[derive(Args)]
+struct MeasureArgs {
+    /// Sensor calibration (sensor-calibration/1 TOML).
+    #[arg(long, default_value = "calib/sensor.toml")]
+    calib: PathBuf,
+    /// Laser image (PNG or TIFF, 8 or 16 bit).
+    #[arg(long)]
+    laser: PathBuf,
+    /// LED image (PNG or TIFF, 8 or 16 bit).
+    #[arg(long)]
+    led: PathBuf,
+    /// robust (default: TLS plane, geometric circle) or paper (OLS plane, conic).
+    #[arg(long, default_value = "robust")]
+    method: Method,
+    /// Write an overlay PNG (laser points, rim points, fitted rim, centre).
+    #[arg(long)]
+    overlay: Option<PathBuf>,
+    /// Where the hole is expected in the image, px "u,v" (default: the principal point).
+    #[arg(long, value_parser = parse_pixel)]
+    expected_px: Option<Point2<f64>>,
+    /// Nominal hole diameter, mm (narrows the search).
+    #[arg(long)]
+    diameter_mm: Option<f64>,
+    #[command(flatten)]
+    robot: RobotArgs,
+}
+
+#[derive(Args)]
+struct FkArgs {
+    #[command(flatten)]
+    robot: RobotArgs,
+}
+
+#[derive(Subcommand)]
+enum SynthCommand {
+    /// Render captures of a plate with a through hole (one, or a seeded set with --count).
+    Plate(SynthPlateArgs),
+}
+
+#[derive(Args)]
+struct SynthPlateArgs {
+    /// Output dataset folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Sensor calibration the captures are rendered for.
+    #[arg(long, default_value = "calib/sensor.toml")]
+    calib: PathBuf,
+    /// Render a seeded set of this many captures (diameters 5-16 mm, tilts 0-35°, 90-110 mm).
+    #[arg(long)]
+    count: Option<usize>,
+    /// Seed of the set, or of the noise of the single capture.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// Hole diameter, mm.
+    #[arg(long, default_value_t = 8.0)]
+    diameter_mm: f64,
+    /// Plate thickness, mm.
+    #[arg(long, default_value_t = 2.0)]
+    thickness_mm: f64,
+    /// Angle between the hole normal and the optical axis, deg.
+    #[arg(long, default_value_t = 0.0)]
+    tilt_deg: f64,
+    /// Direction of the tilt, deg from the image u axis.
+    #[arg(long, default_value_t = 0.0)]
+    tilt_azimuth_deg: f64,
+    /// Depth of the hole centre, mm.
+    #[arg(long, default_value_t = 100.0)]
+    distance_mm: f64,
+    /// Where the hole centre is seen, px from the principal point, "du,dv".
+    #[arg(long, value_parser = parse_pixel, default_value = "0,0")]
+    offset_px: Point2<f64>,
+    /// Read noise sigma, grey levels.
+    #[arg(long, default_value_t = 2.0)]
+    noise_dn: f64,
+}
+
+fn parse_pixel(s: &str) -> std::result::Result<Point2<f64>, String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    if parts.len() != 2 {
+        return Err(format!("expected \"u,v\", got {s:?}"));
+    }
+    let num = |t: &str| t.trim().parse::<f64>().map_err(|e| format!("{t:?}: {e}"));
+    Ok(Point2::new(num(parts[0])?, num(parts[1])?))
+}
+
+fn read(path: &Path, what: &str) -> Result<Vec<u8>> {
+    std::fs::read(path).with_context(|| format!("{what} {}", path.display()))
+}
+
+fn load_calib(path: &Path) -> Result<SensorCalibration> {
+    let calib = SensorCalibration::load(path)?;
+    for w in &calib.warnings {
+        eprintln!("warning: {}: {w}", path.display());
+    }
+    Ok(calib)
+}
+
+fn run_measure(args: &MeasureArgs) -> Result<ExitCode> {
+    let calib = load_calib(&args.calib)?;
+    let robot = args.robot.robot()?;
+    let pose = args.robot.pose()?;
+    if pose.is_some() && robot.is_none() {
+        bail!("a robot pose needs --urdf");
+    }
+    let laser = read(&args.laser, "laser image")?;
+    let led = read(&args.led, "LED image")?;
+    let options = MeasureOptions {
+        method: args.method,
+        expected_px: args.expected_px,
+        nominal_diameter_mm: args.diameter_mm,
+        ..MeasureOptions::default()
+    };
+    let input = CaptureInput {
+        laser: &laser,
+        led: &led,
+        pose: pose.as_ref(),
+    };
+    let result = measure_capture(&calib, robot.as_ref(), &input, &options);
+    let frame = if pose.is_some() {
+        Frame::Base
+    } else {
+        Frame::Sensor
+    };
+    let code = match &result {
+        Ok((_, m, laser_img, led_img)) => {
+            if let Some(path) = &args.overlay {
+                let png =
+                    holesight::measure::overlay::draw_measurement(laser_img, led_img, m).to_png();
+                std::fs::write(path, png).with_context(|| format!("overlay {}", path.display()))?;
+            }
+            ExitCode::SUCCESS
+        }
+        Err(_) => ExitCode::from(1),
+    };
+    let outcome = CaptureOutcome::from_result(result.map(|r| r.0), frame);
+    println!("{}", serde_json::to_string_pretty(&outcome)?);
+    Ok(code)
+}
+
+fn run_fk(args: &FkArgs) -> Result<ExitCode> {
+    let Some(robot) = args.robot.robot()? else {
+        bail!("fk needs --urdf")
+    };
+    let Some(pose) = args.robot.pose()? else {
+        bail!("fk needs --joints, --joints-deg or --flange-pose")
+    };
+    let frames = robot.frames(&pose)?;
+    let mut out = serde_json::json!({
+        "base_link": robot.base_link,
+        "sensor_link": robot.sensor_link,
+        "base_from_sensor": holesight::robot::pose::to_matrix_rows(&frames.base_from_sensor),
+        "sensor_pose": PoseConventions::of(&frames.base_from_sensor),
+    });
+    if let Some(flange) = frames.base_from_flange {
+        out["flange_link"] = robot.flange_link.clone().into();
+        out["base_from_flange"] =
+            serde_json::to_value(holesight::robot::pose::to_matrix_rows(&flange))?;
+        out["flange_pose"] = serde_json::to_value(PoseConventions::of(&flange))?;
+    }
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_synth_plate(args: &SynthPlateArgs) -> Result<ExitCode> {
+    use holesight::synth::{
+        PlateCase, PlateParams, plate::RenderOptions, rim_fits, scene_from_params,
+        seeded_plate_set, write_plate_dataset,
+    };
+    let calib = load_calib(&args.calib)?;
+    let cases = match args.count {
+        Some(n) => seeded_plate_set(&calib, n, args.seed),
+        None => {
+            let params = PlateParams {
+                diameter_mm: args.diameter_mm,
+                thickness_mm: args.thickness_mm,
+                tilt_deg: args.tilt_deg,
+                tilt_azimuth_deg: args.tilt_azimuth_deg,
+                distance_mm: args.distance_mm,
+                offset_px: [args.offset_px.x, args.offset_px.y],
+            };
+            let scene = scene_from_params(&calib, &params);
+            if !rim_fits(&calib, &scene, 0.0) {
+                eprintln!("warning: the hole's rim does not fit in the image");
+            }
+            let options = RenderOptions {
+                seed: args.seed,
+                read_noise_dn: args.noise_dn,
+                ..RenderOptions::default()
+            };
+            vec![PlateCase {
+                id: "P001".into(),
+                scene,
+                options,
+            }]
+        }
+    };
+    let name = args
+        .out
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| "synthetic".into());
+    let dataset = write_plate_dataset(&args.out, &name, &calib, &cases)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    eprintln!(
+        "wrote {} captures to {}",
+        dataset.captures.len(),
+        args.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Measure(args) => run_measure(args),
+        Command::Fk(args) => run_fk(args),
+        Command::Synth(SynthCommand::Plate(args)) => run_synth_plate(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
 }

@@ -17,7 +17,10 @@ pub struct Plane {
 impl Plane {
     /// The plane through `point` with the given normal.
     pub fn through(point: &Point3<f64>, normal: Unit<Vector3<f64>>) -> Self {
-        Self { normal, offset_mm: normal.dot(&point.coords) }
+        Self {
+            normal,
+            offset_mm: normal.dot(&point.coords),
+        }
     }
 
     /// Signed distance of a point from the plane (mm), positive on the normal's side.
@@ -39,7 +42,14 @@ impl Plane {
     /// The same plane with the normal pointing towards the sensor origin
     /// (`normal . p < 0` for points on the plane).
     pub fn facing_origin(self) -> Self {
-        if self.offset_mm > 0.0 { Self { normal: -self.normal, offset_mm: -self.offset_mm } } else { self }
+        if self.offset_mm > 0.0 {
+            Self {
+                normal: -self.normal,
+                offset_mm: -self.offset_mm,
+            }
+        } else {
+            self
+        }
     }
 
     /// Orthogonal projection of a point onto the plane.
@@ -53,7 +63,11 @@ impl Plane {
         let n = self.normal.into_inner();
         let mut e1 = hint - n * n.dot(hint);
         if e1.norm() < 1e-9 {
-            let other = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+            let other = if n.x.abs() < 0.9 {
+                Vector3::x()
+            } else {
+                Vector3::y()
+            };
             e1 = other - n * n.dot(&other);
         }
         let e1 = e1.normalize();
@@ -84,7 +98,10 @@ pub fn fit_plane_paper(points: &[Point3<f64>]) -> Option<Plane> {
     if !norm.is_finite() || norm == 0.0 {
         return None;
     }
-    Some(Plane { normal: Unit::new_unchecked(theta / norm), offset_mm: 1.0 / norm })
+    Some(Plane {
+        normal: Unit::new_unchecked(theta / norm),
+        offset_mm: 1.0 / norm,
+    })
 }
 
 /// Total least squares: the plane through the centroid normal to the direction of least
@@ -94,12 +111,17 @@ pub fn fit_plane_tls(points: &[Point3<f64>]) -> Option<(Plane, f64)> {
     fit_plane_tls_iter(points.iter())
 }
 
-fn fit_plane_tls_iter<'a>(points: impl Iterator<Item = &'a Point3<f64>> + Clone) -> Option<(Plane, f64)> {
+fn fit_plane_tls_iter<'a>(
+    points: impl Iterator<Item = &'a Point3<f64>> + Clone,
+) -> Option<(Plane, f64)> {
     let n = points.clone().count();
     if n < 3 {
         return None;
     }
-    let centroid = points.clone().fold(Vector3::zeros(), |acc, p| acc + p.coords) / n as f64;
+    let centroid = points
+        .clone()
+        .fold(Vector3::zeros(), |acc, p| acc + p.coords)
+        / n as f64;
     let mut scatter = Matrix3::zeros();
     for p in points {
         let d = p.coords - centroid;
@@ -114,7 +136,10 @@ fn fit_plane_tls_iter<'a>(points: impl Iterator<Item = &'a Point3<f64>> + Clone)
         return None;
     }
     let normal = Unit::new_normalize(eigen.eigenvectors.column(order[0]).into_owned());
-    let plane = Plane { normal, offset_mm: normal.dot(&centroid) };
+    let plane = Plane {
+        normal,
+        offset_mm: normal.dot(&centroid),
+    };
     Some((plane, (smallest.max(0.0) / n as f64).sqrt()))
 }
 
@@ -131,7 +156,11 @@ pub struct RobustPlaneOptions {
 
 impl Default for RobustPlaneOptions {
     fn default() -> Self {
-        Self { reject_sigmas: 3.0, min_threshold_mm: 0.004, candidates: 256 }
+        Self {
+            reject_sigmas: 3.0,
+            min_threshold_mm: 0.004,
+            candidates: 256,
+        }
     }
 }
 
@@ -154,7 +183,11 @@ pub struct RobustPlaneFit {
 /// structure for a plane, and one holding most of the points would win a plain median on
 /// its own. With groups, a candidate's score is the worst of its per-group medians, so the
 /// start must fit every group.
-pub fn fit_plane_robust(points: &[Point3<f64>], groups: Option<&[usize]>, options: &RobustPlaneOptions) -> Option<RobustPlaneFit> {
+pub fn fit_plane_robust(
+    points: &[Point3<f64>],
+    groups: Option<&[usize]>,
+    options: &RobustPlaneOptions,
+) -> Option<RobustPlaneFit> {
     if points.len() < 3 {
         return None;
     }
@@ -162,12 +195,20 @@ pub fn fit_plane_robust(points: &[Point3<f64>], groups: Option<&[usize]>, option
     let mut inliers = vec![true; points.len()];
     let mut rms_mm = 0.0;
     for _ in 0..12 {
-        let mut residuals: Vec<f64> = points.iter().map(|p| plane.signed_distance(p).abs()).collect();
+        let mut residuals: Vec<f64> = points
+            .iter()
+            .map(|p| plane.signed_distance(p).abs())
+            .collect();
         let sigma = 1.4826 * median(&mut residuals.clone());
         let threshold = (options.reject_sigmas * sigma).max(options.min_threshold_mm);
         let next: Vec<bool> = residuals.iter_mut().map(|r| *r <= threshold).collect();
-        let (fitted, rms) =
-            fit_plane_tls_iter(points.iter().zip(&next).filter(|(_, k)| **k).map(|(p, _)| p))?;
+        let (fitted, rms) = fit_plane_tls_iter(
+            points
+                .iter()
+                .zip(&next)
+                .filter(|(_, k)| **k)
+                .map(|(p, _)| p),
+        )?;
         let stable = next == inliers;
         inliers = next;
         plane = fitted;
@@ -176,10 +217,18 @@ pub fn fit_plane_robust(points: &[Point3<f64>], groups: Option<&[usize]>, option
             break;
         }
     }
-    Some(RobustPlaneFit { plane, inliers, rms_mm })
+    Some(RobustPlaneFit {
+        plane,
+        inliers,
+        rms_mm,
+    })
 }
 
-fn least_median_start(points: &[Point3<f64>], groups: Option<&[usize]>, candidates: usize) -> Option<Plane> {
+fn least_median_start(
+    points: &[Point3<f64>],
+    groups: Option<&[usize]>,
+    candidates: usize,
+) -> Option<Plane> {
     let n = points.len();
     let labels: Vec<usize> = groups.map(<[usize]>::to_vec).unwrap_or_else(|| vec![0; n]);
     let group_count = labels.iter().copied().max().unwrap_or(0) + 1;
@@ -202,7 +251,10 @@ fn least_median_start(points: &[Point3<f64>], groups: Option<&[usize]>, candidat
         let normal = (pb - pa).cross(&(pc - pa));
         // Thin triangles (three points of one laser line) define no surface: require the
         // smallest height to be at least a tenth of the longest side.
-        let longest2 = (pb - pa).norm_squared().max((pc - pa).norm_squared()).max((pc - pb).norm_squared());
+        let longest2 = (pb - pa)
+            .norm_squared()
+            .max((pc - pa).norm_squared())
+            .max((pc - pb).norm_squared());
         if !(longest2 > 0.0) || normal.norm() < 0.1 * longest2 {
             continue;
         }
@@ -278,7 +330,10 @@ mod tests {
         assert!(robust.plane.angle_to(&truth) < 1e-9);
         assert_eq!(robust.inliers.iter().filter(|k| !**k).count(), 60);
         let (tls, _) = fit_plane_tls(&points).unwrap();
-        assert!(tls.angle_to(&truth) > 1e-4, "the plain fit must be pulled by the outliers");
+        assert!(
+            tls.angle_to(&truth) > 1e-4,
+            "the plain fit must be pulled by the outliers"
+        );
     }
 
     #[test]
@@ -300,14 +355,19 @@ mod tests {
             groups.push(1);
         }
         let fit = fit_plane_robust(&points, Some(&groups), &RobustPlaneOptions::default()).unwrap();
-        let truth = Plane::through(&Point3::new(0.0, 0.0, 100.0), Unit::new_normalize(Vector3::new(0.0, 0.3, -1.0)));
+        let truth = Plane::through(
+            &Point3::new(0.0, 0.0, 100.0),
+            Unit::new_normalize(Vector3::new(0.0, 0.3, -1.0)),
+        );
         assert!(fit.plane.angle_to(&truth) < 1e-9);
         assert_eq!(fit.inliers.iter().filter(|k| !**k).count(), 120);
     }
 
     #[test]
     fn collinear_points_determine_no_plane() {
-        let points: Vec<_> = (0..50).map(|i| Point3::new(i as f64, 2.0 * i as f64, 100.0)).collect();
+        let points: Vec<_> = (0..50)
+            .map(|i| Point3::new(i as f64, 2.0 * i as f64, 100.0))
+            .collect();
         assert!(fit_plane_tls(&points).is_none());
         assert!(fit_plane_robust(&points, None, &RobustPlaneOptions::default()).is_none());
     }
@@ -316,7 +376,10 @@ mod tests {
     fn ray_meets_plane_at_hand_computed_point() {
         // Laser plane x of the spec: n = (0, 2, 1)/sqrt 5, d = 100/sqrt 5; the optical axis
         // meets it at z = 100.
-        let plane = Plane { normal: Unit::new_normalize(Vector3::new(0.0, 2.0, 1.0)), offset_mm: 100.0 / 5f64.sqrt() };
+        let plane = Plane {
+            normal: Unit::new_normalize(Vector3::new(0.0, 2.0, 1.0)),
+            offset_mm: 100.0 / 5f64.sqrt(),
+        };
         let p = plane.intersect_ray(&Vector3::new(0.0, 0.0, 1.0)).unwrap();
         assert!((p.z - 100.0).abs() < 1e-12);
         let q = plane.intersect_ray(&Vector3::new(0.0, 0.1, 1.0)).unwrap();

@@ -48,7 +48,9 @@ pub enum RobotError {
         joint: String,
     },
     /// A joint type that a serial chain cannot use.
-    #[error("URDF {path}: joint {joint:?} of type {kind} is not supported in a chain (revolute, continuous, prismatic, fixed)")]
+    #[error(
+        "URDF {path}: joint {joint:?} of type {kind} is not supported in a chain (revolute, continuous, prismatic, fixed)"
+    )]
     UnsupportedJoint {
         /// The file.
         path: String,
@@ -58,7 +60,9 @@ pub enum RobotError {
         kind: String,
     },
     /// A mimic joint follows a joint that is not on the chain.
-    #[error("URDF {path}: joint {joint:?} mimics {master:?}, which is not a movable joint of the chain")]
+    #[error(
+        "URDF {path}: joint {joint:?} mimics {master:?}, which is not a movable joint of the chain"
+    )]
     BadMimic {
         /// The file.
         path: String,
@@ -96,7 +100,9 @@ pub enum RobotError {
         value: f64,
     },
     /// A joint position is outside the URDF limits.
-    #[error("joint {joint:?} position {value} {unit} is outside its limits [{lower}, {upper}] {unit}")]
+    #[error(
+        "joint {joint:?} position {value} {unit} is outside its limits [{lower}, {upper}] {unit}"
+    )]
     OutOfLimits {
         /// The joint.
         joint: String,
@@ -110,7 +116,9 @@ pub enum RobotError {
         unit: &'static str,
     },
     /// A sub-chain that must be rigid contains a movable joint.
-    #[error("the chain from {from:?} to {to:?} has the movable joint {joint:?}: a flange pose needs a rigid chain there")]
+    #[error(
+        "the chain from {from:?} to {to:?} has the movable joint {joint:?}: a flange pose needs a rigid chain there"
+    )]
     NotRigid {
         /// Start link.
         from: String,
@@ -156,13 +164,23 @@ pub struct MovableJoint {
 impl MovableJoint {
     /// `rad` or `mm`.
     pub fn unit(&self) -> &'static str {
-        if self.kind == JointKind::Prismatic { "mm" } else { "rad" }
+        if self.kind == JointKind::Prismatic {
+            "mm"
+        } else {
+            "rad"
+        }
     }
 
     fn motion(&self, q: f64) -> Isometry3<f64> {
         match self.kind {
-            JointKind::Prismatic => Isometry3::from_parts(Translation3::from(self.axis.into_inner() * q), UnitQuaternion::identity()),
-            _ => Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&self.axis, q)),
+            JointKind::Prismatic => Isometry3::from_parts(
+                Translation3::from(self.axis.into_inner() * q),
+                UnitQuaternion::identity(),
+            ),
+            _ => Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_axis_angle(&self.axis, q),
+            ),
         }
     }
 }
@@ -209,7 +227,10 @@ pub struct UrdfModel {
 fn origin_mm(pose: &urdf_rs::Pose) -> Isometry3<f64> {
     let [x, y, z] = pose.xyz.0;
     let [roll, pitch, yaw] = pose.rpy.0;
-    Isometry3::from_parts(Translation3::new(x * 1000.0, y * 1000.0, z * 1000.0), rpy_to_quaternion(roll, pitch, yaw))
+    Isometry3::from_parts(
+        Translation3::new(x * 1000.0, y * 1000.0, z * 1000.0),
+        rpy_to_quaternion(roll, pitch, yaw),
+    )
 }
 
 /// `R = Rz(yaw) Ry(pitch) Rx(roll)` (URDF fixed-axis roll-pitch-yaw) as a quaternion.
@@ -238,7 +259,10 @@ impl UrdfModel {
     /// [`RobotError::Parse`] naming the file.
     pub fn load(path: &std::path::Path) -> Result<Self, RobotError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| RobotError::Parse { path: p.clone(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| RobotError::Parse {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
         Self::from_str(&text, &p)
     }
 
@@ -247,12 +271,20 @@ impl UrdfModel {
     /// # Errors
     /// [`RobotError::Parse`], [`RobotError::TwoParents`].
     pub fn from_str(text: &str, origin: &str) -> Result<Self, RobotError> {
-        let robot = urdf_rs::read_from_string(text)
-            .map_err(|e| RobotError::Parse { path: origin.into(), message: e.to_string() })?;
+        let robot = urdf_rs::read_from_string(text).map_err(|e| RobotError::Parse {
+            path: origin.into(),
+            message: e.to_string(),
+        })?;
         let mut parent_joint = HashMap::new();
         for joint in &robot.joints {
-            if parent_joint.insert(joint.child.link.clone(), joint.clone()).is_some() {
-                return Err(RobotError::TwoParents { path: origin.into(), link: joint.child.link.clone() });
+            if parent_joint
+                .insert(joint.child.link.clone(), joint.clone())
+                .is_some()
+            {
+                return Err(RobotError::TwoParents {
+                    path: origin.into(),
+                    link: joint.child.link.clone(),
+                });
             }
         }
         Ok(Self {
@@ -275,7 +307,10 @@ impl UrdfModel {
     /// Joints from the root down to `link`, root first.
     fn path_to(&self, link: &str) -> Result<Vec<&urdf_rs::Joint>, RobotError> {
         if !self.links.iter().any(|l| l == link) {
-            return Err(RobotError::UnknownLink { path: self.path.clone(), link: link.into() });
+            return Err(RobotError::UnknownLink {
+                path: self.path.clone(),
+                link: link.into(),
+            });
         }
         let mut path = Vec::new();
         let mut current = link;
@@ -283,7 +318,10 @@ impl UrdfModel {
             path.push(joint);
             current = &joint.parent.link;
             if path.len() > self.parent_joint.len() {
-                return Err(RobotError::Parse { path: self.path.clone(), message: format!("the joints above link {link:?} form a cycle") });
+                return Err(RobotError::Parse {
+                    path: self.path.clone(),
+                    message: format!("the joints above link {link:?} form a cycle"),
+                });
             }
         }
         path.reverse();
@@ -297,25 +335,56 @@ impl UrdfModel {
     pub fn chain(&self, from: &str, to: &str) -> Result<Chain, RobotError> {
         let path_from = self.path_to(from)?;
         let path_to = self.path_to(to)?;
-        let root_of = |p: &[&urdf_rs::Joint], link: &str| p.first().map(|j| j.parent.link.clone()).unwrap_or_else(|| link.to_string());
+        let root_of = |p: &[&urdf_rs::Joint], link: &str| {
+            p.first()
+                .map(|j| j.parent.link.clone())
+                .unwrap_or_else(|| link.to_string())
+        };
         if root_of(&path_from, from) != root_of(&path_to, to) {
-            return Err(RobotError::NoPath { path: self.path.clone(), from: from.into(), to: to.into() });
+            return Err(RobotError::NoPath {
+                path: self.path.clone(),
+                from: from.into(),
+                to: to.into(),
+            });
         }
-        let common = path_from.iter().zip(&path_to).take_while(|(a, b)| a.name == b.name).count();
+        let common = path_from
+            .iter()
+            .zip(&path_to)
+            .take_while(|(a, b)| a.name == b.name)
+            .count();
         let mut joints = Vec::new();
         let (up, up_tail) = self.steps(&path_from[common..], &mut joints)?;
         let (down, down_tail) = self.steps(&path_to[common..], &mut joints)?;
         for j in &joints {
             if let Some((master, _, _)) = &j.mimic {
-                if !joints.iter().any(|m| &m.name == master && m.mimic.is_none()) {
-                    return Err(RobotError::BadMimic { path: self.path.clone(), joint: j.name.clone(), master: master.clone() });
+                if !joints
+                    .iter()
+                    .any(|m| &m.name == master && m.mimic.is_none())
+                {
+                    return Err(RobotError::BadMimic {
+                        path: self.path.clone(),
+                        joint: j.name.clone(),
+                        master: master.clone(),
+                    });
                 }
             }
         }
-        Ok(Chain { from_link: from.into(), to_link: to.into(), joints, up, up_tail, down, down_tail })
+        Ok(Chain {
+            from_link: from.into(),
+            to_link: to.into(),
+            joints,
+            up,
+            up_tail,
+            down,
+            down_tail,
+        })
     }
 
-    fn steps(&self, path: &[&urdf_rs::Joint], joints: &mut Vec<MovableJoint>) -> Result<(Vec<Step>, Isometry3<f64>), RobotError> {
+    fn steps(
+        &self,
+        path: &[&urdf_rs::Joint],
+        joints: &mut Vec<MovableJoint>,
+    ) -> Result<(Vec<Step>, Isometry3<f64>), RobotError> {
         let mut steps = Vec::new();
         let mut pending = Isometry3::identity();
         for joint in path {
@@ -335,18 +404,39 @@ impl UrdfModel {
             };
             let axis = Vector3::from(joint.axis.xyz.0);
             if !(axis.norm() > 1e-12) || !axis.iter().all(|a| a.is_finite()) {
-                return Err(RobotError::ZeroAxis { path: self.path.clone(), joint: joint.name.clone() });
+                return Err(RobotError::ZeroAxis {
+                    path: self.path.clone(),
+                    joint: joint.name.clone(),
+                });
             }
-            let scale = if kind == JointKind::Prismatic { 1000.0 } else { 1.0 };
+            let scale = if kind == JointKind::Prismatic {
+                1000.0
+            } else {
+                1.0
+            };
             let (lower, upper) = match kind {
                 JointKind::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
                 _ => (joint.limit.lower * scale, joint.limit.upper * scale),
             };
             let mimic = joint.mimic.as_ref().map(|m| {
-                (m.joint.clone(), m.multiplier.unwrap_or(1.0), m.offset.unwrap_or(0.0) * scale)
+                (
+                    m.joint.clone(),
+                    m.multiplier.unwrap_or(1.0),
+                    m.offset.unwrap_or(0.0) * scale,
+                )
             });
-            joints.push(MovableJoint { name: joint.name.clone(), kind, axis: Unit::new_normalize(axis), lower, upper, mimic });
-            steps.push(Step { parent_from_origin: pending, joint: Some(joints.len() - 1) });
+            joints.push(MovableJoint {
+                name: joint.name.clone(),
+                kind,
+                axis: Unit::new_normalize(axis),
+                lower,
+                upper,
+                mimic,
+            });
+            steps.push(Step {
+                parent_from_origin: pending,
+                joint: Some(joints.len() - 1),
+            });
             pending = Isometry3::identity();
         }
         Ok((steps, pending))
@@ -386,10 +476,17 @@ impl Chain {
     ///
     /// # Errors
     /// Missing, unknown, non-finite and out-of-limit joints, naming the joint.
-    pub fn resolve(&self, positions: &JointPositions, known: &[String], limits: LimitTolerance) -> Result<Vec<f64>, RobotError> {
+    pub fn resolve(
+        &self,
+        positions: &JointPositions,
+        known: &[String],
+        limits: LimitTolerance,
+    ) -> Result<Vec<f64>, RobotError> {
         for name in positions.keys() {
             if !known.iter().any(|k| k == name) {
-                return Err(RobotError::UnknownJoint { joint: name.clone() });
+                return Err(RobotError::UnknownJoint {
+                    joint: name.clone(),
+                });
             }
         }
         let mut values = vec![0.0; self.joints.len()];
@@ -397,18 +494,35 @@ impl Chain {
             if j.mimic.is_some() {
                 continue;
             }
-            let q = *positions.get(&j.name).ok_or_else(|| RobotError::MissingJoint { joint: j.name.clone() })?;
+            let q = *positions
+                .get(&j.name)
+                .ok_or_else(|| RobotError::MissingJoint {
+                    joint: j.name.clone(),
+                })?;
             if !q.is_finite() {
-                return Err(RobotError::NotFinite { joint: j.name.clone(), value: q });
+                return Err(RobotError::NotFinite {
+                    joint: j.name.clone(),
+                    value: q,
+                });
             }
             if q < j.lower - limits.tolerance || q > j.upper + limits.tolerance {
-                return Err(RobotError::OutOfLimits { joint: j.name.clone(), value: q, lower: j.lower, upper: j.upper, unit: j.unit() });
+                return Err(RobotError::OutOfLimits {
+                    joint: j.name.clone(),
+                    value: q,
+                    lower: j.lower,
+                    upper: j.upper,
+                    unit: j.unit(),
+                });
             }
             values[i] = q;
         }
         for (i, j) in self.joints.iter().enumerate() {
             if let Some((master, multiplier, offset)) = &j.mimic {
-                let m = self.joints.iter().position(|k| &k.name == master).unwrap_or(i);
+                let m = self
+                    .joints
+                    .iter()
+                    .position(|k| &k.name == master)
+                    .unwrap_or(i);
                 values[i] = values[m] * multiplier + offset;
             }
         }
@@ -441,7 +555,11 @@ impl Chain {
     /// [`RobotError::NotRigid`] when the chain has a movable joint.
     pub fn rigid(&self) -> Result<Isometry3<f64>, RobotError> {
         if let Some(j) = self.joints.first() {
-            return Err(RobotError::NotRigid { from: self.from_link.clone(), to: self.to_link.clone(), joint: j.name.clone() });
+            return Err(RobotError::NotRigid {
+                from: self.from_link.clone(),
+                to: self.to_link.clone(),
+                joint: j.name.clone(),
+            });
         }
         Ok(self.forward_with(&[]))
     }
@@ -465,18 +583,30 @@ mod tests {
     fn hand_computed_pose_of_a_two_joint_arm() {
         let model = UrdfModel::from_str(TWO_LINK, "t.urdf").unwrap();
         let chain = model.chain("base_link", "cam").unwrap();
-        let q: JointPositions = [("j1".to_string(), std::f64::consts::FRAC_PI_2), ("j2".to_string(), 100.0)].into();
-        let values = chain.resolve(&q, &model.movable_joint_names(), LimitTolerance::default()).unwrap();
+        let q: JointPositions = [
+            ("j1".to_string(), std::f64::consts::FRAC_PI_2),
+            ("j2".to_string(), 100.0),
+        ]
+        .into();
+        let values = chain
+            .resolve(&q, &model.movable_joint_names(), LimitTolerance::default())
+            .unwrap();
         let t = chain.forward_with(&values);
         // j1 turns +90° about z at z = 100 mm; j2 slides 200 + 100 mm along the turned x (= base y);
         // tool0 is 50 mm up, pitched +90° about y; cam is 10 mm along tool0's y (= base y... turned: -x).
         // tool0's y axis: Rz(90) Ry(90) e_y = Rz(90) e_y = -e_x.
         let p = t.translation.vector;
-        assert!((p - Vector3::new(-10.0, 300.0, 150.0)).norm() < 1e-12, "{p}");
+        assert!(
+            (p - Vector3::new(-10.0, 300.0, 150.0)).norm() < 1e-12,
+            "{p}"
+        );
         let z_axis = t.rotation * Vector3::z();
         // Ry(90) e_z = e_x; Rz(90) e_x = e_y.
         assert!((z_axis - Vector3::y()).norm() < 1e-12);
-        let back = model.chain("cam", "base_link").unwrap().forward_with(&values);
+        let back = model
+            .chain("cam", "base_link")
+            .unwrap()
+            .forward_with(&values);
         assert!((back * t).translation.vector.norm() < 1e-12);
     }
 
@@ -486,33 +616,68 @@ mod tests {
         let chain = model.chain("base_link", "cam").unwrap();
         let known = model.movable_joint_names();
         let tol = LimitTolerance::default();
-        let q = |pairs: &[(&str, f64)]| pairs.iter().map(|(k, v)| (k.to_string(), *v)).collect::<JointPositions>();
-        assert_eq!(chain.resolve(&q(&[("j1", 0.0)]), &known, tol), Err(RobotError::MissingJoint { joint: "j2".into() }));
+        let q = |pairs: &[(&str, f64)]| {
+            pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), *v))
+                .collect::<JointPositions>()
+        };
+        assert_eq!(
+            chain.resolve(&q(&[("j1", 0.0)]), &known, tol),
+            Err(RobotError::MissingJoint { joint: "j2".into() })
+        );
         assert_eq!(
             chain.resolve(&q(&[("j1", 0.0), ("j2", 0.0), ("jx", 0.0)]), &known, tol),
             Err(RobotError::UnknownJoint { joint: "jx".into() })
         );
-        assert!(matches!(chain.resolve(&q(&[("j1", f64::NAN), ("j2", 0.0)]), &known, tol), Err(RobotError::NotFinite { .. })));
+        assert!(matches!(
+            chain.resolve(&q(&[("j1", f64::NAN), ("j2", 0.0)]), &known, tol),
+            Err(RobotError::NotFinite { .. })
+        ));
         assert_eq!(
-            chain.resolve(&q(&[("j1", 0.0), ("j2", 600.0)]), &known, tol).unwrap_err().to_string(),
+            chain
+                .resolve(&q(&[("j1", 0.0), ("j2", 600.0)]), &known, tol)
+                .unwrap_err()
+                .to_string(),
             "joint \"j2\" position 600 mm is outside its limits [0, 500] mm"
         );
-        assert!(chain.resolve(&q(&[("j1", 2.00005), ("j2", 0.0)]), &known, tol).is_ok());
+        assert!(
+            chain
+                .resolve(&q(&[("j1", 2.00005), ("j2", 0.0)]), &known, tol)
+                .is_ok()
+        );
     }
 
     #[test]
     fn refuses_bad_urdfs_naming_the_culprit() {
         let zero = TWO_LINK.replace("<axis xyz=\"0 0 2\"/>", "<axis xyz=\"0 0 0\"/>");
         let model = UrdfModel::from_str(&zero, "z.urdf").unwrap();
-        assert_eq!(model.chain("base_link", "cam").unwrap_err().to_string(), "URDF z.urdf: joint \"j1\" has a zero axis");
+        assert_eq!(
+            model.chain("base_link", "cam").unwrap_err().to_string(),
+            "URDF z.urdf: joint \"j1\" has a zero axis"
+        );
         let model = UrdfModel::from_str(TWO_LINK, "t.urdf").unwrap();
         assert_eq!(
-            model.chain("base_link", "sensor_optical_frame").unwrap_err(),
-            RobotError::UnknownLink { path: "t.urdf".into(), link: "sensor_optical_frame".into() }
+            model
+                .chain("base_link", "sensor_optical_frame")
+                .unwrap_err(),
+            RobotError::UnknownLink {
+                path: "t.urdf".into(),
+                link: "sensor_optical_frame".into()
+            }
         );
-        let island = TWO_LINK.replace("<link name=\"cam\"/>", "<link name=\"cam\"/><link name=\"island\"/>");
+        let island = TWO_LINK.replace(
+            "<link name=\"cam\"/>",
+            "<link name=\"cam\"/><link name=\"island\"/>",
+        );
         let model = UrdfModel::from_str(&island, "i.urdf").unwrap();
-        assert!(matches!(model.chain("base_link", "island"), Err(RobotError::NoPath { .. })));
-        assert!(matches!(UrdfModel::from_str("<robot><link", "b.urdf"), Err(RobotError::Parse { .. })));
+        assert!(matches!(
+            model.chain("base_link", "island"),
+            Err(RobotError::NoPath { .. })
+        ));
+        assert!(matches!(
+            UrdfModel::from_str("<robot><link", "b.urdf"),
+            Err(RobotError::Parse { .. })
+        ));
     }
 }

@@ -55,7 +55,12 @@ impl Robot {
     ///
     /// # Errors
     /// Parse errors, unknown links, no path, zero axes, naming the file.
-    pub fn load(path: &std::path::Path, base_link: &str, sensor_link: &str, flange_link: &str) -> Result<Self, RobotError> {
+    pub fn load(
+        path: &std::path::Path,
+        base_link: &str,
+        sensor_link: &str,
+        flange_link: &str,
+    ) -> Result<Self, RobotError> {
         Self::from_model(UrdfModel::load(path)?, base_link, sensor_link, flange_link)
     }
 
@@ -63,7 +68,12 @@ impl Robot {
     ///
     /// # Errors
     /// As [`Robot::load`].
-    pub fn from_model(model: UrdfModel, base_link: &str, sensor_link: &str, flange_link: &str) -> Result<Self, RobotError> {
+    pub fn from_model(
+        model: UrdfModel,
+        base_link: &str,
+        sensor_link: &str,
+        flange_link: &str,
+    ) -> Result<Self, RobotError> {
         let chain = model.chain(base_link, sensor_link)?;
         let movable = model.movable_joint_names();
         Ok(Self {
@@ -104,15 +114,23 @@ impl Robot {
             RobotPose::FlangePose(f) => {
                 let frame_from_flange = f.frame_from_flange()?;
                 let base_from_frame = self.model.chain(&self.base_link, &f.frame_link)?.rigid()?;
-                let flange_from_sensor = self.model.chain(&f.flange_link, &self.sensor_link)?.rigid()?;
+                let flange_from_sensor = self
+                    .model
+                    .chain(&f.flange_link, &self.sensor_link)?
+                    .rigid()?;
                 let base_from_flange = base_from_frame * frame_from_flange;
-                Ok(RobotFrames { base_from_sensor: base_from_flange * flange_from_sensor, base_from_flange: Some(base_from_flange) })
+                Ok(RobotFrames {
+                    base_from_sensor: base_from_flange * flange_from_sensor,
+                    base_from_flange: Some(base_from_flange),
+                })
             }
         }
     }
 
     fn frames_at_joints(&self, q: &JointPositions) -> Result<RobotFrames, RobotError> {
-        let values = self.base_from_sensor_chain.resolve(q, &self.movable, self.limits)?;
+        let values = self
+            .base_from_sensor_chain
+            .resolve(q, &self.movable, self.limits)?;
         let base_from_sensor = self.base_from_sensor_chain.forward_with(&values);
         // The flange is usually on the way to the sensor: its pose is the sensor's times
         // the rigid mount, when that part of the chain is rigid.
@@ -122,6 +140,9 @@ impl Robot {
             .ok()
             .and_then(|c| c.rigid().ok())
             .map(|sensor_from_flange| base_from_sensor * sensor_from_flange);
-        Ok(RobotFrames { base_from_sensor, base_from_flange })
+        Ok(RobotFrames {
+            base_from_sensor,
+            base_from_flange,
+        })
     }
 }

@@ -7,9 +7,9 @@ pub mod plate;
 pub mod rng;
 
 use crate::calib::SensorCalibration;
-use crate::dataset::{Capture, Dataset, DatasetDir, Frame, Truth, DATASET_FORMAT};
+use crate::dataset::{Capture, DATASET_FORMAT, Dataset, DatasetDir, Frame, Truth};
 use nalgebra::{Point2, Point3, Unit, Vector3};
-use plate::{render, PlateScene, RenderOptions, RenderedCapture};
+use plate::{PlateScene, RenderOptions, RenderedCapture, render};
 use rayon::prelude::*;
 use rng::SplitMix64;
 use std::path::Path;
@@ -30,7 +30,12 @@ impl PlateCase {
     pub fn truth(&self) -> Truth {
         let c = self.scene.center_in_sensor();
         let n = self.scene.normal_in_sensor();
-        Truth { frame: Frame::Sensor, center_mm: [c.x, c.y, c.z], normal: [n.x, n.y, n.z], diameter_mm: self.scene.diameter_mm }
+        Truth {
+            frame: Frame::Sensor,
+            center_mm: [c.x, c.y, c.z],
+            normal: [n.x, n.y, n.z],
+            diameter_mm: self.scene.diameter_mm,
+        }
     }
 
     /// Renders the two images.
@@ -64,7 +69,11 @@ pub fn scene_from_params(calib: &SensorCalibration, p: &PlateParams) -> PlateSce
     let ray = cam.ray_in_sensor(pixel).unwrap_or_else(Vector3::z);
     let center = Point3::from(ray * p.distance_mm);
     let (tilt, az) = (p.tilt_deg.to_radians(), p.tilt_azimuth_deg.to_radians());
-    let normal = Unit::new_normalize(Vector3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), -tilt.cos()));
+    let normal = Unit::new_normalize(Vector3::new(
+        tilt.sin() * az.cos(),
+        tilt.sin() * az.sin(),
+        -tilt.cos(),
+    ));
     PlateScene::new(center, normal, p.diameter_mm, p.thickness_mm)
 }
 
@@ -85,31 +94,76 @@ pub fn rim_fits(calib: &SensorCalibration, scene: &PlateScene, margin_px: f64) -
     })
 }
 
-/// A seeded set of plate captures: diameters 5-16 mm, tilts 0-35°, distances 90-110 mm,
-/// plates 1-3 mm, noise as [`RenderOptions::default`]; mostly the taught case (the hole within
-/// 40 px of the principal point), every fifth off-centre (up to 250 px). Cases whose rim
-/// would not fit in the image with 30 px to spare are drawn again.
+/// The ranges a seeded set is drawn from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SetSpec {
+    /// Number of captures.
+    pub count: usize,
+    /// Seed of the draw and of the noise.
+    pub seed: u64,
+    /// Hole diameters, mm.
+    pub diameter_mm: (f64, f64),
+    /// Depths of the hole centre, mm.
+    pub distance_mm: (f64, f64),
+    /// Tilts, deg.
+    pub tilt_deg: (f64, f64),
+    /// Plate thicknesses, mm.
+    pub thickness_mm: (f64, f64),
+}
+
+impl SetSpec {
+    /// The core test set for the 100 mm sensor: diameters 5-16 mm, tilts 0-35°, distances
+    /// 90-110 mm, plates 1-3 mm.
+    pub fn wd100(count: usize, seed: u64) -> Self {
+        Self {
+            count,
+            seed,
+            diameter_mm: (5.0, 16.0),
+            distance_mm: (90.0, 110.0),
+            tilt_deg: (0.0, 35.0),
+            thickness_mm: (1.0, 3.0),
+        }
+    }
+}
+
+/// A seeded set of plate captures with the noise of [`RenderOptions::default`]: mostly the
+/// taught case (the hole within 40 px of the principal point), every fifth off-centre (up
+/// to 250 px). Cases whose rim would not fit in the image with 30 px to spare are drawn again.
 pub fn seeded_plate_set(calib: &SensorCalibration, count: usize, seed: u64) -> Vec<PlateCase> {
-    let mut rng = SplitMix64::new(seed);
-    let mut cases = Vec::with_capacity(count);
-    while cases.len() < count {
+    seeded_plate_set_with(calib, &SetSpec::wd100(count, seed))
+}
+
+/// As [`seeded_plate_set`], with the ranges of `spec`.
+pub fn seeded_plate_set_with(calib: &SensorCalibration, spec: &SetSpec) -> Vec<PlateCase> {
+    let mut rng = SplitMix64::new(spec.seed);
+    let mut cases = Vec::with_capacity(spec.count);
+    let draw = |rng: &mut SplitMix64, (lo, hi): (f64, f64)| rng.range(lo, hi);
+    while cases.len() < spec.count {
         let k = cases.len();
         let off_centre = k % 5 == 4;
         let reach = if off_centre { 250.0 } else { 40.0 };
         let params = PlateParams {
-            diameter_mm: rng.range(5.0, 16.0),
-            thickness_mm: rng.range(1.0, 3.0),
-            tilt_deg: rng.range(0.0, 35.0),
+            diameter_mm: draw(&mut rng, spec.diameter_mm),
+            thickness_mm: draw(&mut rng, spec.thickness_mm),
+            tilt_deg: draw(&mut rng, spec.tilt_deg),
             tilt_azimuth_deg: rng.range(0.0, 360.0),
-            distance_mm: rng.range(90.0, 110.0),
+            distance_mm: draw(&mut rng, spec.distance_mm),
             offset_px: [rng.range(-reach, reach), rng.range(-reach, reach)],
         };
         let scene = scene_from_params(calib, &params);
         if !rim_fits(calib, &scene, 30.0) {
             continue;
         }
-        let options = RenderOptions { seed: seed.wrapping_mul(1000).wrapping_add(k as u64), ..RenderOptions::default() };
-        cases.push(PlateCase { id: format!("P{:03}", k + 1), scene, options });
+        let options = RenderOptions {
+            seed: spec.seed.wrapping_mul(1000).wrapping_add(k as u64),
+            focus_z_mm: 0.5 * (spec.distance_mm.0 + spec.distance_mm.1),
+            ..RenderOptions::default()
+        };
+        cases.push(PlateCase {
+            id: format!("P{:03}", k + 1),
+            scene,
+            options,
+        });
     }
     cases
 }
@@ -118,7 +172,12 @@ pub fn seeded_plate_set(calib: &SensorCalibration, count: usize, seed: u64) -> V
 ///
 /// # Errors
 /// I/O errors.
-pub fn write_plate_dataset(dir: &Path, name: &str, calib: &SensorCalibration, cases: &[PlateCase]) -> std::io::Result<Dataset> {
+pub fn write_plate_dataset(
+    dir: &Path,
+    name: &str,
+    calib: &SensorCalibration,
+    cases: &[PlateCase],
+) -> std::io::Result<Dataset> {
     std::fs::create_dir_all(dir.join("images"))?;
     std::fs::write(dir.join("sensor.toml"), calib.to_toml())?;
     let captures = cases
@@ -140,7 +199,13 @@ pub fn write_plate_dataset(dir: &Path, name: &str, calib: &SensorCalibration, ca
             })
         })
         .collect::<std::io::Result<Vec<_>>>()?;
-    let dataset = Dataset { format: DATASET_FORMAT.into(), name: name.into(), sensor: "sensor.toml".into(), robot: None, captures };
+    let dataset = Dataset {
+        format: DATASET_FORMAT.into(),
+        name: name.into(),
+        sensor: "sensor.toml".into(),
+        robot: None,
+        captures,
+    };
     DatasetDir::write_json(dir, &dataset)?;
     Ok(dataset)
 }

@@ -29,7 +29,12 @@ pub struct RimOptions {
 
 impl Default for RimOptions {
     fn default() -> Self {
-        Self { rays: 720, surface_fraction: 0.6, plateau_fraction: 0.85, fine_step_px: 0.25 }
+        Self {
+            rays: 720,
+            surface_fraction: 0.6,
+            plateau_fraction: 0.85,
+            fine_step_px: 0.25,
+        }
     }
 }
 
@@ -78,10 +83,12 @@ pub struct RimTrace {
 pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTrace {
     let span = search.surface_level - search.dark_level;
     let clip = img.full_scale - 0.5;
-    let mut trace = RimTrace { edgels: Vec::with_capacity(options.rays), rays_leaving_image: 0, rays_without_edge: 0 };
-    let mut fine = Vec::with_capacity(64);
+    let mut trace = RimTrace {
+        edgels: Vec::with_capacity(options.rays),
+        rays_leaving_image: 0,
+        rays_without_edge: 0,
+    };
     let mut coarse: Vec<f32> = Vec::with_capacity(1024);
-    let mut grad = Vec::with_capacity(64);
     for k in 0..options.rays {
         let angle = std::f64::consts::TAU * k as f64 / options.rays as f64;
         let dir = Vector2::new(angle.cos(), angle.sin());
@@ -106,18 +113,27 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
         let mut outer: Vec<f32> = coarse[outer_from..].to_vec();
         let ray_surface = if outer.len() >= 4 {
             let mid = outer.len() / 2;
-            (*outer.select_nth_unstable_by(mid, f32::total_cmp).1).max(search.dark_level + 0.5 * span)
+            (*outer.select_nth_unstable_by(mid, f32::total_cmp).1)
+                .max(search.dark_level + 0.5 * span)
         } else {
             search.surface_level
         };
-        let rise_level = search.dark_level + options.surface_fraction * (ray_surface - search.dark_level);
+        let rise_level =
+            search.dark_level + options.surface_fraction * (ray_surface - search.dark_level);
         // The first place where three consecutive samples are lit; a bright inner wall can
         // pass that test, so go on to where five consecutive samples reach the surface
         // plateau: the top rim is the rise just before it.
-        let plateau_level = search.dark_level + options.plateau_fraction * (ray_surface - search.dark_level);
-        let found = coarse.windows(3).position(|w| w.iter().all(|&v| v >= rise_level)).and_then(|k| {
-            coarse[k..].windows(5).position(|w| w.iter().all(|&v| v >= plateau_level)).map(|j| k + j)
-        });
+        let plateau_level =
+            search.dark_level + options.plateau_fraction * (ray_surface - search.dark_level);
+        let found = coarse
+            .windows(3)
+            .position(|w| w.iter().all(|&v| v >= rise_level))
+            .and_then(|k| {
+                coarse[k..]
+                    .windows(5)
+                    .position(|w| w.iter().all(|&v| v >= plateau_level))
+                    .map(|j| k + j)
+            });
         let found = found.map(|k| search.min_radius_px + k as f64);
         let Some(r_lit) = found else {
             if left {
@@ -127,70 +143,132 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
             }
             continue;
         };
-        // Fine profile from 6 px inside to 3 px outside the first lit sample.
-        let step = options.fine_step_px;
-        let (r_from, r_to) = (r_lit - 6.0, r_lit + 3.0);
-        fine.clear();
-        let mut s = r_from - 1.0;
-        while s <= r_to + 1.0 + 1e-9 {
-            fine.push(at(s));
-            s += step;
-        }
-        if fine.iter().any(Option::is_none) {
-            trace.rays_leaving_image += 1;
-            continue;
-        }
-        // Central difference over +-1 px.
-        let half = (1.0 / step).round() as usize;
-        grad.clear();
-        for i in half..fine.len() - half {
-            grad.push(fine[i + half].unwrap_or(0.0) - fine[i - half].unwrap_or(0.0));
-        }
-        // grad[j] is at radius r_from - 1 + (j + half) * step = r_from + j * step.
-        let radius_of = |j: f64| r_from + j * step;
-        // Peak of the derivative in the last 4 px before (and 1 px after) the lit sample.
-        let j_lo = ((r_lit - 4.0 - r_from) / step).round().max(0.0) as usize;
-        let j_hi = (((r_lit + 1.0 - r_from) / step).round() as usize).min(grad.len() - 1);
-        let Some(j_peak) = (j_lo..=j_hi).max_by(|&a, &b| grad[a].total_cmp(&grad[b])) else {
+        let Some(r_edge) = subpixel_rise(
+            img,
+            search.inside_px,
+            dir,
+            r_lit - 4.0,
+            r_lit + 1.0,
+            options.fine_step_px,
+        ) else {
             trace.rays_without_edge += 1;
             continue;
         };
-        let peak = grad[j_peak];
-        if !(peak > 0.0) {
-            trace.rays_without_edge += 1;
-            continue;
-        }
-        let floor = 0.1 * peak;
-        let mut lo = j_peak;
-        while lo > 0 && grad[lo - 1] > floor && grad[lo - 1] <= grad[lo] {
-            lo -= 1;
-        }
-        let mut hi = j_peak;
-        while hi + 1 < grad.len() && grad[hi + 1] > floor && grad[hi + 1] <= grad[hi] {
-            hi += 1;
-        }
-        let (mut sw, mut swr) = (0f64, 0f64);
-        for (j, &g) in grad.iter().enumerate().take(hi + 1).skip(lo) {
-            let w = f64::from(g - floor);
-            sw += w;
-            swr += w * radius_of(j as f64);
-        }
-        if sw <= 0.0 {
-            trace.rays_without_edge += 1;
-            continue;
-        }
-        let r_edge = swr / sw;
-        let outer = at(r_edge + 3.0).unwrap_or(0.0);
-        let inner = at(r_edge - 3.0).unwrap_or(0.0);
-        trace.edgels.push(RimEdgel {
-            pixel: search.inside_px + dir * r_edge,
-            angle_rad: angle,
-            outer_level: outer,
-            inner_level: inner,
-            outer_clipped: outer >= clip || at(r_edge + 1.5).is_some_and(|v| v >= clip),
-        });
+        trace
+            .edgels
+            .push(edgel_at(img, search.inside_px, dir, r_edge, angle, clip));
     }
     trace
+}
+
+fn edgel_at(
+    img: &Gray,
+    origin: Point2<f64>,
+    dir: Vector2<f64>,
+    r_edge: f64,
+    angle: f64,
+    clip: f32,
+) -> RimEdgel {
+    let at = |r: f64| img.sample(origin + dir * r);
+    let outer = at(r_edge + 3.0).unwrap_or(0.0);
+    RimEdgel {
+        pixel: origin + dir * r_edge,
+        angle_rad: angle,
+        outer_level: outer,
+        inner_level: at(r_edge - 3.0).unwrap_or(0.0),
+        outer_clipped: outer >= clip || at(r_edge + 1.5).is_some_and(|v| v >= clip),
+    }
+}
+
+/// The sub-pixel position of the rising edge (dark to lit, along `dir`) whose derivative
+/// peaks in `[peak_from, peak_to]` (distances along `dir` from `origin`, px): the centroid of
+/// the derivative over that one edge. `None` when the profile leaves the image or does not
+/// rise there.
+pub fn subpixel_rise(
+    img: &Gray,
+    origin: Point2<f64>,
+    dir: Vector2<f64>,
+    peak_from: f64,
+    peak_to: f64,
+    step: f64,
+) -> Option<f64> {
+    // Fine profile from 2 px before to 2 px after the peak window, plus 1 px for the
+    // central difference.
+    let (r_from, r_to) = (peak_from - 2.0, peak_to + 2.0);
+    let mut fine = Vec::with_capacity(64);
+    let mut s = r_from - 1.0;
+    while s <= r_to + 1.0 + 1e-9 {
+        fine.push(img.sample(origin + dir * s)?);
+        s += step;
+    }
+    // Central difference over +-1 px; grad[j] is at r_from + j * step.
+    let half = (1.0 / step).round() as usize;
+    let grad: Vec<f32> = (half..fine.len() - half)
+        .map(|i| fine[i + half] - fine[i - half])
+        .collect();
+    let radius_of = |j: usize| r_from + j as f64 * step;
+    let j_lo = ((peak_from - r_from) / step).round().max(0.0) as usize;
+    let j_hi = (((peak_to - r_from) / step).round() as usize).min(grad.len() - 1);
+    let j_peak = (j_lo..=j_hi).max_by(|&a, &b| grad[a].total_cmp(&grad[b]))?;
+    let peak = grad[j_peak];
+    if !(peak > 0.0) {
+        return None;
+    }
+    let floor = 0.1 * peak;
+    let mut lo = j_peak;
+    while lo > 0 && grad[lo - 1] > floor && grad[lo - 1] <= grad[lo] {
+        lo -= 1;
+    }
+    let mut hi = j_peak;
+    while hi + 1 < grad.len() && grad[hi + 1] > floor && grad[hi + 1] <= grad[hi] {
+        hi += 1;
+    }
+    let (mut sw, mut swr) = (0f64, 0f64);
+    for (j, &g) in grad.iter().enumerate().take(hi + 1).skip(lo) {
+        let w = f64::from(g - floor);
+        sw += w;
+        swr += w * radius_of(j);
+    }
+    (sw > 0.0).then(|| swr / sw)
+}
+
+/// Re-locates the top rim along the outward normals of a predicted rim curve (a closed
+/// polyline, px): for each point, the rise within `reach_px` of it along its normal. Profiles
+/// across the edge, rather than along rays that meet a tilted hole's ellipse obliquely, are
+/// the sharpest and least biased the image offers.
+pub fn refine_along_normals(
+    img: &Gray,
+    predicted: &[Point2<f64>],
+    reach_px: f64,
+    options: &RimOptions,
+) -> Vec<RimEdgel> {
+    let n = predicted.len();
+    let clip = img.full_scale - 0.5;
+    let centroid = predicted.iter().fold(Vector2::zeros(), |a, p| a + p.coords) / n.max(1) as f64;
+    let mut edgels = Vec::with_capacity(n);
+    for k in 0..n {
+        let tangent = predicted[(k + 1) % n] - predicted[(k + n - 1) % n];
+        let mut normal = Vector2::new(tangent.y, -tangent.x);
+        if normal.norm() < 1e-9 {
+            continue;
+        }
+        normal.normalize_mut();
+        if normal.dot(&(predicted[k].coords - centroid)) < 0.0 {
+            normal = -normal;
+        }
+        if let Some(r) = subpixel_rise(
+            img,
+            predicted[k],
+            normal,
+            -reach_px,
+            reach_px,
+            options.fine_step_px,
+        ) {
+            let angle = normal.y.atan2(normal.x);
+            edgels.push(edgel_at(img, predicted[k], normal, r, angle, clip));
+        }
+    }
+    edgels
 }
 
 #[cfg(test)]
