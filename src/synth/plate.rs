@@ -14,7 +14,7 @@
 //! glints that clip. Shadows: light reaching a point must not cross the plate's material
 //! (so the inner wall is lit only through the top opening, and the bottom rim casts light
 //! and shade correctly). Pixels are integrated over their area: pixels where the material
-//! changes, or where a stripe is, take 4 x 4 samples. Then defocus (a Gaussian whose sigma
+//! changes, or where a stripe is, take 8 x 8 stratified samples. Then defocus (a Gaussian whose sigma
 //! grows with the distance from the focus plane, per pixel), shot noise, read noise and
 //! quantisation to 8 bits with clipping.
 
@@ -225,8 +225,6 @@ struct Hit {
     point: Point3<f64>,
     /// Surface normal in the plate frame.
     normal: Vector3<f64>,
-    /// Depth in the sensor frame, mm.
-    depth_mm: f64,
 }
 
 struct Lights {
@@ -260,8 +258,7 @@ fn trace(
         Hit {
             material: Material::Background,
             point: plate_from_sensor * p_sensor,
-            normal: plate_from_sensor * -Vector3::z(),
-            depth_mm: p_sensor.z,
+            normal: plate_from_sensor * -Vector3::z()
         }
     };
     if dir.z >= 0.0 {
@@ -276,8 +273,7 @@ fn trace(
         return Hit {
             material: Material::Surface,
             point: p0,
-            normal: Vector3::z(),
-            depth_mm: (ray_in_sensor * t0).z,
+            normal: Vector3::z()
         };
     };
     // Inside the hole: where does the ray leave the cylinder?
@@ -303,8 +299,7 @@ fn trace(
         return Hit {
             material: Material::Wall,
             point: p_exit,
-            normal,
-            depth_mm: (ray_in_sensor * t_exit).z,
+            normal
         };
     }
     background()
@@ -464,6 +459,9 @@ pub fn render(
     RenderedCapture { laser, led }
 }
 
+/// Samples per pixel side where the material changes or a stripe is.
+const SUB: usize = 8;
+
 /// Integrates one image over the pixel areas; returns radiance and depth per pixel.
 fn render_one(
     calib: &SensorCalibration,
@@ -532,28 +530,24 @@ fn render_one(
             if !edge {
                 return value;
             }
-            // 4 x 4 samples over the pixel; rays from the local Jacobian of the ray field.
+            // Stratified, jittered samples over the pixel square (8 x 8), so that the area
+            // integral is unbiased whatever the edge's phase; rays from the local Jacobian of
+            // the ray field (central differences).
             let ray = rays[i];
-            let du_ray = if u + 1 < w {
-                rays[i + 1] - ray
-            } else {
-                ray - rays[i - 1]
-            };
-            let dv_ray = if v + 1 < h {
-                rays[i + w] - ray
-            } else {
-                ray - rays[i - w]
-            };
+            let du_ray = 0.5 * (rays[(i + 1).min(w * h - 1)] - rays[i.saturating_sub(1)]);
+            let dv_ray = 0.5 * (rays[(i + w).min(w * h - 1)] - rays[i.saturating_sub(w)]);
+            let mut jitter = SplitMix64::new(i as u64 ^ 0x9e37_79b9);
             let mut sum = 0.0;
-            for sy in 0..4 {
-                for sx in 0..4 {
-                    let (ox, oy) = ((sx as f64 + 0.5) / 4.0 - 0.5, (sy as f64 + 0.5) / 4.0 - 0.5);
+            for sy in 0..SUB {
+                for sx in 0..SUB {
+                    let ox = (sx as f64 + jitter.uniform()) / SUB as f64 - 0.5;
+                    let oy = (sy as f64 + jitter.uniform()) / SUB as f64 - 0.5;
                     let r = ray + du_ray * ox + dv_ray * oy;
                     let hit = trace(scene, &plate_from_sensor, &r);
                     sum += pick(shade(scene, options, &lights, &hit));
                 }
             }
-            sum / 16.0
+            sum / (SUB * SUB) as f64
         })
         .collect();
     (values, centre.into_iter().map(|c| c.2).collect())
