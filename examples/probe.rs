@@ -4,30 +4,13 @@ use holesight::measure::{MeasureOptions, Method, measure};
 use holesight::vision::{Gray, ImageRole};
 fn main() {
     let dir = std::path::PathBuf::from(std::env::args().nth(1).unwrap());
-    let method: Method = std::env::args()
-        .nth(2)
-        .unwrap_or("robust".into())
-        .parse()
-        .unwrap();
+    let method: Method = std::env::args().nth(2).unwrap_or("robust".into()).parse().unwrap();
     let ds = DatasetDir::open(&dir).unwrap();
     let calib = SensorCalibration::load(&ds.path(&ds.dataset.sensor)).unwrap();
     for c in &ds.dataset.captures {
-        let laser = Gray::decode(
-            &std::fs::read(ds.path(&c.laser_image)).unwrap(),
-            ImageRole::Laser,
-            1 << 24,
-        )
-        .unwrap();
-        let led = Gray::decode(
-            &std::fs::read(ds.path(&c.led_image)).unwrap(),
-            ImageRole::Led,
-            1 << 24,
-        )
-        .unwrap();
-        let opts = MeasureOptions {
-            method,
-            ..Default::default()
-        };
+        let laser = Gray::decode(&std::fs::read(ds.path(&c.laser_image)).unwrap(), ImageRole::Laser, 1 << 24).unwrap();
+        let led = Gray::decode(&std::fs::read(ds.path(&c.led_image)).unwrap(), ImageRole::Led, 1 << 24).unwrap();
+        let opts = MeasureOptions { method, ..Default::default() };
         match measure(&calib, &laser, &led, &opts) {
             Ok(m) => {
                 let t = c.truth.as_ref().unwrap();

@@ -24,9 +24,7 @@ pub enum CalibError {
         message: String,
     },
     /// The file declares a format this code does not read.
-    #[error(
-        "sensor calibration {path}: unknown format {format:?} (this build reads {SENSOR_FORMAT:?})"
-    )]
+    #[error("sensor calibration {path}: unknown format {format:?} (this build reads {SENSOR_FORMAT:?})")]
     Format {
         /// The file.
         path: String,
@@ -166,10 +164,8 @@ impl SensorCalibration {
     /// # Errors
     /// I/O, parse, format and validation errors, naming the file.
     pub fn load(path: &std::path::Path) -> Result<Self, CalibError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CalibError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| CalibError::Io { path: path.display().to_string(), source })?;
         Self::from_toml(&text, &path.display().to_string())
     }
 
@@ -179,13 +175,8 @@ impl SensorCalibration {
     /// Parse, format and validation errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, CalibError> {
         let path = origin.to_string();
-        let parse = |message: String| CalibError::Parse {
-            path: path.clone(),
-            message,
-        };
-        let value: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| parse(e.message().to_string()))?;
+        let parse = |message: String| CalibError::Parse { path: path.clone(), message };
+        let value: toml::Table = text.parse().map_err(|e: toml::de::Error| parse(e.message().to_string()))?;
         let warnings = unknown_fields(&value);
         let file: SensorFile = toml::from_str(text).map_err(|e| parse(e.message().to_string()))?;
         Self::from_file(&file, origin, warnings)
@@ -195,33 +186,19 @@ impl SensorCalibration {
     ///
     /// # Errors
     /// Format and validation errors.
-    pub fn from_file(
-        file: &SensorFile,
-        origin: &str,
-        warnings: Vec<String>,
-    ) -> Result<Self, CalibError> {
+    pub fn from_file(file: &SensorFile, origin: &str, warnings: Vec<String>) -> Result<Self, CalibError> {
         let path = origin.to_string();
         if let Some(format) = &file.format {
             if format != SENSOR_FORMAT {
-                return Err(CalibError::Format {
-                    path,
-                    format: format.clone(),
-                });
+                return Err(CalibError::Format { path, format: format.clone() });
             }
         }
         let c = &file.camera;
         let camera = Camera::try_new(c.width, c.height, c.fx, c.fy, c.cx, c.cy, c.distortion)
-            .map_err(|source| CalibError::Camera {
-                path: path.clone(),
-                source,
-            })?;
+            .map_err(|source| CalibError::Camera { path: path.clone(), source })?;
         let mut lasers: [Option<Plane>; 2] = [None, None];
         for laser in &file.laser {
-            let err = |message: String| CalibError::Laser {
-                path: path.clone(),
-                name: laser.name.clone(),
-                message,
-            };
+            let err = |message: String| CalibError::Laser { path: path.clone(), name: laser.name.clone(), message };
             let id = match laser.name.as_str() {
                 "x" => LaserId::X,
                 "y" => LaserId::Y,
@@ -230,47 +207,28 @@ impl SensorCalibration {
             let n = Vector3::from(laser.normal);
             let norm = n.norm();
             if !(norm.is_finite() && (norm - 1.0).abs() < 1e-4) {
-                return Err(err(format!(
-                    "normal {:?} is not a unit vector (norm {norm})",
-                    laser.normal
-                )));
+                return Err(err(format!("normal {:?} is not a unit vector (norm {norm})", laser.normal)));
             }
             if !(laser.offset_mm.is_finite() && laser.offset_mm > 0.0) {
-                return Err(err(format!(
-                    "offset_mm = {} must be positive",
-                    laser.offset_mm
-                )));
+                return Err(err(format!("offset_mm = {} must be positive", laser.offset_mm)));
             }
             if lasers[id.index()].is_some() {
                 return Err(err("given twice".into()));
             }
-            lasers[id.index()] = Some(Plane {
-                normal: Unit::new_normalize(n),
-                offset_mm: laser.offset_mm / norm,
-            });
+            lasers[id.index()] = Some(Plane { normal: Unit::new_normalize(n), offset_mm: laser.offset_mm / norm });
         }
         let [Some(x), Some(y)] = lasers else {
             let missing = if lasers[0].is_none() { "x" } else { "y" };
-            return Err(CalibError::Laser {
-                path,
-                name: missing.into(),
-                message: "missing".into(),
-            });
+            return Err(CalibError::Laser { path, name: missing.into(), message: "missing".into() });
         };
         if x.angle_to(&y) < 5f64.to_radians() {
             return Err(CalibError::Laser {
                 path,
                 name: "y".into(),
-                message: "sheet is nearly parallel to laser x: the surface would be undetermined"
-                    .into(),
+                message: "sheet is nearly parallel to laser x: the surface would be undetermined".into(),
             });
         }
-        Ok(Self {
-            serial: file.serial.clone(),
-            camera,
-            lasers: [x, y],
-            warnings,
-        })
+        Ok(Self { serial: file.serial.clone(), camera, lasers: [x, y], warnings })
     }
 
     /// The file structure for this calibration (for writing datasets).
@@ -357,10 +315,7 @@ offset_mm = 44.72136
         let calib = SensorCalibration::from_toml(SPEC_EXAMPLE, "example").unwrap();
         assert_eq!(calib.camera.width, 1300);
         assert!(calib.warnings.is_empty());
-        let axis_hit = calib
-            .laser(LaserId::X)
-            .intersect_ray(&Vector3::z())
-            .unwrap();
+        let axis_hit = calib.laser(LaserId::X).intersect_ray(&Vector3::z()).unwrap();
         assert!((axis_hit.z - 100.0).abs() < 1e-4);
     }
 
@@ -368,38 +323,18 @@ offset_mm = 44.72136
     fn warns_of_a_misspelt_field() {
         let text = SPEC_EXAMPLE.replace("distortion =", "distorsion =");
         // Without `distortion` the camera block is incomplete: a hard error, not zero distortion.
-        assert!(matches!(
-            SensorCalibration::from_toml(&text, "f"),
-            Err(CalibError::Parse { .. })
-        ));
-        let text = SPEC_EXAMPLE.replace(
-            "serial = \"HS-0001\"",
-            "serial = \"HS-0001\"\nbit_depth = 8",
-        );
+        assert!(matches!(SensorCalibration::from_toml(&text, "f"), Err(CalibError::Parse { .. })));
+        let text = SPEC_EXAMPLE.replace("serial = \"HS-0001\"", "serial = \"HS-0001\"\nbit_depth = 8");
         let calib = SensorCalibration::from_toml(&text, "f").unwrap();
-        assert_eq!(
-            calib.warnings,
-            vec!["unknown field bit_depth ignored".to_string()]
-        );
+        assert_eq!(calib.warnings, vec!["unknown field bit_depth ignored".to_string()]);
     }
 
     #[test]
     fn refuses_a_missing_laser_and_a_bad_normal() {
-        let one = SPEC_EXAMPLE
-            .split("[[laser]]")
-            .take(2)
-            .collect::<Vec<_>>()
-            .join("[[laser]]");
-        let err = SensorCalibration::from_toml(&one, "f")
-            .unwrap_err()
-            .to_string();
+        let one = SPEC_EXAMPLE.split("[[laser]]").take(2).collect::<Vec<_>>().join("[[laser]]");
+        let err = SensorCalibration::from_toml(&one, "f").unwrap_err().to_string();
         assert_eq!(err, "sensor calibration f: laser \"y\": missing");
         let bad = SPEC_EXAMPLE.replace("[0.8944272, 0.0, 0.4472136]", "[1.0, 0.0, 1.0]");
-        assert!(
-            SensorCalibration::from_toml(&bad, "f")
-                .unwrap_err()
-                .to_string()
-                .contains("not a unit vector")
-        );
+        assert!(SensorCalibration::from_toml(&bad, "f").unwrap_err().to_string().contains("not a unit vector"));
     }
 }

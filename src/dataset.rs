@@ -140,57 +140,34 @@ impl DatasetDir {
     pub fn open(dir: &Path) -> Result<Self, DatasetError> {
         let path = dir.join("dataset.json");
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(&path).map_err(|source| DatasetError::Io {
-            path: p.clone(),
-            source,
-        })?;
-        let dataset: Dataset = serde_json::from_str(&text).map_err(|e| DatasetError::Json {
-            path: p.clone(),
-            message: e.to_string(),
-        })?;
-        let field = |field: &str, message: String| DatasetError::Field {
-            path: p.clone(),
-            field: field.into(),
-            message,
-        };
+        let text = std::fs::read_to_string(&path).map_err(|source| DatasetError::Io { path: p.clone(), source })?;
+        let dataset: Dataset =
+            serde_json::from_str(&text).map_err(|e| DatasetError::Json { path: p.clone(), message: e.to_string() })?;
+        let field =
+            |field: &str, message: String| DatasetError::Field { path: p.clone(), field: field.into(), message };
         if dataset.format != DATASET_FORMAT {
             return Err(field(
                 "format",
-                format!(
-                    "unknown format {:?} (this build reads {DATASET_FORMAT:?})",
-                    dataset.format
-                ),
+                format!("unknown format {:?} (this build reads {DATASET_FORMAT:?})", dataset.format),
             ));
         }
         let sensor = dir.join(&dataset.sensor);
         if !sensor.is_file() {
-            return Err(field(
-                "sensor",
-                format!("sensor calibration {} not found", sensor.display()),
-            ));
+            return Err(field("sensor", format!("sensor calibration {} not found", sensor.display())));
         }
         if let Some(robot) = &dataset.robot {
             let urdf = dir.join(&robot.urdf);
             if !urdf.is_file() {
-                return Err(field(
-                    "robot.urdf",
-                    format!("URDF {} not found", urdf.display()),
-                ));
+                return Err(field("robot.urdf", format!("URDF {} not found", urdf.display())));
             }
         }
         let mut seen = std::collections::BTreeSet::new();
         for (i, c) in dataset.captures.iter().enumerate() {
             if !seen.insert(c.id.as_str()) {
-                return Err(field(
-                    &format!("captures[{i}].id"),
-                    format!("capture id {:?} is not unique", c.id),
-                ));
+                return Err(field(&format!("captures[{i}].id"), format!("capture id {:?} is not unique", c.id)));
             }
         }
-        Ok(Self {
-            dir: dir.to_path_buf(),
-            dataset,
-        })
+        Ok(Self { dir: dir.to_path_buf(), dataset })
     }
 
     /// Path of a file named in the dataset.

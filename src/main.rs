@@ -63,16 +63,15 @@ struct RobotArgs {
 impl RobotArgs {
     fn pose(&self) -> Result<Option<RobotPose>> {
         let joints = |text: &str, what: &str| -> Result<BTreeMap<String, f64>> {
-            serde_json::from_str(text).with_context(|| {
-                format!("--{what}: expected a JSON object of joint name to number")
-            })
+            serde_json::from_str(text)
+                .with_context(|| format!("--{what}: expected a JSON object of joint name to number"))
         };
         Ok(match (&self.joints, &self.joints_deg, &self.flange_pose) {
             (Some(j), _, _) => Some(RobotPose::Joints(joints(j, "joints")?)),
             (_, Some(j), _) => Some(RobotPose::JointsDeg(joints(j, "joints-deg")?)),
-            (_, _, Some(f)) => Some(RobotPose::FlangePose(
-                serde_json::from_str(f).context("--flange-pose: not a flange pose")?,
-            )),
+            (_, _, Some(f)) => {
+                Some(RobotPose::FlangePose(serde_json::from_str(f).context("--flange-pose: not a flange pose")?))
+            }
             _ => None,
         })
     }
@@ -198,22 +197,13 @@ fn run_measure(args: &MeasureArgs) -> Result<ExitCode> {
         nominal_diameter_mm: args.diameter_mm,
         ..MeasureOptions::default()
     };
-    let input = CaptureInput {
-        laser: &laser,
-        led: &led,
-        pose: pose.as_ref(),
-    };
+    let input = CaptureInput { laser: &laser, led: &led, pose: pose.as_ref() };
     let result = measure_capture(&calib, robot.as_ref(), &input, &options);
-    let frame = if pose.is_some() {
-        Frame::Base
-    } else {
-        Frame::Sensor
-    };
+    let frame = if pose.is_some() { Frame::Base } else { Frame::Sensor };
     let code = match &result {
         Ok((_, m, laser_img, led_img)) => {
             if let Some(path) = &args.overlay {
-                let png =
-                    holesight::measure::overlay::draw_measurement(laser_img, led_img, m).to_png();
+                let png = holesight::measure::overlay::draw_measurement(laser_img, led_img, m).to_png();
                 std::fs::write(path, png).with_context(|| format!("overlay {}", path.display()))?;
             }
             ExitCode::SUCCESS
@@ -226,12 +216,8 @@ fn run_measure(args: &MeasureArgs) -> Result<ExitCode> {
 }
 
 fn run_fk(args: &FkArgs) -> Result<ExitCode> {
-    let Some(robot) = args.robot.robot()? else {
-        bail!("fk needs --urdf")
-    };
-    let Some(pose) = args.robot.pose()? else {
-        bail!("fk needs --joints, --joints-deg or --flange-pose")
-    };
+    let Some(robot) = args.robot.robot()? else { bail!("fk needs --urdf") };
+    let Some(pose) = args.robot.pose()? else { bail!("fk needs --joints, --joints-deg or --flange-pose") };
     let frames = robot.frames(&pose)?;
     let mut out = serde_json::json!({
         "base_link": robot.base_link,
@@ -241,8 +227,7 @@ fn run_fk(args: &FkArgs) -> Result<ExitCode> {
     });
     if let Some(flange) = frames.base_from_flange {
         out["flange_link"] = robot.flange_link.clone().into();
-        out["base_from_flange"] =
-            serde_json::to_value(holesight::robot::pose::to_matrix_rows(&flange))?;
+        out["base_from_flange"] = serde_json::to_value(holesight::robot::pose::to_matrix_rows(&flange))?;
         out["flange_pose"] = serde_json::to_value(PoseConventions::of(&flange))?;
     }
     println!("{}", serde_json::to_string_pretty(&out)?);
@@ -251,8 +236,8 @@ fn run_fk(args: &FkArgs) -> Result<ExitCode> {
 
 fn run_synth_plate(args: &SynthPlateArgs) -> Result<ExitCode> {
     use holesight::synth::{
-        PlateCase, PlateParams, plate::RenderOptions, rim_fits, scene_from_params,
-        seeded_plate_set, write_plate_dataset,
+        PlateCase, PlateParams, plate::RenderOptions, rim_fits, scene_from_params, seeded_plate_set,
+        write_plate_dataset,
     };
     let calib = load_calib(&args.calib)?;
     let cases = match args.count {
@@ -270,30 +255,14 @@ fn run_synth_plate(args: &SynthPlateArgs) -> Result<ExitCode> {
             if !rim_fits(&calib, &scene, 0.0) {
                 eprintln!("warning: the hole's rim does not fit in the image");
             }
-            let options = RenderOptions {
-                seed: args.seed,
-                read_noise_dn: args.noise_dn,
-                ..RenderOptions::default()
-            };
-            vec![PlateCase {
-                id: "P001".into(),
-                scene,
-                options,
-            }]
+            let options = RenderOptions { seed: args.seed, read_noise_dn: args.noise_dn, ..RenderOptions::default() };
+            vec![PlateCase { id: "P001".into(), scene, options }]
         }
     };
-    let name = args
-        .out
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_else(|| "synthetic".into());
+    let name = args.out.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "synthetic".into());
     let dataset = write_plate_dataset(&args.out, &name, &calib, &cases)
         .with_context(|| format!("writing {}", args.out.display()))?;
-    eprintln!(
-        "wrote {} captures to {}",
-        dataset.captures.len(),
-        args.out.display()
-    );
+    eprintln!("wrote {} captures to {}", dataset.captures.len(), args.out.display());
     Ok(ExitCode::SUCCESS)
 }
 

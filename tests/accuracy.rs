@@ -41,11 +41,7 @@ fn seeded() -> &'static [Rendered] {
         };
         let wd100 = common::calib("sensor.toml");
         let wd150 = common::calib("sensor-wd150.toml");
-        let large = SetSpec {
-            diameter_mm: (16.0, 20.0),
-            distance_mm: (140.0, 160.0),
-            ..SetSpec::wd100(4, 11)
-        };
+        let large = SetSpec { diameter_mm: (16.0, 20.0), distance_mm: (140.0, 160.0), ..SetSpec::wd100(4, 11) };
         vec![
             render(wd100.clone(), seeded_plate_set(&wd100, 40, 7)),
             render(wd150.clone(), seeded_plate_set_with(&wd150, &large)),
@@ -68,12 +64,8 @@ fn errors(method: Method) -> Vec<Result<Errors, String>> {
                 .par_iter()
                 .map(move |(case, laser, led)| {
                     let truth = case.truth();
-                    let options = MeasureOptions {
-                        method,
-                        ..MeasureOptions::default()
-                    };
-                    let m = measure(&set.calib, laser, led, &options)
-                        .map_err(|e| format!("{}: {e}", case.id))?;
+                    let options = MeasureOptions { method, ..MeasureOptions::default() };
+                    let m = measure(&set.calib, laser, led, &options).map_err(|e| format!("{}: {e}", case.id))?;
                     let c = m.hole.center_in_sensor;
                     let n = m.hole.normal_in_sensor;
                     Ok(Errors {
@@ -98,9 +90,7 @@ fn seeded_set_meets_the_accuracy_bounds_and_beats_the_paper() {
     let robust = errors(Method::Robust);
     let paper = errors(Method::Paper);
     assert_eq!(robust.len(), 44);
-    println!(
-        "capture   robust: centre um  diameter um  normal deg | paper: centre um  diameter um"
-    );
+    println!("capture   robust: centre um  diameter um  normal deg | paper: centre um  diameter um");
     for (r, p) in robust.iter().zip(&paper) {
         match (r, p) {
             (Ok(r), Ok(p)) => println!(
@@ -114,30 +104,16 @@ fn seeded_set_meets_the_accuracy_bounds_and_beats_the_paper() {
             (Err(e), _) => println!("robust failed: {e}"),
         }
     }
-    let robust: Vec<&Errors> = robust
-        .iter()
-        .map(|r| {
-            r.as_ref()
-                .expect("the default method measures every capture")
-        })
-        .collect();
+    let robust: Vec<&Errors> =
+        robust.iter().map(|r| r.as_ref().expect("the default method measures every capture")).collect();
     let centre_rms = rms(robust.iter().map(|e| e.center_um));
-    let over_tol = robust
-        .iter()
-        .filter(|e| e.center_um > CENTER_TOL_UM)
-        .count();
+    let over_tol = robust.iter().filter(|e| e.center_um > CENTER_TOL_UM).count();
     let worst = robust.iter().map(|e| e.center_um).fold(0.0, f64::max);
-    let worst_d = robust
-        .iter()
-        .map(|e| e.diameter_um.abs())
-        .fold(0.0, f64::max);
+    let worst_d = robust.iter().map(|e| e.diameter_um.abs()).fold(0.0, f64::max);
     let worst_n = robust.iter().map(|e| e.normal_deg).fold(0.0, f64::max);
     let paper_ok: Vec<&Errors> = paper.iter().filter_map(|p| p.as_ref().ok()).collect();
     let paper_rms = rms(paper_ok.iter().map(|e| e.center_um));
-    let robust_on_same = rms(robust
-        .iter()
-        .filter(|r| paper_ok.iter().any(|p| p.id == r.id))
-        .map(|e| e.center_um));
+    let robust_on_same = rms(robust.iter().filter(|r| paper_ok.iter().any(|p| p.id == r.id)).map(|e| e.center_um));
     println!(
         "robust: centre RMS {centre_rms:.2} um, worst {worst:.2} um, {over_tol} over {CENTER_TOL_UM} um, diameter worst {worst_d:.2} um, normal worst {worst_n:.4} deg"
     );
@@ -149,18 +125,9 @@ fn seeded_set_meets_the_accuracy_bounds_and_beats_the_paper() {
     assert!(centre_rms <= CENTER_RMS_UM, "centre RMS {centre_rms} um");
     assert!(over_tol <= 2, "{over_tol} captures over {CENTER_TOL_UM} um");
     assert!(worst <= CENTER_MAX_UM, "worst centre error {worst} um");
-    assert!(
-        worst_d <= DIAMETER_TOL_UM,
-        "worst diameter error {worst_d} um"
-    );
-    assert!(
-        worst_n <= NORMAL_TOL_DEG,
-        "worst normal error {worst_n} deg"
-    );
-    assert!(
-        robust_on_same <= paper_rms,
-        "the default must be at least as accurate as the paper's method"
-    );
+    assert!(worst_d <= DIAMETER_TOL_UM, "worst diameter error {worst_d} um");
+    assert!(worst_n <= NORMAL_TOL_DEG, "worst normal error {worst_n} deg");
+    assert!(robust_on_same <= paper_rms, "the default must be at least as accurate as the paper's method");
 }
 
 #[test]
@@ -174,35 +141,16 @@ fn mitsuba_sensor_renders_are_measured_within_10_um() {
     for capture in &ds.dataset.captures {
         let laser = common::read(&ds.path(&capture.laser_image));
         let led = common::read(&ds.path(&capture.led_image));
-        let input = CaptureInput {
-            laser: &laser,
-            led: &led,
-            pose: None,
-        };
+        let input = CaptureInput { laser: &laser, led: &led, pose: None };
         let (record, ..) = measure_capture(&calib, None, &input, &MeasureOptions::default())
             .unwrap_or_else(|e| panic!("{}: {e}", capture.id));
         let truth = capture.truth.as_ref().unwrap();
         let centre = common::dist_um(record.center_in_sensor_mm, truth.center_mm);
         let diameter = 1000.0 * (record.diameter_mm - truth.diameter_mm).abs();
         let normal = common::angle_deg(record.normal_in_sensor, truth.normal);
-        println!(
-            "{}: centre {centre:.2} um, diameter {diameter:.2} um, normal {normal:.4} deg",
-            capture.id
-        );
-        assert!(
-            centre <= CENTER_TOL_UM,
-            "{}: centre error {centre} um",
-            capture.id
-        );
-        assert!(
-            diameter <= DIAMETER_TOL_UM,
-            "{}: diameter error {diameter} um",
-            capture.id
-        );
-        assert!(
-            normal <= NORMAL_TOL_DEG,
-            "{}: normal error {normal} deg",
-            capture.id
-        );
+        println!("{}: centre {centre:.2} um, diameter {diameter:.2} um, normal {normal:.4} deg", capture.id);
+        assert!(centre <= CENTER_TOL_UM, "{}: centre error {centre} um", capture.id);
+        assert!(diameter <= DIAMETER_TOL_UM, "{}: diameter error {diameter} um", capture.id);
+        assert!(normal <= NORMAL_TOL_DEG, "{}: normal error {normal} deg", capture.id);
     }
 }

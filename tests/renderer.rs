@@ -4,7 +4,7 @@
 mod common;
 
 use holesight::calib::SensorCalibration;
-use holesight::synth::plate::{render, PlateScene, RenderOptions};
+use holesight::synth::plate::{PlateScene, RenderOptions, render};
 use holesight::vision::Gray;
 use nalgebra::{Point3, Unit, Vector3};
 
@@ -18,7 +18,13 @@ fn calib() -> SensorCalibration {
 }
 
 fn noiseless() -> RenderOptions {
-    RenderOptions { read_noise_dn: 0.0, gain_e_per_dn: 0.0, blur_sigma_px: 0.0, blur_px_per_mm: 0.0, ..RenderOptions::default() }
+    RenderOptions {
+        read_noise_dn: 0.0,
+        gain_e_per_dn: 0.0,
+        blur_sigma_px: 0.0,
+        blur_px_per_mm: 0.0,
+        ..RenderOptions::default()
+    }
 }
 
 /// A frontal foil at z = 90 mm (1 µm thick, so that no inner wall shows) with a 10 mm hole
@@ -63,7 +69,8 @@ fn hole_rim_lies_where_the_hand_computed_model_puts_it() {
     let edge = |from: usize, to: usize, rising: bool| {
         let inner = f64::from(led.at(if rising { from } else { to }, row));
         let outer = f64::from(led.at(if rising { to } else { from }, row));
-        let lit: f64 = (from..=to).map(|u| ((f64::from(led.at(u, row)) - inner) / (outer - inner)).clamp(0.0, 1.0)).sum();
+        let lit: f64 =
+            (from..=to).map(|u| ((f64::from(led.at(u, row)) - inner) / (outer - inner)).clamp(0.0, 1.0)).sum();
         if rising { to as f64 + 0.5 - lit } else { from as f64 - 0.5 + lit }
     };
     let right = edge(650 + 284, 650 + 294, true);
@@ -75,7 +82,8 @@ fn hole_rim_lies_where_the_hand_computed_model_puts_it() {
 #[test]
 fn rendering_is_deterministic_for_a_seed() {
     let calib = calib();
-    let scene = PlateScene::new(Point3::new(0.5, -0.3, 100.0), Unit::new_normalize(Vector3::new(0.2, 0.1, -1.0)), 6.0, 1.5);
+    let scene =
+        PlateScene::new(Point3::new(0.5, -0.3, 100.0), Unit::new_normalize(Vector3::new(0.2, 0.1, -1.0)), 6.0, 1.5);
     let options = RenderOptions { seed: 42, ..RenderOptions::default() };
     let a = render(&calib, &scene, &options);
     let b = render(&calib, &scene, &options);
@@ -83,4 +91,3 @@ fn rendering_is_deterministic_for_a_seed() {
     let other = render(&calib, &scene, &RenderOptions { seed: 43, ..RenderOptions::default() });
     assert_ne!(a.led, other.led, "another seed gives other noise");
 }
-

@@ -89,15 +89,7 @@ impl Camera {
                 return Err(CameraError::NotFinite { name, value });
             }
         }
-        Ok(Self {
-            width,
-            height,
-            fx,
-            fy,
-            cx,
-            cy,
-            distortion,
-        })
+        Ok(Self { width, height, fx, fy, cx, cy, distortion })
     }
 
     /// True when all distortion coefficients are zero.
@@ -148,10 +140,7 @@ impl Camera {
         if point_in_sensor.z <= 0.0 {
             return None;
         }
-        let xy = Vector2::new(
-            point_in_sensor.x / point_in_sensor.z,
-            point_in_sensor.y / point_in_sensor.z,
-        );
+        let xy = Vector2::new(point_in_sensor.x / point_in_sensor.z, point_in_sensor.y / point_in_sensor.z);
         Some(self.distorted_to_pixel(self.distort_normalized(xy)))
     }
 
@@ -181,8 +170,7 @@ impl Camera {
 
     /// The viewing ray of a pixel in the sensor frame, as `(x', y', 1)` (not unit).
     pub fn ray_in_sensor(&self, pixel: Point2<f64>) -> Option<Vector3<f64>> {
-        self.undistort_pixel(pixel)
-            .map(|xy| Vector3::new(xy.x, xy.y, 1.0))
+        self.undistort_pixel(pixel).map(|xy| Vector3::new(xy.x, xy.y, 1.0))
     }
 
     /// Millimetres per pixel at depth `z_mm` on the optical axis (mean of both axes).
@@ -192,10 +180,7 @@ impl Camera {
 
     /// True when the pixel lies inside the image (pixel centres `0..width-1`).
     pub fn contains(&self, pixel: Point2<f64>) -> bool {
-        pixel.x >= -0.5
-            && pixel.y >= -0.5
-            && pixel.x <= self.width as f64 - 0.5
-            && pixel.y <= self.height as f64 - 0.5
+        pixel.x >= -0.5 && pixel.y >= -0.5 && pixel.x <= self.width as f64 - 0.5 && pixel.y <= self.height as f64 - 0.5
     }
 }
 
@@ -234,14 +219,9 @@ mod tests {
     fn refuses_bad_intrinsics() {
         assert_eq!(
             Camera::try_new(1300, 1030, 0.0, 5209.0, 0.0, 0.0, [0.0; 5]),
-            Err(CameraError::BadFocal {
-                name: "fx",
-                value: 0.0
-            })
+            Err(CameraError::BadFocal { name: "fx", value: 0.0 })
         );
         assert!(Camera::try_new(0, 1030, 1.0, 1.0, 0.0, 0.0, [0.0; 5]).is_err());
-        assert!(
-            Camera::try_new(10, 10, 1.0, 1.0, 0.0, 0.0, [f64::NAN, 0.0, 0.0, 0.0, 0.0]).is_err()
-        );
+        assert!(Camera::try_new(10, 10, 1.0, 1.0, 0.0, 0.0, [f64::NAN, 0.0, 0.0, 0.0, 0.0]).is_err());
     }
 }

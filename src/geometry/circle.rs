@@ -25,10 +25,7 @@ pub struct CircleFitOptions {
 
 impl Default for CircleFitOptions {
     fn default() -> Self {
-        Self {
-            reject_sigmas: 3.0,
-            min_threshold_mm: 0.003,
-        }
+        Self { reject_sigmas: 3.0, min_threshold_mm: 0.003 }
     }
 }
 
@@ -61,10 +58,7 @@ pub fn fit_circle_algebraic(points: &[Point2<f64>]) -> Option<Circle> {
     let s = m.lu().solve(&rhs)?;
     let center = Vector2::new(-s.x / 2.0, -s.y / 2.0);
     let r2 = center.norm_squared() - s.z;
-    (r2 > 0.0 && r2.is_finite()).then(|| Circle {
-        center: Point2::from(center + mean),
-        radius_mm: r2.sqrt(),
-    })
+    (r2 > 0.0 && r2.is_finite()).then(|| Circle { center: Point2::from(center + mean), radius_mm: r2.sqrt() })
 }
 
 /// Geometric least squares on the selected points, starting at `start`.
@@ -104,10 +98,8 @@ pub fn fit_circle_robust(points: &[Point2<f64>], options: &CircleFitOptions) -> 
     let mut inliers = vec![true; points.len()];
     let mut circle = refine_geometric(points, &inliers, start)?;
     for _ in 0..15 {
-        let residuals: Vec<f64> = points
-            .iter()
-            .map(|p| ((p - circle.center).norm() - circle.radius_mm).abs())
-            .collect();
+        let residuals: Vec<f64> =
+            points.iter().map(|p| ((p - circle.center).norm() - circle.radius_mm).abs()).collect();
         let sigma = 1.4826 * super::plane::median(&mut residuals.clone());
         let threshold = (options.reject_sigmas * sigma).max(options.min_threshold_mm);
         let next: Vec<bool> = residuals.iter().map(|r| *r <= threshold).collect();
@@ -127,11 +119,7 @@ pub fn fit_circle_robust(points: &[Point2<f64>], options: &CircleFitOptions) -> 
         .filter(|(_, k)| **k)
         .map(|(p, _)| ((p - circle.center).norm() - circle.radius_mm).powi(2))
         .fold((0.0, 0usize), |(s, n), r2| (s + r2, n + 1));
-    Some(CircleFit {
-        circle,
-        inliers,
-        rms_mm: (sum / count as f64).sqrt(),
-    })
+    Some(CircleFit { circle, inliers, rms_mm: (sum / count as f64).sqrt() })
 }
 
 #[cfg(test)]
@@ -165,11 +153,7 @@ mod tests {
             *p = truth + (*p - truth) * 0.9;
         }
         let fit = fit_circle_robust(&points, &CircleFitOptions::default()).unwrap();
-        assert!(
-            (fit.circle.center - truth).norm() < 1e-9,
-            "{}",
-            fit.circle.center
-        );
+        assert!((fit.circle.center - truth).norm() < 1e-9, "{}", fit.circle.center);
         assert_eq!(fit.inliers.iter().filter(|k| !**k).count(), 40);
         let plain = fit_circle_algebraic(&points).unwrap();
         assert!((plain.center - truth).norm() > 1e-3);

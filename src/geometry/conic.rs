@@ -27,12 +27,7 @@ pub fn fit_ellipse_paper(points: &[Point2<f64>]) -> Option<Ellipse> {
     }
     let n = points.len() as f64;
     let mean = points.iter().fold(Vector2::zeros(), |a, p| a + p.coords) / n;
-    let scale = (points
-        .iter()
-        .map(|p| (p.coords - mean).norm_squared())
-        .sum::<f64>()
-        / n)
-        .sqrt();
+    let scale = (points.iter().map(|p| (p.coords - mean).norm_squared()).sum::<f64>() / n).sqrt();
     if !(scale > 0.0) {
         return None;
     }

@@ -17,10 +17,7 @@ pub struct Plane {
 impl Plane {
     /// The plane through `point` with the given normal.
     pub fn through(point: &Point3<f64>, normal: Unit<Vector3<f64>>) -> Self {
-        Self {
-            normal,
-            offset_mm: normal.dot(&point.coords),
-        }
+        Self { normal, offset_mm: normal.dot(&point.coords) }
     }
 
     /// Signed distance of a point from the plane (mm), positive on the normal's side.
@@ -42,14 +39,7 @@ impl Plane {
     /// The same plane with the normal pointing towards the sensor origin
     /// (`normal . p < 0` for points on the plane).
     pub fn facing_origin(self) -> Self {
-        if self.offset_mm > 0.0 {
-            Self {
-                normal: -self.normal,
-                offset_mm: -self.offset_mm,
-            }
-        } else {
-            self
-        }
+        if self.offset_mm > 0.0 { Self { normal: -self.normal, offset_mm: -self.offset_mm } } else { self }
     }
 
     /// Orthogonal projection of a point onto the plane.
@@ -63,11 +53,7 @@ impl Plane {
         let n = self.normal.into_inner();
         let mut e1 = hint - n * n.dot(hint);
         if e1.norm() < 1e-9 {
-            let other = if n.x.abs() < 0.9 {
-                Vector3::x()
-            } else {
-                Vector3::y()
-            };
+            let other = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
             e1 = other - n * n.dot(&other);
         }
         let e1 = e1.normalize();
@@ -98,10 +84,7 @@ pub fn fit_plane_paper(points: &[Point3<f64>]) -> Option<Plane> {
     if !norm.is_finite() || norm == 0.0 {
         return None;
     }
-    Some(Plane {
-        normal: Unit::new_unchecked(theta / norm),
-        offset_mm: 1.0 / norm,
-    })
+    Some(Plane { normal: Unit::new_unchecked(theta / norm), offset_mm: 1.0 / norm })
 }
 
 /// Total least squares: the plane through the centroid normal to the direction of least
@@ -111,17 +94,12 @@ pub fn fit_plane_tls(points: &[Point3<f64>]) -> Option<(Plane, f64)> {
     fit_plane_tls_iter(points.iter())
 }
 
-fn fit_plane_tls_iter<'a>(
-    points: impl Iterator<Item = &'a Point3<f64>> + Clone,
-) -> Option<(Plane, f64)> {
+fn fit_plane_tls_iter<'a>(points: impl Iterator<Item = &'a Point3<f64>> + Clone) -> Option<(Plane, f64)> {
     let n = points.clone().count();
     if n < 3 {
         return None;
     }
-    let centroid = points
-        .clone()
-        .fold(Vector3::zeros(), |acc, p| acc + p.coords)
-        / n as f64;
+    let centroid = points.clone().fold(Vector3::zeros(), |acc, p| acc + p.coords) / n as f64;
     let mut scatter = Matrix3::zeros();
     for p in points {
         let d = p.coords - centroid;
@@ -136,10 +114,7 @@ fn fit_plane_tls_iter<'a>(
         return None;
     }
     let normal = Unit::new_normalize(eigen.eigenvectors.column(order[0]).into_owned());
-    let plane = Plane {
-        normal,
-        offset_mm: normal.dot(&centroid),
-    };
+    let plane = Plane { normal, offset_mm: normal.dot(&centroid) };
     Some((plane, (smallest.max(0.0) / n as f64).sqrt()))
 }
 
@@ -150,17 +125,16 @@ pub struct RobustPlaneOptions {
     pub reject_sigmas: f64,
     /// Never reject points closer than this to the plane (mm): the noise floor.
     pub min_threshold_mm: f64,
+    /// Always reject points farther than this from the plane (mm): when half the points lie
+    /// on another surface the robust sigma itself is large, and this keeps the two apart.
+    pub max_threshold_mm: f64,
     /// Number of three-point candidates for the least-median start.
     pub candidates: usize,
 }
 
 impl Default for RobustPlaneOptions {
     fn default() -> Self {
-        Self {
-            reject_sigmas: 3.0,
-            min_threshold_mm: 0.004,
-            candidates: 256,
-        }
+        Self { reject_sigmas: 3.0, min_threshold_mm: 0.004, max_threshold_mm: 0.05, candidates: 256 }
     }
 }
 
@@ -195,20 +169,12 @@ pub fn fit_plane_robust(
     let mut inliers = vec![true; points.len()];
     let mut rms_mm = 0.0;
     for _ in 0..12 {
-        let mut residuals: Vec<f64> = points
-            .iter()
-            .map(|p| plane.signed_distance(p).abs())
-            .collect();
+        let mut residuals: Vec<f64> = points.iter().map(|p| plane.signed_distance(p).abs()).collect();
         let sigma = 1.4826 * median(&mut residuals.clone());
-        let threshold = (options.reject_sigmas * sigma).max(options.min_threshold_mm);
+        let threshold = (options.reject_sigmas * sigma)
+            .clamp(options.min_threshold_mm, options.max_threshold_mm.max(options.min_threshold_mm));
         let next: Vec<bool> = residuals.iter_mut().map(|r| *r <= threshold).collect();
-        let (fitted, rms) = fit_plane_tls_iter(
-            points
-                .iter()
-                .zip(&next)
-                .filter(|(_, k)| **k)
-                .map(|(p, _)| p),
-        )?;
+        let (fitted, rms) = fit_plane_tls_iter(points.iter().zip(&next).filter(|(_, k)| **k).map(|(p, _)| p))?;
         let stable = next == inliers;
         inliers = next;
         plane = fitted;
@@ -217,18 +183,10 @@ pub fn fit_plane_robust(
             break;
         }
     }
-    Some(RobustPlaneFit {
-        plane,
-        inliers,
-        rms_mm,
-    })
+    Some(RobustPlaneFit { plane, inliers, rms_mm })
 }
 
-fn least_median_start(
-    points: &[Point3<f64>],
-    groups: Option<&[usize]>,
-    candidates: usize,
-) -> Option<Plane> {
+fn least_median_start(points: &[Point3<f64>], groups: Option<&[usize]>, candidates: usize) -> Option<Plane> {
     let n = points.len();
     let labels: Vec<usize> = groups.map(<[usize]>::to_vec).unwrap_or_else(|| vec![0; n]);
     let group_count = labels.iter().copied().max().unwrap_or(0) + 1;
@@ -251,10 +209,7 @@ fn least_median_start(
         let normal = (pb - pa).cross(&(pc - pa));
         // Thin triangles (three points of one laser line) define no surface: require the
         // smallest height to be at least a tenth of the longest side.
-        let longest2 = (pb - pa)
-            .norm_squared()
-            .max((pc - pa).norm_squared())
-            .max((pc - pb).norm_squared());
+        let longest2 = (pb - pa).norm_squared().max((pc - pa).norm_squared()).max((pc - pb).norm_squared());
         if !(longest2 > 0.0) || normal.norm() < 0.1 * longest2 {
             continue;
         }
@@ -290,10 +245,7 @@ mod tests {
     use super::*;
 
     fn tilted_points() -> (Plane, Vec<Point3<f64>>) {
-        let truth = Plane::through(
-            &Point3::new(1.0, -2.0, 100.0),
-            Unit::new_normalize(Vector3::new(0.3, -0.2, -1.0)),
-        );
+        let truth = Plane::through(&Point3::new(1.0, -2.0, 100.0), Unit::new_normalize(Vector3::new(0.3, -0.2, -1.0)));
         let (e1, e2) = truth.basis(&Vector3::x());
         let origin = Point3::new(1.0, -2.0, 100.0);
         let points = (0..200)
@@ -330,10 +282,7 @@ mod tests {
         assert!(robust.plane.angle_to(&truth) < 1e-9);
         assert_eq!(robust.inliers.iter().filter(|k| !**k).count(), 60);
         let (tls, _) = fit_plane_tls(&points).unwrap();
-        assert!(
-            tls.angle_to(&truth) > 1e-4,
-            "the plain fit must be pulled by the outliers"
-        );
+        assert!(tls.angle_to(&truth) > 1e-4, "the plain fit must be pulled by the outliers");
     }
 
     #[test]
@@ -355,19 +304,14 @@ mod tests {
             groups.push(1);
         }
         let fit = fit_plane_robust(&points, Some(&groups), &RobustPlaneOptions::default()).unwrap();
-        let truth = Plane::through(
-            &Point3::new(0.0, 0.0, 100.0),
-            Unit::new_normalize(Vector3::new(0.0, 0.3, -1.0)),
-        );
+        let truth = Plane::through(&Point3::new(0.0, 0.0, 100.0), Unit::new_normalize(Vector3::new(0.0, 0.3, -1.0)));
         assert!(fit.plane.angle_to(&truth) < 1e-9);
         assert_eq!(fit.inliers.iter().filter(|k| !**k).count(), 120);
     }
 
     #[test]
     fn collinear_points_determine_no_plane() {
-        let points: Vec<_> = (0..50)
-            .map(|i| Point3::new(i as f64, 2.0 * i as f64, 100.0))
-            .collect();
+        let points: Vec<_> = (0..50).map(|i| Point3::new(i as f64, 2.0 * i as f64, 100.0)).collect();
         assert!(fit_plane_tls(&points).is_none());
         assert!(fit_plane_robust(&points, None, &RobustPlaneOptions::default()).is_none());
     }
@@ -376,10 +320,7 @@ mod tests {
     fn ray_meets_plane_at_hand_computed_point() {
         // Laser plane x of the spec: n = (0, 2, 1)/sqrt 5, d = 100/sqrt 5; the optical axis
         // meets it at z = 100.
-        let plane = Plane {
-            normal: Unit::new_normalize(Vector3::new(0.0, 2.0, 1.0)),
-            offset_mm: 100.0 / 5f64.sqrt(),
-        };
+        let plane = Plane { normal: Unit::new_normalize(Vector3::new(0.0, 2.0, 1.0)), offset_mm: 100.0 / 5f64.sqrt() };
         let p = plane.intersect_ray(&Vector3::new(0.0, 0.0, 1.0)).unwrap();
         assert!((p.z - 100.0).abs() < 1e-12);
         let q = plane.intersect_ray(&Vector3::new(0.0, 0.1, 1.0)).unwrap();

@@ -89,10 +89,7 @@ pub enum ErrorKind {
 impl ErrorKind {
     /// The snake_case name used in JSON.
     pub fn name(self) -> String {
-        serde_json::to_value(self)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_default()
+        serde_json::to_value(self).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default()
     }
 }
 
@@ -111,11 +108,7 @@ pub struct MeasureError {
 impl MeasureError {
     /// A new error.
     pub fn new(stage: Stage, kind: ErrorKind, message: impl Into<String>) -> Self {
-        Self {
-            stage,
-            kind,
-            message: message.into(),
-        }
+        Self { stage, kind, message: message.into() }
     }
 }
 

@@ -23,7 +23,7 @@ use crate::geometry::conic::fit_ellipse_paper;
 use crate::geometry::plane::{RobustPlaneOptions, fit_plane_paper, fit_plane_robust};
 use crate::vision::Gray;
 use crate::vision::hole::{Blob, fccsp_center, find_dark_blobs};
-use crate::vision::laser::{LineRun, StripeOptions, background_level, detect_stripe};
+use crate::vision::laser::{LineRun, StripeOptions, StripePoint, background_level, keep_continuous, scan_stripe};
 use crate::vision::rim::{RimEdgel, RimOptions, RimSearch, refine_along_normals, trace_rim};
 pub use error::{ErrorKind, MeasureError, Stage};
 use nalgebra::{Point2, Point3, Unit, Vector2, Vector3};
@@ -268,18 +268,14 @@ pub fn measure(
     let cam = &calib.camera;
     laser.check_size(ImageRole::Laser, cam.width, cam.height)?;
     led.check_size(ImageRole::Led, cam.width, cam.height)?;
-    let mut diag = Diagnostics {
-        full_scale: f64::from(laser.full_scale),
-        ..Default::default()
-    };
+    let mut diag = Diagnostics { full_scale: f64::from(laser.full_scale), ..Default::default() };
 
     // 1. Laser stripes.
     let t = Instant::now();
     let bg = background_level(laser);
     diag.laser_clipped_px = bg.clipped_pixels;
     let detect_level = bg.median
-        + (options.stripe.min_peak_fraction * laser.full_scale)
-            .max(options.stripe.min_peak_sigmas * bg.sigma);
+        + (options.stripe.min_peak_fraction * laser.full_scale).max(options.stripe.min_peak_sigmas * bg.sigma);
     if bg.max < detect_level {
         return Err(MeasureError::new(
             Stage::LaserLines,
@@ -290,18 +286,20 @@ pub fn measure(
             ),
         ));
     }
+    // Both scans first: a steep piece of one line (its arc on a hole's wall) also shows in
+    // the other line's scan, and what both scans found belongs to neither line.
+    let raw: Vec<Vec<StripePoint>> =
+        LaserId::BOTH.iter().map(|&id| scan_stripe(laser, line_run(calib, id), &bg, &options.stripe)).collect();
+    let raw = drop_shared_detections(raw);
     let mut lines = Vec::with_capacity(2);
-    for id in LaserId::BOTH {
+    for (id, raw) in LaserId::BOTH.into_iter().zip(raw) {
         let run = line_run(calib, id);
-        let stripe = detect_stripe(laser, run, &bg, &options.stripe);
+        let stripe = keep_continuous(raw, run, options.stripe.continuity_px);
         let mut points = Vec::with_capacity(stripe.len());
         let mut pixels = Vec::with_capacity(stripe.len());
         let mut kept = Vec::with_capacity(stripe.len());
         for s in &stripe {
-            if let Some(p) = cam
-                .ray_in_sensor(s.pixel)
-                .and_then(|ray| calib.laser(id).intersect_ray(&ray))
-            {
+            if let Some(p) = cam.ray_in_sensor(s.pixel).and_then(|ray| calib.laser(id).intersect_ray(&ray)) {
                 points.push(p);
                 pixels.push(s.pixel);
                 kept.push(*s);
@@ -333,28 +331,18 @@ pub fn measure(
 
     // 2. First plane: all laser points, robust.
     let t = Instant::now();
-    let all_points: Vec<Point3<f64>> = lines
-        .iter()
-        .flat_map(|l| l.points.iter().copied())
-        .collect();
-    let all_groups: Vec<usize> = lines
-        .iter()
-        .flat_map(|l| std::iter::repeat_n(l.id.index(), l.points.len()))
-        .collect();
-    let first_plane = fit_plane_robust(
-        &all_points,
-        Some(&all_groups),
-        &RobustPlaneOptions::default(),
-    )
-    .ok_or_else(|| {
-        MeasureError::new(
-            Stage::SurfacePlane,
-            ErrorKind::PlaneUndetermined,
-            "the laser points of both lines are collinear: the surface plane is undetermined",
-        )
-    })?
-    .plane
-    .facing_origin();
+    let all_points: Vec<Point3<f64>> = lines.iter().flat_map(|l| l.points.iter().copied()).collect();
+    let all_groups: Vec<usize> = lines.iter().flat_map(|l| std::iter::repeat_n(l.id.index(), l.points.len())).collect();
+    let first_plane = fit_plane_robust(&all_points, Some(&all_groups), &RobustPlaneOptions::default())
+        .ok_or_else(|| {
+            MeasureError::new(
+                Stage::SurfacePlane,
+                ErrorKind::PlaneUndetermined,
+                "the laser points of both lines are collinear: the surface plane is undetermined",
+            )
+        })?
+        .plane
+        .facing_origin();
     diag.timings.plane_ms = ms(t);
 
     // 3. The hole in the LED image.
@@ -375,10 +363,7 @@ pub fn measure(
             ErrorKind::HoleCutByBorder,
             format!(
                 "the hole near ({:.0}, {:.0}) px is cut by the LED image border: {} of {} rim rays leave the image",
-                blob.centroid_px[0],
-                blob.centroid_px[1],
-                trace.rays_leaving_image,
-                options.rim.rays
+                blob.centroid_px[0], blob.centroid_px[1], trace.rays_leaving_image, options.rim.rays
             ),
         ));
     }
@@ -387,21 +372,11 @@ pub fn measure(
         return Err(MeasureError::new(
             Stage::Rim,
             ErrorKind::RimCoverageLow,
-            format!(
-                "top rim found on only {} of {} rays",
-                edgels.len(),
-                options.rim.rays
-            ),
+            format!("top rim found on only {} of {} rays", edgels.len(), options.rim.rays),
         ));
     }
-    diag.rim_contrast = median_f64(
-        edgels
-            .iter()
-            .map(|e| f64::from(e.outer_level - e.inner_level))
-            .collect(),
-    );
-    diag.rim_clipped_fraction =
-        edgels.iter().filter(|e| e.outer_clipped).count() as f64 / edgels.len() as f64;
+    diag.rim_contrast = median_f64(edgels.iter().map(|e| f64::from(e.outer_level - e.inner_level)).collect());
+    diag.rim_clipped_fraction = edgels.iter().filter(|e| e.outer_clipped).count() as f64 / edgels.len() as f64;
     let rim = RimShape::new(search.inside_px, &edgels);
 
     // 4. Surface plane from the laser points around the hole.
@@ -415,31 +390,18 @@ pub fn measure(
             }
         }
     }
-    let selected: Vec<Point3<f64>> = candidates
-        .iter()
-        .map(|&(li, pi)| lines[li].points[pi])
-        .collect();
-    let selected_groups: Vec<usize> = candidates
-        .iter()
-        .map(|&(li, _)| lines[li].id.index())
-        .collect();
-    let undetermined =
-        |why: String| MeasureError::new(Stage::SurfacePlane, ErrorKind::PlaneUndetermined, why);
+    let selected: Vec<Point3<f64>> = candidates.iter().map(|&(li, pi)| lines[li].points[pi]).collect();
+    let selected_groups: Vec<usize> = candidates.iter().map(|&(li, _)| lines[li].id.index()).collect();
+    let undetermined = |why: String| MeasureError::new(Stage::SurfacePlane, ErrorKind::PlaneUndetermined, why);
     let (plane, used) = match options.method {
         Method::Robust => {
-            let fit = fit_plane_robust(
-                &selected,
-                Some(&selected_groups),
-                &RobustPlaneOptions::default(),
-            )
-            .ok_or_else(|| {
-                undetermined("the laser points around the hole do not determine a plane".into())
-            })?;
+            let fit = fit_plane_robust(&selected, Some(&selected_groups), &RobustPlaneOptions::default())
+                .ok_or_else(|| undetermined("the laser points around the hole do not determine a plane".into()))?;
             (fit.plane, fit.inliers)
         }
         Method::Paper => {
-            let plane = fit_plane_paper(&selected)
-                .ok_or_else(|| undetermined("the paper's plane fit is singular".into()))?;
+            let plane =
+                fit_plane_paper(&selected).ok_or_else(|| undetermined("the paper's plane fit is singular".into()))?;
             (plane, vec![true; selected.len()])
         }
     };
@@ -464,16 +426,6 @@ pub fn measure(
     for id in LaserId::BOTH {
         line_diag_mut(&mut diag, id).points_used = used_per_line[id.index()];
     }
-    for id in LaserId::BOTH {
-        if used_per_line[id.index()] < options.gates.min_points_per_line {
-            let other = LaserId::BOTH[1 - id.index()];
-            return Err(undetermined(format!(
-                "only laser line {other} lies on the surface around the hole: line {id} has {} points on it (at least {} needed)",
-                used_per_line[id.index()],
-                options.gates.min_points_per_line
-            )));
-        }
-    }
     // The plane must be the surface the hole is in: the laser points nearest to the rim
     // must lie on it. Otherwise the lines lie on different surfaces (a plate edge, a step),
     // and the fit found another one.
@@ -487,19 +439,24 @@ pub fn measure(
     by_rim_distance.sort_by(|a, b| a.0.total_cmp(&b.0));
     let anchor_tol = (4.0 * diag.plane_rms_um / 1000.0).max(0.02);
     let nearest = &by_rim_distance[..by_rim_distance.len().min(20)];
-    let on_plane = nearest
-        .iter()
-        .filter(|(_, li, pi)| plane.signed_distance(&lines[*li].points[*pi]).abs() < anchor_tol)
-        .count();
+    let on_plane =
+        nearest.iter().filter(|(_, li, pi)| plane.signed_distance(&lines[*li].points[*pi]).abs() < anchor_tol).count();
     if on_plane * 2 < nearest.len() {
         let anchor = lines[nearest[0].1].id;
         return Err(undetermined(format!(
             "only laser line {anchor} lies on the surface around the hole: the laser points nearest to the rim are {:.0} µm off the plane of both lines",
-            1000.0
-                * plane
-                    .signed_distance(&lines[nearest[0].1].points[nearest[0].2])
-                    .abs()
+            1000.0 * plane.signed_distance(&lines[nearest[0].1].points[nearest[0].2]).abs()
         )));
+    }
+    for id in LaserId::BOTH {
+        if used_per_line[id.index()] < options.gates.min_points_per_line {
+            let other = LaserId::BOTH[1 - id.index()];
+            return Err(undetermined(format!(
+                "only laser line {other} lies on the surface around the hole: line {id} has {} points on it (at least {} needed)",
+                used_per_line[id.index()],
+                options.gates.min_points_per_line
+            )));
+        }
     }
     diag.timings.plane_ms += ms(t);
 
@@ -508,21 +465,18 @@ pub fn measure(
     let back_project = |edgels: &[RimEdgel]| -> (Vec<Point3<f64>>, Vec<Point2<f64>>) {
         edgels
             .iter()
-            .filter_map(|e| {
-                cam.ray_in_sensor(e.pixel)
-                    .and_then(|ray| plane.intersect_ray(&ray))
-                    .map(|p| (p, e.pixel))
-            })
+            .filter_map(|e| cam.ray_in_sensor(e.pixel).and_then(|ray| plane.intersect_ray(&ray)).map(|p| (p, e.pixel)))
             .unzip()
     };
     let (mut rim_points, mut rim_pixels) = back_project(&edgels);
-    let fit_failed =
-        |why: &str| MeasureError::new(Stage::Fit, ErrorKind::FitFailed, why.to_string());
+    let fit_failed = |why: &str| MeasureError::new(Stage::Fit, ErrorKind::FitFailed, why.to_string());
     let (mut hole, mut inliers, mut fit_rms_mm) = match options.method {
-        Method::Robust => fit_hole_robust(&plane, &rim_points)
-            .ok_or_else(|| fit_failed("the rim circle fit did not converge"))?,
-        Method::Paper => fit_hole_paper(&plane, &rim_points)
-            .ok_or_else(|| fit_failed("the rim conic is not an ellipse"))?,
+        Method::Robust => {
+            fit_hole_robust(&plane, &rim_points).ok_or_else(|| fit_failed("the rim circle fit did not converge"))?
+        }
+        Method::Paper => {
+            fit_hole_paper(&plane, &rim_points).ok_or_else(|| fit_failed("the rim conic is not an ellipse"))?
+        }
     };
     if options.method == Method::Robust {
         // Second pass: the rim again, across the edge along the normals of the fitted rim,
@@ -542,20 +496,11 @@ pub fn measure(
     diag.fit_rms_um = fit_rms_mm * 1000.0;
     diag.rim_coverage = sector_coverage(&plane, &hole.center_in_sensor, &rim_points, &inliers);
     let line_of_sight = -hole.center_in_sensor.coords.normalize();
-    diag.view_angle_deg = hole
-        .normal_in_sensor
-        .dot(&line_of_sight)
-        .clamp(-1.0, 1.0)
-        .acos()
-        .to_degrees();
+    diag.view_angle_deg = hole.normal_in_sensor.dot(&line_of_sight).clamp(-1.0, 1.0).acos().to_degrees();
 
     let mut observations = Observations {
         laser_px,
-        rim_px: rim_pixels
-            .iter()
-            .copied()
-            .zip(inliers.iter().copied())
-            .collect(),
+        rim_px: rim_pixels.iter().copied().zip(inliers.iter().copied()).collect(),
         fitted_rim_px: project_circle(calib, &plane, &hole, 180),
         center_px: cam.project(&hole.center_in_sensor),
     };
@@ -564,49 +509,26 @@ pub fn measure(
     }
 
     // 6. Consistency of the two images and quality gates.
-    let fitted_rim = RimShape::from_polyline(
-        observations.center_px.unwrap_or(search.inside_px),
-        &observations.fitted_rim_px,
-    );
+    let fitted_rim =
+        RimShape::from_polyline(observations.center_px.unwrap_or(search.inside_px), &observations.fitted_rim_px);
     let stripes: Vec<(LineRun, Vec<(f64, f64)>)> = lines
         .iter()
         .map(|l| {
             let run = line_run(calib, l.id);
-            (
-                run,
-                on_plane_stripe(l, run, &plane, diag.plane_rms_um / 1000.0),
-            )
+            (run, on_plane_stripe(l, run, &plane, diag.plane_rms_um / 1000.0))
         })
         .collect();
-    let reach = 3.0
-        * fitted_rim
-            .radius_by_degree
-            .iter()
-            .copied()
-            .fold(0.0, f64::max);
-    let image_lines: Vec<Option<ImageLine>> = stripes
-        .iter()
-        .map(|(run, pts)| ImageLine::fit(*run, pts, &fitted_rim.center, reach))
-        .collect();
+    let reach = 3.0 * fitted_rim.radius_by_degree.iter().copied().fold(0.0, f64::max);
+    let image_lines: Vec<Option<ImageLine>> =
+        stripes.iter().map(|(run, pts)| ImageLine::fit(*run, pts, &fitted_rim.center, reach)).collect();
     for (k, line) in lines.iter().enumerate() {
-        let mismatch = image_lines[k]
-            .as_ref()
-            .and_then(|il| gap_mismatch(&stripes[k].1, il, &fitted_rim));
+        let mismatch = image_lines[k].as_ref().and_then(|il| gap_mismatch(&stripes[k].1, il, &fitted_rim));
         line_diag_mut(&mut diag, line.id).gap_mismatch_px = mismatch;
     }
     diag.timings.total_ms = ms(started);
     check_gates(&diag, laser.full_scale, &options.gates)?;
-    observations
-        .laser_px
-        .iter_mut()
-        .for_each(|v| v.shrink_to_fit());
-    Ok(SensorMeasurement {
-        method: options.method,
-        hole,
-        plane,
-        diagnostics: diag,
-        observations,
-    })
+    observations.laser_px.iter_mut().for_each(|v| v.shrink_to_fit());
+    Ok(SensorMeasurement { method: options.method, hole, plane, diagnostics: diag, observations })
 }
 
 fn ms(t: Instant) -> f64 {
@@ -624,15 +546,33 @@ fn median_f64(mut values: Vec<f64>) -> f64 {
     crate::geometry::plane::median(&mut values)
 }
 
+/// Drops the stripe centres that both scans found (within 2 px of each other).
+fn drop_shared_detections(raw: Vec<Vec<StripePoint>>) -> Vec<Vec<StripePoint>> {
+    const CELL: f64 = 2.0;
+    let key = |p: &Point2<f64>| ((p.x / CELL).floor() as i64, (p.y / CELL).floor() as i64);
+    let cells: Vec<std::collections::HashSet<(i64, i64)>> =
+        raw.iter().map(|l| l.iter().map(|s| key(&s.pixel)).collect()).collect();
+    raw.into_iter()
+        .enumerate()
+        .map(|(k, line)| {
+            line.into_iter()
+                .filter(|s| {
+                    let (cx, cy) = key(&s.pixel);
+                    !cells
+                        .iter()
+                        .enumerate()
+                        .any(|(j, c)| j != k && (-1..=1).any(|dx| (-1..=1).any(|dy| c.contains(&(cx + dx, cy + dy)))))
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// Along which image axis a laser line runs: the direction of the sheet's intersection
 /// with a frontal plane, seen in the image.
 pub fn line_run(calib: &SensorCalibration, id: LaserId) -> LineRun {
     let dir = calib.laser(id).normal.cross(&Vector3::z());
-    if (dir.x * calib.camera.fx).abs() >= (dir.y * calib.camera.fy).abs() {
-        LineRun::AlongU
-    } else {
-        LineRun::AlongV
-    }
+    if (dir.x * calib.camera.fx).abs() >= (dir.y * calib.camera.fy).abs() { LineRun::AlongU } else { LineRun::AlongV }
 }
 
 /// The rim as a polar function around a point inside it, for "inside / near the rim"
@@ -655,16 +595,8 @@ impl RimShape {
             let deg = (d.y.atan2(d.x).to_degrees().rem_euclid(360.0) as usize).min(359);
             bins[deg].push(d.norm());
         }
-        let mut radius: Vec<f64> = bins
-            .into_iter()
-            .map(|b| {
-                if b.is_empty() {
-                    f64::NAN
-                } else {
-                    median_f64(b)
-                }
-            })
-            .collect();
+        let mut radius: Vec<f64> =
+            bins.into_iter().map(|b| if b.is_empty() { f64::NAN } else { median_f64(b) }).collect();
         // Fill empty bins from the nearest filled ones.
         let filled: Vec<usize> = (0..360).filter(|&i| radius[i].is_finite()).collect();
         if !filled.is_empty() {
@@ -684,10 +616,7 @@ impl RimShape {
         } else {
             radius.iter_mut().for_each(|r| *r = 0.0);
         }
-        Self {
-            center,
-            radius_by_degree: radius,
-        }
+        Self { center, radius_by_degree: radius }
     }
 
     /// Distance of a pixel from the centre, and the rim radius in its direction, px.
@@ -697,10 +626,7 @@ impl RimShape {
         let i = (deg as usize).min(359);
         let j = (i + 1) % 360;
         let f = deg - i as f64;
-        (
-            d.norm(),
-            self.radius_by_degree[i] * (1.0 - f) + self.radius_by_degree[j] * f,
-        )
+        (d.norm(), self.radius_by_degree[i] * (1.0 - f) + self.radius_by_degree[j] * f)
     }
 }
 
@@ -745,9 +671,7 @@ fn locate_hole(
     let mut holes: Vec<Blob> = analysis
         .blobs
         .iter()
-        .filter(|b| {
-            b.area_px2 >= min_area && b.area_px2 <= max_area && b.aspect() >= 0.25 * view_cos
-        })
+        .filter(|b| b.area_px2 >= min_area && b.area_px2 <= max_area && b.aspect() >= 0.25 * view_cos)
         .cloned()
         .collect();
     if holes.is_empty() {
@@ -755,12 +679,7 @@ fn locate_hole(
             .blobs
             .iter()
             .take(3)
-            .map(|b| {
-                format!(
-                    "{:.0} px² at ({:.0}, {:.0})",
-                    b.area_px2, b.centroid_px[0], b.centroid_px[1]
-                )
-            })
+            .map(|b| format!("{:.0} px² at ({:.0}, {:.0})", b.area_px2, b.centroid_px[0], b.centroid_px[1]))
             .collect::<Vec<_>>()
             .join(", ");
         return Err(MeasureError::new(
@@ -770,19 +689,11 @@ fn locate_hole(
                 "no hole in the LED image: no dark blob of {:.0} to {:.0} px² (diameter {d_min:.1} to {d_max:.1} mm at {depth_mm:.1} mm){}",
                 min_area,
                 max_area,
-                if seen.is_empty() {
-                    String::new()
-                } else {
-                    format!("; blobs seen: {seen}")
-                }
+                if seen.is_empty() { String::new() } else { format!("; blobs seen: {seen}") }
             ),
         ));
     }
-    holes.sort_by(|a, b| {
-        (a.centroid() - expected_px)
-            .norm()
-            .total_cmp(&(b.centroid() - expected_px).norm())
-    });
+    holes.sort_by(|a, b| (a.centroid() - expected_px).norm().total_cmp(&(b.centroid() - expected_px).norm()));
     let blob = holes.remove(0);
     if blob.touches_border {
         return Err(MeasureError::new(
@@ -807,19 +718,13 @@ fn locate_hole(
     let mut ring: Vec<f64> = (0..96)
         .filter_map(|k| {
             let a = std::f64::consts::TAU * k as f64 / 96.0;
-            led.sample(inside + Vector2::new(a.cos(), a.sin()) * ring_radius)
-                .map(f64::from)
+            led.sample(inside + Vector2::new(a.cos(), a.sin()) * ring_radius).map(f64::from)
         })
         .collect();
-    let surface_level = if ring.len() >= 24 {
-        crate::geometry::plane::median(&mut ring) as f32
-    } else {
-        analysis.lit_level
-    };
-    let dark_level = led
-        .sample(inside)
-        .unwrap_or(analysis.dark_level)
-        .min(analysis.dark_level.max(0.0) + 0.5 * contrast);
+    let surface_level =
+        if ring.len() >= 24 { crate::geometry::plane::median(&mut ring) as f32 } else { analysis.lit_level };
+    let dark_level =
+        led.sample(inside).unwrap_or(analysis.dark_level).min(analysis.dark_level.max(0.0) + 0.5 * contrast);
     if surface_level >= clip {
         return Err(MeasureError::new(
             Stage::HoleLocation,
@@ -858,10 +763,8 @@ fn locate_hole(
 fn fit_hole_robust(plane: &Plane, rim: &[Point3<f64>]) -> Option<(SensorHole, Vec<bool>, f64)> {
     let origin = plane.project(&Point3::from(plane.normal.into_inner() * plane.offset_mm));
     let (e1, e2) = plane.basis(&Vector3::x());
-    let local: Vec<Point2<f64>> = rim
-        .iter()
-        .map(|p| Point2::new((p - origin).dot(&e1), (p - origin).dot(&e2)))
-        .collect();
+    let local: Vec<Point2<f64>> =
+        rim.iter().map(|p| Point2::new((p - origin).dot(&e1), (p - origin).dot(&e2))).collect();
     let fit = fit_circle_robust(&local, &CircleFitOptions::default())?;
     let c = fit.circle.center;
     let center = origin + e1 * c.x + e2 * c.y;
@@ -889,18 +792,9 @@ fn fit_hole_paper(plane: &Plane, rim: &[Point3<f64>]) -> Option<(SensorHole, Vec
     let center = Point3::new(x0, y0, z0);
     // The residual of each rim point about the circle of that centre and diameter, in 3D.
     let r = ellipse.semi_major;
-    let rms = (rim
-        .iter()
-        .map(|p| ((p - center).norm() - r).powi(2))
-        .sum::<f64>()
-        / rim.len() as f64)
-        .sqrt();
+    let rms = (rim.iter().map(|p| ((p - center).norm() - r).powi(2)).sum::<f64>() / rim.len() as f64).sqrt();
     Some((
-        SensorHole {
-            center_in_sensor: center,
-            normal_in_sensor: plane.normal,
-            diameter_mm: 2.0 * r,
-        },
+        SensorHole { center_in_sensor: center, normal_in_sensor: plane.normal, diameter_mm: 2.0 * r },
         vec![true; rim.len()],
         rms,
     ))
@@ -919,20 +813,13 @@ fn sector_coverage(plane: &Plane, center: &Point3<f64>, rim: &[Point3<f64>], use
 }
 
 /// The fitted rim circle projected into the image, at `points` angles.
-fn project_circle(
-    calib: &SensorCalibration,
-    plane: &Plane,
-    hole: &SensorHole,
-    points: usize,
-) -> Vec<Point2<f64>> {
+fn project_circle(calib: &SensorCalibration, plane: &Plane, hole: &SensorHole, points: usize) -> Vec<Point2<f64>> {
     let (e1, e2) = plane.basis(&Vector3::x());
     let r = hole.diameter_mm / 2.0;
     (0..points)
         .filter_map(|k| {
             let a = std::f64::consts::TAU * k as f64 / points as f64;
-            calib
-                .camera
-                .project(&(hole.center_in_sensor + (e1 * a.cos() + e2 * a.sin()) * r))
+            calib.camera.project(&(hole.center_in_sensor + (e1 * a.cos() + e2 * a.sin()) * r))
         })
         .collect()
 }
@@ -965,37 +852,21 @@ impl ImageLine {
     /// Least-squares line through the points within `reach` px of `center`.
     fn fit(run: LineRun, points: &[(f64, f64)], center: &Point2<f64>, reach: f64) -> Option<Self> {
         let (ca, cc) = Self::split(run, center);
-        let near: Vec<(f64, f64)> = points
-            .iter()
-            .copied()
-            .filter(|(a, c)| (a - ca).abs() < reach && (c - cc).abs() < reach)
-            .collect();
+        let near: Vec<(f64, f64)> =
+            points.iter().copied().filter(|(a, c)| (a - ca).abs() < reach && (c - cc).abs() < reach).collect();
         if near.len() < 10 {
             return None;
         }
         let n = near.len() as f64;
-        let (ma, mc) = near
-            .iter()
-            .fold((0.0, 0.0), |(sa, sc), (a, c)| (sa + a / n, sc + c / n));
-        let (saa, sac) = near.iter().fold((0.0, 0.0), |(saa, sac), (a, c)| {
-            (saa + (a - ma).powi(2), sac + (a - ma) * (c - mc))
-        });
-        (saa > 0.0).then(|| Self {
-            run,
-            ma,
-            mc,
-            slope: sac / saa,
-        })
+        let (ma, mc) = near.iter().fold((0.0, 0.0), |(sa, sc), (a, c)| (sa + a / n, sc + c / n));
+        let (saa, sac) =
+            near.iter().fold((0.0, 0.0), |(saa, sac), (a, c)| (saa + (a - ma).powi(2), sac + (a - ma) * (c - mc)));
+        (saa > 0.0).then(|| Self { run, ma, mc, slope: sac / saa })
     }
 }
 
 /// The on-plane stripe centres of a line, as (along, across) in its scan coordinates.
-fn on_plane_stripe(
-    line: &LineObservation,
-    run: LineRun,
-    plane: &Plane,
-    plane_rms_mm: f64,
-) -> Vec<(f64, f64)> {
+fn on_plane_stripe(line: &LineObservation, run: LineRun, plane: &Plane, plane_rms_mm: f64) -> Vec<(f64, f64)> {
     let on_plane_tol = (4.0 * plane_rms_mm).max(0.02);
     line.points
         .iter()
@@ -1043,11 +914,7 @@ fn gap_mismatch(on_plane: &[(f64, f64)], line: &ImageLine, rim: &RimShape) -> Op
     )
 }
 
-fn check_gates(
-    diag: &Diagnostics,
-    full_scale: f32,
-    gates: &QualityGates,
-) -> Result<(), MeasureError> {
+fn check_gates(diag: &Diagnostics, full_scale: f32, gates: &QualityGates) -> Result<(), MeasureError> {
     let gate = |kind, message: String| Err(MeasureError::new(Stage::QualityGate, kind, message));
     for (id, line) in [(LaserId::X, &diag.laser_x), (LaserId::Y, &diag.laser_y)] {
         if let Some(m) = line.gap_mismatch_px {

@@ -28,11 +28,9 @@ impl Rgb {
     /// PNG bytes.
     pub fn to_png(&self) -> Vec<u8> {
         let img =
-            image::RgbImage::from_raw(self.width as u32, self.height as u32, self.data.clone())
-                .expect("buffer size");
+            image::RgbImage::from_raw(self.width as u32, self.height as u32, self.data.clone()).expect("buffer size");
         let mut out = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
-            .expect("PNG encoding to memory");
+        img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).expect("PNG encoding to memory");
         out
     }
 }
@@ -41,11 +39,7 @@ impl Rgb {
 pub fn draw_overlay(laser: &Gray, led: &Gray, observations: &Observations) -> Rgb {
     let (w, h) = (led.width, led.height);
     let scale = 255.0 / led.full_scale;
-    let mut rgb = Rgb {
-        width: w,
-        height: h,
-        data: vec![0; 3 * w * h],
-    };
+    let mut rgb = Rgb { width: w, height: h, data: vec![0; 3 * w * h] };
     for i in 0..w * h {
         let g = (led.data[i] * scale * 0.8) as u8;
         let l = (laser.data.get(i).copied().unwrap_or(0.0) * 255.0 / laser.full_scale) as u8;

@@ -4,9 +4,7 @@
 //! object (the hole in the sensor frame and, with a robot pose, in the base frame, with
 //! the diagnostics).
 
-use super::{
-    Diagnostics, ErrorKind, MeasureError, MeasureOptions, Method, SensorMeasurement, Stage, measure,
-};
+use super::{Diagnostics, ErrorKind, MeasureError, MeasureOptions, Method, SensorMeasurement, Stage, measure};
 use crate::calib::SensorCalibration;
 use crate::dataset::Frame;
 use crate::robot::{Robot, RobotPose, pose::to_matrix_rows};
@@ -140,11 +138,9 @@ pub fn measure_capture(
     let led = Gray::decode(input.led, ImageRole::Led, DEFAULT_MAX_PIXELS)?;
     let decode_ms = started.elapsed().as_secs_f64() * 1000.0;
     let frames = match (robot, input.pose) {
-        (Some(robot), Some(pose)) => Some(
-            robot
-                .frames(pose)
-                .map_err(|e| MeasureError::new(Stage::Robot, ErrorKind::BadPose, e.to_string()))?,
-        ),
+        (Some(robot), Some(pose)) => {
+            Some(robot.frames(pose).map_err(|e| MeasureError::new(Stage::Robot, ErrorKind::BadPose, e.to_string()))?)
+        }
         _ => None,
     };
     let m = measure(calib, &laser, &led, options)?;

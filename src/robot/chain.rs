@@ -60,9 +60,7 @@ pub enum RobotError {
         kind: String,
     },
     /// A mimic joint follows a joint that is not on the chain.
-    #[error(
-        "URDF {path}: joint {joint:?} mimics {master:?}, which is not a movable joint of the chain"
-    )]
+    #[error("URDF {path}: joint {joint:?} mimics {master:?}, which is not a movable joint of the chain")]
     BadMimic {
         /// The file.
         path: String,
@@ -100,9 +98,7 @@ pub enum RobotError {
         value: f64,
     },
     /// A joint position is outside the URDF limits.
-    #[error(
-        "joint {joint:?} position {value} {unit} is outside its limits [{lower}, {upper}] {unit}"
-    )]
+    #[error("joint {joint:?} position {value} {unit} is outside its limits [{lower}, {upper}] {unit}")]
     OutOfLimits {
         /// The joint.
         joint: String,
@@ -164,23 +160,15 @@ pub struct MovableJoint {
 impl MovableJoint {
     /// `rad` or `mm`.
     pub fn unit(&self) -> &'static str {
-        if self.kind == JointKind::Prismatic {
-            "mm"
-        } else {
-            "rad"
-        }
+        if self.kind == JointKind::Prismatic { "mm" } else { "rad" }
     }
 
     fn motion(&self, q: f64) -> Isometry3<f64> {
         match self.kind {
-            JointKind::Prismatic => Isometry3::from_parts(
-                Translation3::from(self.axis.into_inner() * q),
-                UnitQuaternion::identity(),
-            ),
-            _ => Isometry3::from_parts(
-                Translation3::identity(),
-                UnitQuaternion::from_axis_angle(&self.axis, q),
-            ),
+            JointKind::Prismatic => {
+                Isometry3::from_parts(Translation3::from(self.axis.into_inner() * q), UnitQuaternion::identity())
+            }
+            _ => Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&self.axis, q)),
         }
     }
 }
@@ -227,10 +215,7 @@ pub struct UrdfModel {
 fn origin_mm(pose: &urdf_rs::Pose) -> Isometry3<f64> {
     let [x, y, z] = pose.xyz.0;
     let [roll, pitch, yaw] = pose.rpy.0;
-    Isometry3::from_parts(
-        Translation3::new(x * 1000.0, y * 1000.0, z * 1000.0),
-        rpy_to_quaternion(roll, pitch, yaw),
-    )
+    Isometry3::from_parts(Translation3::new(x * 1000.0, y * 1000.0, z * 1000.0), rpy_to_quaternion(roll, pitch, yaw))
 }
 
 /// `R = Rz(yaw) Ry(pitch) Rx(roll)` (URDF fixed-axis roll-pitch-yaw) as a quaternion.
@@ -259,10 +244,8 @@ impl UrdfModel {
     /// [`RobotError::Parse`] naming the file.
     pub fn load(path: &std::path::Path) -> Result<Self, RobotError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| RobotError::Parse {
-            path: p.clone(),
-            message: e.to_string(),
-        })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|e| RobotError::Parse { path: p.clone(), message: e.to_string() })?;
         Self::from_str(&text, &p)
     }
 
@@ -271,20 +254,12 @@ impl UrdfModel {
     /// # Errors
     /// [`RobotError::Parse`], [`RobotError::TwoParents`].
     pub fn from_str(text: &str, origin: &str) -> Result<Self, RobotError> {
-        let robot = urdf_rs::read_from_string(text).map_err(|e| RobotError::Parse {
-            path: origin.into(),
-            message: e.to_string(),
-        })?;
+        let robot = urdf_rs::read_from_string(text)
+            .map_err(|e| RobotError::Parse { path: origin.into(), message: e.to_string() })?;
         let mut parent_joint = HashMap::new();
         for joint in &robot.joints {
-            if parent_joint
-                .insert(joint.child.link.clone(), joint.clone())
-                .is_some()
-            {
-                return Err(RobotError::TwoParents {
-                    path: origin.into(),
-                    link: joint.child.link.clone(),
-                });
+            if parent_joint.insert(joint.child.link.clone(), joint.clone()).is_some() {
+                return Err(RobotError::TwoParents { path: origin.into(), link: joint.child.link.clone() });
             }
         }
         Ok(Self {
@@ -307,10 +282,7 @@ impl UrdfModel {
     /// Joints from the root down to `link`, root first.
     fn path_to(&self, link: &str) -> Result<Vec<&urdf_rs::Joint>, RobotError> {
         if !self.links.iter().any(|l| l == link) {
-            return Err(RobotError::UnknownLink {
-                path: self.path.clone(),
-                link: link.into(),
-            });
+            return Err(RobotError::UnknownLink { path: self.path.clone(), link: link.into() });
         }
         let mut path = Vec::new();
         let mut current = link;
@@ -336,31 +308,18 @@ impl UrdfModel {
         let path_from = self.path_to(from)?;
         let path_to = self.path_to(to)?;
         let root_of = |p: &[&urdf_rs::Joint], link: &str| {
-            p.first()
-                .map(|j| j.parent.link.clone())
-                .unwrap_or_else(|| link.to_string())
+            p.first().map(|j| j.parent.link.clone()).unwrap_or_else(|| link.to_string())
         };
         if root_of(&path_from, from) != root_of(&path_to, to) {
-            return Err(RobotError::NoPath {
-                path: self.path.clone(),
-                from: from.into(),
-                to: to.into(),
-            });
+            return Err(RobotError::NoPath { path: self.path.clone(), from: from.into(), to: to.into() });
         }
-        let common = path_from
-            .iter()
-            .zip(&path_to)
-            .take_while(|(a, b)| a.name == b.name)
-            .count();
+        let common = path_from.iter().zip(&path_to).take_while(|(a, b)| a.name == b.name).count();
         let mut joints = Vec::new();
         let (up, up_tail) = self.steps(&path_from[common..], &mut joints)?;
         let (down, down_tail) = self.steps(&path_to[common..], &mut joints)?;
         for j in &joints {
             if let Some((master, _, _)) = &j.mimic {
-                if !joints
-                    .iter()
-                    .any(|m| &m.name == master && m.mimic.is_none())
-                {
+                if !joints.iter().any(|m| &m.name == master && m.mimic.is_none()) {
                     return Err(RobotError::BadMimic {
                         path: self.path.clone(),
                         joint: j.name.clone(),
@@ -369,15 +328,7 @@ impl UrdfModel {
                 }
             }
         }
-        Ok(Chain {
-            from_link: from.into(),
-            to_link: to.into(),
-            joints,
-            up,
-            up_tail,
-            down,
-            down_tail,
-        })
+        Ok(Chain { from_link: from.into(), to_link: to.into(), joints, up, up_tail, down, down_tail })
     }
 
     fn steps(
@@ -404,27 +355,17 @@ impl UrdfModel {
             };
             let axis = Vector3::from(joint.axis.xyz.0);
             if !(axis.norm() > 1e-12) || !axis.iter().all(|a| a.is_finite()) {
-                return Err(RobotError::ZeroAxis {
-                    path: self.path.clone(),
-                    joint: joint.name.clone(),
-                });
+                return Err(RobotError::ZeroAxis { path: self.path.clone(), joint: joint.name.clone() });
             }
-            let scale = if kind == JointKind::Prismatic {
-                1000.0
-            } else {
-                1.0
-            };
+            let scale = if kind == JointKind::Prismatic { 1000.0 } else { 1.0 };
             let (lower, upper) = match kind {
                 JointKind::Continuous => (f64::NEG_INFINITY, f64::INFINITY),
                 _ => (joint.limit.lower * scale, joint.limit.upper * scale),
             };
-            let mimic = joint.mimic.as_ref().map(|m| {
-                (
-                    m.joint.clone(),
-                    m.multiplier.unwrap_or(1.0),
-                    m.offset.unwrap_or(0.0) * scale,
-                )
-            });
+            let mimic = joint
+                .mimic
+                .as_ref()
+                .map(|m| (m.joint.clone(), m.multiplier.unwrap_or(1.0), m.offset.unwrap_or(0.0) * scale));
             joints.push(MovableJoint {
                 name: joint.name.clone(),
                 kind,
@@ -433,10 +374,7 @@ impl UrdfModel {
                 upper,
                 mimic,
             });
-            steps.push(Step {
-                parent_from_origin: pending,
-                joint: Some(joints.len() - 1),
-            });
+            steps.push(Step { parent_from_origin: pending, joint: Some(joints.len() - 1) });
             pending = Isometry3::identity();
         }
         Ok((steps, pending))
@@ -484,9 +422,7 @@ impl Chain {
     ) -> Result<Vec<f64>, RobotError> {
         for name in positions.keys() {
             if !known.iter().any(|k| k == name) {
-                return Err(RobotError::UnknownJoint {
-                    joint: name.clone(),
-                });
+                return Err(RobotError::UnknownJoint { joint: name.clone() });
             }
         }
         let mut values = vec![0.0; self.joints.len()];
@@ -494,16 +430,9 @@ impl Chain {
             if j.mimic.is_some() {
                 continue;
             }
-            let q = *positions
-                .get(&j.name)
-                .ok_or_else(|| RobotError::MissingJoint {
-                    joint: j.name.clone(),
-                })?;
+            let q = *positions.get(&j.name).ok_or_else(|| RobotError::MissingJoint { joint: j.name.clone() })?;
             if !q.is_finite() {
-                return Err(RobotError::NotFinite {
-                    joint: j.name.clone(),
-                    value: q,
-                });
+                return Err(RobotError::NotFinite { joint: j.name.clone(), value: q });
             }
             if q < j.lower - limits.tolerance || q > j.upper + limits.tolerance {
                 return Err(RobotError::OutOfLimits {
@@ -518,11 +447,7 @@ impl Chain {
         }
         for (i, j) in self.joints.iter().enumerate() {
             if let Some((master, multiplier, offset)) = &j.mimic {
-                let m = self
-                    .joints
-                    .iter()
-                    .position(|k| &k.name == master)
-                    .unwrap_or(i);
+                let m = self.joints.iter().position(|k| &k.name == master).unwrap_or(i);
                 values[i] = values[m] * multiplier + offset;
             }
         }
@@ -583,30 +508,18 @@ mod tests {
     fn hand_computed_pose_of_a_two_joint_arm() {
         let model = UrdfModel::from_str(TWO_LINK, "t.urdf").unwrap();
         let chain = model.chain("base_link", "cam").unwrap();
-        let q: JointPositions = [
-            ("j1".to_string(), std::f64::consts::FRAC_PI_2),
-            ("j2".to_string(), 100.0),
-        ]
-        .into();
-        let values = chain
-            .resolve(&q, &model.movable_joint_names(), LimitTolerance::default())
-            .unwrap();
+        let q: JointPositions = [("j1".to_string(), std::f64::consts::FRAC_PI_2), ("j2".to_string(), 100.0)].into();
+        let values = chain.resolve(&q, &model.movable_joint_names(), LimitTolerance::default()).unwrap();
         let t = chain.forward_with(&values);
         // j1 turns +90° about z at z = 100 mm; j2 slides 200 + 100 mm along the turned x (= base y);
         // tool0 is 50 mm up, pitched +90° about y; cam is 10 mm along tool0's y (= base y... turned: -x).
         // tool0's y axis: Rz(90) Ry(90) e_y = Rz(90) e_y = -e_x.
         let p = t.translation.vector;
-        assert!(
-            (p - Vector3::new(-10.0, 300.0, 150.0)).norm() < 1e-12,
-            "{p}"
-        );
+        assert!((p - Vector3::new(-10.0, 300.0, 150.0)).norm() < 1e-12, "{p}");
         let z_axis = t.rotation * Vector3::z();
         // Ry(90) e_z = e_x; Rz(90) e_x = e_y.
         assert!((z_axis - Vector3::y()).norm() < 1e-12);
-        let back = model
-            .chain("cam", "base_link")
-            .unwrap()
-            .forward_with(&values);
+        let back = model.chain("cam", "base_link").unwrap().forward_with(&values);
         assert!((back * t).translation.vector.norm() < 1e-12);
     }
 
@@ -616,12 +529,7 @@ mod tests {
         let chain = model.chain("base_link", "cam").unwrap();
         let known = model.movable_joint_names();
         let tol = LimitTolerance::default();
-        let q = |pairs: &[(&str, f64)]| {
-            pairs
-                .iter()
-                .map(|(k, v)| (k.to_string(), *v))
-                .collect::<JointPositions>()
-        };
+        let q = |pairs: &[(&str, f64)]| pairs.iter().map(|(k, v)| (k.to_string(), *v)).collect::<JointPositions>();
         assert_eq!(
             chain.resolve(&q(&[("j1", 0.0)]), &known, tol),
             Err(RobotError::MissingJoint { joint: "j2".into() })
@@ -635,17 +543,10 @@ mod tests {
             Err(RobotError::NotFinite { .. })
         ));
         assert_eq!(
-            chain
-                .resolve(&q(&[("j1", 0.0), ("j2", 600.0)]), &known, tol)
-                .unwrap_err()
-                .to_string(),
+            chain.resolve(&q(&[("j1", 0.0), ("j2", 600.0)]), &known, tol).unwrap_err().to_string(),
             "joint \"j2\" position 600 mm is outside its limits [0, 500] mm"
         );
-        assert!(
-            chain
-                .resolve(&q(&[("j1", 2.00005), ("j2", 0.0)]), &known, tol)
-                .is_ok()
-        );
+        assert!(chain.resolve(&q(&[("j1", 2.00005), ("j2", 0.0)]), &known, tol).is_ok());
     }
 
     #[test]
@@ -658,26 +559,12 @@ mod tests {
         );
         let model = UrdfModel::from_str(TWO_LINK, "t.urdf").unwrap();
         assert_eq!(
-            model
-                .chain("base_link", "sensor_optical_frame")
-                .unwrap_err(),
-            RobotError::UnknownLink {
-                path: "t.urdf".into(),
-                link: "sensor_optical_frame".into()
-            }
+            model.chain("base_link", "sensor_optical_frame").unwrap_err(),
+            RobotError::UnknownLink { path: "t.urdf".into(), link: "sensor_optical_frame".into() }
         );
-        let island = TWO_LINK.replace(
-            "<link name=\"cam\"/>",
-            "<link name=\"cam\"/><link name=\"island\"/>",
-        );
+        let island = TWO_LINK.replace("<link name=\"cam\"/>", "<link name=\"cam\"/><link name=\"island\"/>");
         let model = UrdfModel::from_str(&island, "i.urdf").unwrap();
-        assert!(matches!(
-            model.chain("base_link", "island"),
-            Err(RobotError::NoPath { .. })
-        ));
-        assert!(matches!(
-            UrdfModel::from_str("<robot><link", "b.urdf"),
-            Err(RobotError::Parse { .. })
-        ));
+        assert!(matches!(model.chain("base_link", "island"), Err(RobotError::NoPath { .. })));
+        assert!(matches!(UrdfModel::from_str("<robot><link", "b.urdf"), Err(RobotError::Parse { .. })));
     }
 }

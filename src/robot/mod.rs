@@ -114,10 +114,7 @@ impl Robot {
             RobotPose::FlangePose(f) => {
                 let frame_from_flange = f.frame_from_flange()?;
                 let base_from_frame = self.model.chain(&self.base_link, &f.frame_link)?.rigid()?;
-                let flange_from_sensor = self
-                    .model
-                    .chain(&f.flange_link, &self.sensor_link)?
-                    .rigid()?;
+                let flange_from_sensor = self.model.chain(&f.flange_link, &self.sensor_link)?.rigid()?;
                 let base_from_flange = base_from_frame * frame_from_flange;
                 Ok(RobotFrames {
                     base_from_sensor: base_from_flange * flange_from_sensor,
@@ -128,9 +125,7 @@ impl Robot {
     }
 
     fn frames_at_joints(&self, q: &JointPositions) -> Result<RobotFrames, RobotError> {
-        let values = self
-            .base_from_sensor_chain
-            .resolve(q, &self.movable, self.limits)?;
+        let values = self.base_from_sensor_chain.resolve(q, &self.movable, self.limits)?;
         let base_from_sensor = self.base_from_sensor_chain.forward_with(&values);
         // The flange is usually on the way to the sensor: its pose is the sensor's times
         // the rigid mount, when that part of the chain is rigid.
@@ -140,9 +135,6 @@ impl Robot {
             .ok()
             .and_then(|c| c.rigid().ok())
             .map(|sensor_from_flange| base_from_sensor * sensor_from_flange);
-        Ok(RobotFrames {
-            base_from_sensor,
-            base_from_flange,
-        })
+        Ok(RobotFrames { base_from_sensor, base_from_flange })
     }
 }

@@ -70,10 +70,7 @@ impl FlangePose {
     pub fn frame_from_flange(&self) -> Result<Isometry3<f64>, RobotError> {
         let bad = |m: String| RobotError::BadFlangePose(m);
         if !self.position_mm.iter().all(|v| v.is_finite()) {
-            return Err(bad(format!(
-                "position_mm {:?} is not finite",
-                self.position_mm
-            )));
+            return Err(bad(format!("position_mm {:?} is not finite", self.position_mm)));
         }
         let given = [
             self.quaternion_wxyz.is_some(),
@@ -87,19 +84,13 @@ impl FlangePose {
             ));
         }
         let finite = |name: &str, v: &[f64]| {
-            if v.iter().all(|x| x.is_finite()) {
-                Ok(())
-            } else {
-                Err(bad(format!("{name} {v:?} is not finite")))
-            }
+            if v.iter().all(|x| x.is_finite()) { Ok(()) } else { Err(bad(format!("{name} {v:?} is not finite"))) }
         };
         let rotation = if let Some(q) = self.quaternion_wxyz {
             finite("quaternion_wxyz", &q)?;
             let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
             if (norm - 1.0).abs() > 1e-3 {
-                return Err(bad(format!(
-                    "quaternion_wxyz {q:?} is not a unit quaternion (norm {norm})"
-                )));
+                return Err(bad(format!("quaternion_wxyz {q:?} is not a unit quaternion (norm {norm})")));
             }
             UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
         } else if let Some([a, b, c]) = self.kuka_abc_deg {
@@ -138,11 +129,7 @@ impl PoseConventions {
     /// All conventions of one pose.
     pub fn of(pose: &Isometry3<f64>) -> Self {
         let q = pose.rotation;
-        let q = if q.w < 0.0 {
-            UnitQuaternion::new_unchecked(-q.into_inner())
-        } else {
-            q
-        };
+        let q = if q.w < 0.0 { UnitQuaternion::new_unchecked(-q.into_inner()) } else { q };
         let (roll, pitch, yaw) = zyx_angles(&q.to_rotation_matrix().into_inner());
         let t = pose.translation.vector;
         Self {
@@ -160,11 +147,7 @@ impl PoseConventions {
 pub fn zyx_angles(r: &Matrix3<f64>) -> (f64, f64, f64) {
     let sy = -r[(2, 0)];
     if sy.abs() < 1.0 - 1e-12 {
-        (
-            r[(2, 1)].atan2(r[(2, 2)]),
-            sy.asin(),
-            r[(1, 0)].atan2(r[(0, 0)]),
-        )
+        (r[(2, 1)].atan2(r[(2, 2)]), sy.asin(), r[(1, 0)].atan2(r[(0, 0)]))
     } else {
         let y = std::f64::consts::FRAC_PI_2.copysign(sy);
         (0.0, y, (-r[(0, 1)]).atan2(r[(1, 1)]))
@@ -186,12 +169,7 @@ pub fn rotation_of_rows(rows: &[[f64; 4]; 4]) -> Rotation3<f64> {
 mod tests {
     use super::*;
 
-    fn pose(
-        q: Option<[f64; 4]>,
-        abc: Option<[f64; 3]>,
-        wpr: Option<[f64; 3]>,
-        rv: Option<[f64; 3]>,
-    ) -> FlangePose {
+    fn pose(q: Option<[f64; 4]>, abc: Option<[f64; 3]>, wpr: Option<[f64; 3]>, rv: Option<[f64; 3]>) -> FlangePose {
         FlangePose {
             frame_link: "base_link".into(),
             flange_link: "tool0".into(),
@@ -211,20 +189,10 @@ mod tests {
             pose(Some([h, 0.0, 0.0, h]), None, None, None),
             pose(None, Some([90.0, 0.0, 0.0]), None, None),
             pose(None, None, Some([0.0, 0.0, 90.0]), None),
-            pose(
-                None,
-                None,
-                None,
-                Some([0.0, 0.0, std::f64::consts::FRAC_PI_2]),
-            ),
+            pose(None, None, None, Some([0.0, 0.0, std::f64::consts::FRAC_PI_2])),
         ] {
             let t = p.frame_from_flange().unwrap();
-            assert!(
-                (t.rotation.to_rotation_matrix().into_inner() - expected)
-                    .abs()
-                    .max()
-                    < 1e-12
-            );
+            assert!((t.rotation.to_rotation_matrix().into_inner() - expected).abs().max() < 1e-12);
             assert_eq!(t.translation.vector, Vector3::new(500.0, 0.0, 0.0));
         }
     }
@@ -233,12 +201,8 @@ mod tests {
     fn kuka_abc_and_fanuc_wpr_are_the_same_matrix_reversed() {
         // Hand-worked: A = 30°, B = 20°, C = 10°; Rz(30) Ry(20) Rx(10), entry (2, 0) = -sin 20°,
         // entry (0, 0) = cos 30° cos 20°, entry (2, 2) = cos 20° cos 10°.
-        let kuka = pose(None, Some([30.0, 20.0, 10.0]), None, None)
-            .frame_from_flange()
-            .unwrap();
-        let fanuc = pose(None, None, Some([10.0, 20.0, 30.0]), None)
-            .frame_from_flange()
-            .unwrap();
+        let kuka = pose(None, Some([30.0, 20.0, 10.0]), None, None).frame_from_flange().unwrap();
+        let fanuc = pose(None, None, Some([10.0, 20.0, 30.0]), None).frame_from_flange().unwrap();
         let m = kuka.rotation.to_rotation_matrix().into_inner();
         let (s20, c20) = 20f64.to_radians().sin_cos();
         assert!((m[(2, 0)] + s20).abs() < 1e-12);
@@ -249,10 +213,7 @@ mod tests {
 
     #[test]
     fn every_convention_round_trips() {
-        let original = Isometry3::from_parts(
-            Translation3::new(812.4, -35.1, 402.7),
-            zyx_rotation(2.1, -0.7, 0.4),
-        );
+        let original = Isometry3::from_parts(Translation3::new(812.4, -35.1, 402.7), zyx_rotation(2.1, -0.7, 0.4));
         let all = PoseConventions::of(&original);
         for p in [
             pose(Some(all.quaternion_wxyz), None, None, None),
@@ -260,12 +221,7 @@ mod tests {
             pose(None, None, Some(all.fanuc_wpr_deg), None),
             pose(None, None, None, Some(all.rotation_vector)),
         ] {
-            let back = FlangePose {
-                position_mm: all.position_mm,
-                ..p
-            }
-            .frame_from_flange()
-            .unwrap();
+            let back = FlangePose { position_mm: all.position_mm, ..p }.frame_from_flange().unwrap();
             assert!(back.rotation.angle_to(&original.rotation) < 1e-12);
             assert!((back.translation.vector - original.translation.vector).norm() < 1e-12);
         }
@@ -274,21 +230,10 @@ mod tests {
     #[test]
     fn refuses_ambiguous_or_broken_orientations() {
         let both = pose(Some([1.0, 0.0, 0.0, 0.0]), Some([0.0; 3]), None, None);
-        assert!(
-            both.frame_from_flange()
-                .unwrap_err()
-                .to_string()
-                .contains("exactly one orientation")
-        );
+        assert!(both.frame_from_flange().unwrap_err().to_string().contains("exactly one orientation"));
         let none = pose(None, None, None, None);
         assert!(none.frame_from_flange().is_err());
         let scaled = pose(Some([2.0, 0.0, 0.0, 0.0]), None, None, None);
-        assert!(
-            scaled
-                .frame_from_flange()
-                .unwrap_err()
-                .to_string()
-                .contains("not a unit quaternion")
-        );
+        assert!(scaled.frame_from_flange().unwrap_err().to_string().contains("not a unit quaternion"));
     }
 }

@@ -69,11 +69,7 @@ pub fn scene_from_params(calib: &SensorCalibration, p: &PlateParams) -> PlateSce
     let ray = cam.ray_in_sensor(pixel).unwrap_or_else(Vector3::z);
     let center = Point3::from(ray * p.distance_mm);
     let (tilt, az) = (p.tilt_deg.to_radians(), p.tilt_azimuth_deg.to_radians());
-    let normal = Unit::new_normalize(Vector3::new(
-        tilt.sin() * az.cos(),
-        tilt.sin() * az.sin(),
-        -tilt.cos(),
-    ));
+    let normal = Unit::new_normalize(Vector3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), -tilt.cos()));
     PlateScene::new(center, normal, p.diameter_mm, p.thickness_mm)
 }
 
@@ -159,11 +155,7 @@ pub fn seeded_plate_set_with(calib: &SensorCalibration, spec: &SetSpec) -> Vec<P
             focus_z_mm: 0.5 * (spec.distance_mm.0 + spec.distance_mm.1),
             ..RenderOptions::default()
         };
-        cases.push(PlateCase {
-            id: format!("P{:03}", k + 1),
-            scene,
-            options,
-        });
+        cases.push(PlateCase { id: format!("P{:03}", k + 1), scene, options });
     }
     cases
 }

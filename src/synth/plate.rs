@@ -75,10 +75,7 @@ impl PlateScene {
         let y = z.cross(&x);
         let rotation = UnitQuaternion::from_basis_unchecked(&[x, y, z]);
         Self {
-            sensor_from_plate: Isometry3::from_parts(
-                Translation3::from(center_in_sensor.coords),
-                rotation,
-            ),
+            sensor_from_plate: Isometry3::from_parts(Translation3::from(center_in_sensor.coords), rotation),
             diameter_mm,
             thickness_mm,
             other_holes: Vec::new(),
@@ -101,11 +98,8 @@ impl PlateScene {
     }
 
     fn holes(&self) -> impl Iterator<Item = PlateHole> + '_ {
-        std::iter::once(PlateHole {
-            center_mm: [0.0, 0.0],
-            diameter_mm: self.diameter_mm,
-        })
-        .chain(self.other_holes.iter().copied())
+        std::iter::once(PlateHole { center_mm: [0.0, 0.0], diameter_mm: self.diameter_mm })
+            .chain(self.other_holes.iter().copied())
     }
 
     fn in_plate(&self, x: f64, y: f64) -> bool {
@@ -114,10 +108,8 @@ impl PlateScene {
     }
 
     fn hole_at(&self, x: f64, y: f64) -> Option<PlateHole> {
-        self.holes().find(|h| {
-            (x - h.center_mm[0]).powi(2) + (y - h.center_mm[1]).powi(2)
-                < (h.diameter_mm / 2.0).powi(2)
-        })
+        self.holes()
+            .find(|h| (x - h.center_mm[0]).powi(2) + (y - h.center_mm[1]).powi(2) < (h.diameter_mm / 2.0).powi(2))
     }
 
     /// Material at (x, y) of a face of the slab.
@@ -245,11 +237,7 @@ struct Laser {
     reference: f64,
 }
 
-fn trace(
-    scene: &PlateScene,
-    plate_from_sensor: &Isometry3<f64>,
-    ray_in_sensor: &Vector3<f64>,
-) -> Hit {
+fn trace(scene: &PlateScene, plate_from_sensor: &Isometry3<f64>, ray_in_sensor: &Vector3<f64>) -> Hit {
     let origin = plate_from_sensor * Point3::origin();
     let dir = plate_from_sensor * ray_in_sensor;
     let background = || {
@@ -258,7 +246,7 @@ fn trace(
         Hit {
             material: Material::Background,
             point: plate_from_sensor * p_sensor,
-            normal: plate_from_sensor * -Vector3::z()
+            normal: plate_from_sensor * -Vector3::z(),
         }
     };
     if dir.z >= 0.0 {
@@ -270,19 +258,12 @@ fn trace(
         return background();
     }
     let Some(hole) = scene.hole_at(p0.x, p0.y) else {
-        return Hit {
-            material: Material::Surface,
-            point: p0,
-            normal: Vector3::z()
-        };
+        return Hit { material: Material::Surface, point: p0, normal: Vector3::z() };
     };
     // Inside the hole: where does the ray leave the cylinder?
     let c = Vector2::new(hole.center_mm[0], hole.center_mm[1]);
     let r = hole.diameter_mm / 2.0;
-    let (o2, d2) = (
-        Vector2::new(origin.x, origin.y) - c,
-        Vector2::new(dir.x, dir.y),
-    );
+    let (o2, d2) = (Vector2::new(origin.x, origin.y) - c, Vector2::new(dir.x, dir.y));
     let a = d2.norm_squared();
     let t_exit = if a > 1e-18 {
         let b = 2.0 * o2.dot(&d2);
@@ -296,11 +277,7 @@ fn trace(
     if p_exit.z >= -scene.thickness_mm {
         let radial = Vector2::new(p_exit.x, p_exit.y) - c;
         let normal = -Vector3::new(radial.x, radial.y, 0.0).normalize();
-        return Hit {
-            material: Material::Wall,
-            point: p_exit,
-            normal
-        };
+        return Hit { material: Material::Wall, point: p_exit, normal };
     }
     background()
 }
@@ -312,16 +289,12 @@ impl Lights {
         options: &RenderOptions,
         plate_from_sensor: &Isometry3<f64>,
     ) -> Self {
-        let n_leds = 12;
+        let n_leds = 24;
         let leds = (0..n_leds)
             .map(|k| {
                 let a = std::f64::consts::TAU * k as f64 / n_leds as f64;
                 plate_from_sensor
-                    * Point3::new(
-                        options.led_ring_radius_mm * a.cos(),
-                        options.led_ring_radius_mm * a.sin(),
-                        0.0,
-                    )
+                    * Point3::new(options.led_ring_radius_mm * a.cos(), options.led_ring_radius_mm * a.sin(), 0.0)
             })
             .collect::<Vec<_>>();
         // Irradiance of a frontal plate in focus on the axis, for normalisation (the LED is
@@ -330,11 +303,7 @@ impl Lights {
             .map(|k| {
                 let a = std::f64::consts::TAU * k as f64 / n_leds as f64;
                 let l = Vector3::new(0.0, 0.0, options.focus_z_mm)
-                    - Vector3::new(
-                        options.led_ring_radius_mm * a.cos(),
-                        options.led_ring_radius_mm * a.sin(),
-                        0.0,
-                    );
+                    - Vector3::new(options.led_ring_radius_mm * a.cos(), options.led_ring_radius_mm * a.sin(), 0.0);
                 (l.z / l.norm()) / l.norm_squared()
             })
             .sum::<f64>();
@@ -347,11 +316,7 @@ impl Lights {
             let n = plane.normal.into_inner();
             // The emitter: the point of the sheet in the lens plane nearest the optical axis.
             let lateral = n.x * n.x + n.y * n.y;
-            let emitter = Point3::new(
-                plane.offset_mm * n.x / lateral,
-                plane.offset_mm * n.y / lateral,
-                0.0,
-            );
+            let emitter = Point3::new(plane.offset_mm * n.x / lateral, plane.offset_mm * n.y / lateral, 0.0);
             // Irradiance factor on a frontal plate where the sheet crosses the optical axis.
             let reference = Vector3::new(0.0, 0.0, plane.offset_mm / n.z) - emitter.coords;
             let reference = (reference.z / reference.norm()) / reference.norm();
@@ -362,12 +327,7 @@ impl Lights {
                 reference,
             });
         }
-        Self {
-            leds,
-            lasers,
-            camera: plate_from_sensor * Point3::origin(),
-            led_norm,
-        }
+        Self { leds, lasers, camera: plate_from_sensor * Point3::origin(), led_norm }
     }
 }
 
@@ -391,11 +351,7 @@ fn shade(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: &Hit
     let led = options.led_level_dn * albedo * led / lights.led_norm;
     // Lasers.
     let view = (lights.camera - p).normalize();
-    let mut laser = if hit.material == Material::Surface {
-        options.ambient_dn * albedo
-    } else {
-        0.0
-    };
+    let mut laser = if hit.material == Material::Surface { options.ambient_dn * albedo } else { 0.0 };
     let w = options.laser_half_thickness_mm;
     for (k, laser_light) in lights.lasers.iter().enumerate() {
         if !options.lasers_on[k] {
@@ -414,14 +370,10 @@ fn shade(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: &Hit
             continue;
         }
         let profile = (-2.0 * d * d / (w * w)).exp();
-        let mut value =
-            options.laser_peak_dn * albedo * profile * (cos_i / dist) / laser_light.reference;
+        let mut value = options.laser_peak_dn * albedo * profile * (cos_i / dist) / laser_light.reference;
         if options.glint > 0.0 {
             let h = (l + view).normalize();
-            value += options.laser_peak_dn
-                * options.glint
-                * profile
-                * n.dot(&h).max(0.0).powf(options.glint_shininess);
+            value += options.laser_peak_dn * options.glint * profile * n.dot(&h).max(0.0).powf(options.glint_shininess);
         }
         laser += value;
     }
@@ -429,11 +381,7 @@ fn shade(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: &Hit
 }
 
 /// Renders the laser and LED images of a scene.
-pub fn render(
-    calib: &SensorCalibration,
-    scene: &PlateScene,
-    options: &RenderOptions,
-) -> RenderedCapture {
+pub fn render(calib: &SensorCalibration, scene: &PlateScene, options: &RenderOptions) -> RenderedCapture {
     let cam = &calib.camera;
     let (w, h) = (cam.width as usize, cam.height as usize);
     let shifted = |shift: [f64; 3]| {
@@ -447,8 +395,7 @@ pub fn render(
         .into_par_iter()
         .map(|i| {
             let px = Point2::new((i % w) as f64, (i / w) as f64);
-            cam.ray_in_sensor(px)
-                .unwrap_or_else(|| Vector3::new(0.0, 0.0, 1.0))
+            cam.ray_in_sensor(px).unwrap_or_else(|| Vector3::new(0.0, 0.0, 1.0))
         })
         .collect();
     let (laser, depth_l) = render_one(calib, scene, options, &rays, true);
@@ -486,20 +433,14 @@ fn render_one(
         if dir.z.abs() < 1e-12 {
             options.focus_z_mm
         } else {
-            (ray * (-origin.z / dir.z))
-                .z
-                .clamp(1.0, options.focus_z_mm * 3.0)
+            (ray * (-origin.z / dir.z)).z.clamp(1.0, options.focus_z_mm * 3.0)
         }
     };
     let centre: Vec<(Material, f64, f64)> = rays
         .par_iter()
         .map(|ray| {
             let hit = trace(scene, &plate_from_sensor, ray);
-            (
-                hit.material,
-                pick(shade(scene, options, &lights, &hit)),
-                plane_depth(ray),
-            )
+            (hit.material, pick(shade(scene, options, &lights, &hit)), plane_depth(ray))
         })
         .collect();
     let stripe_level = 0.002 * options.laser_peak_dn;
@@ -518,8 +459,7 @@ fn render_one(
                         }
                         let j = nv as usize * w + nu as usize;
                         if centre[j].0 != material
-                            || (laser_image
-                                && centre[j].1 > options.ambient_dn * 2.0 + stripe_level)
+                            || (laser_image && centre[j].1 > options.ambient_dn * 2.0 + stripe_level)
                         {
                             edge = true;
                             break 'n;
@@ -554,51 +494,26 @@ fn render_one(
 }
 
 /// Defocus, noise and quantisation.
-fn finish(
-    values: Vec<f64>,
-    depth: &[f64],
-    w: usize,
-    h: usize,
-    options: &RenderOptions,
-    rng: &mut SplitMix64,
-) -> Gray {
+fn finish(values: Vec<f64>, depth: &[f64], w: usize, h: usize, options: &RenderOptions, rng: &mut SplitMix64) -> Gray {
     let sigma_of = |z: f64| {
-        options.blur_sigma_px
-            + options.blur_px_per_mm * (z.min(options.focus_z_mm * 3.0) - options.focus_z_mm).abs()
+        options.blur_sigma_px + options.blur_px_per_mm * (z.min(options.focus_z_mm * 3.0) - options.focus_z_mm).abs()
     };
     // Depth range of the plate (the background is far out of focus but nearly black).
-    let plate_depths = depth
-        .iter()
-        .copied()
-        .filter(|z| *z < options.focus_z_mm * 3.0);
-    let (z_min, z_max) = plate_depths.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), z| {
-        (a.min(z), b.max(z))
-    });
+    let plate_depths = depth.iter().copied().filter(|z| *z < options.focus_z_mm * 3.0);
+    let (z_min, z_max) = plate_depths.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), z| (a.min(z), b.max(z)));
     let (s_a, s_b) = if z_min.is_finite() {
         let (a, b) = (sigma_of(z_min), sigma_of(z_max));
-        let s_focus = if (z_min..=z_max).contains(&options.focus_z_mm) {
-            options.blur_sigma_px
-        } else {
-            a.min(b)
-        };
+        let s_focus = if (z_min..=z_max).contains(&options.focus_z_mm) { options.blur_sigma_px } else { a.min(b) };
         (s_focus, a.max(b))
     } else {
         (options.blur_sigma_px, options.blur_sigma_px)
     };
     let blurred_a = gaussian_blur(&values, w, h, s_a);
-    let blurred_b = if (s_b - s_a).abs() > 1e-3 {
-        gaussian_blur(&values, w, h, s_b)
-    } else {
-        blurred_a.clone()
-    };
+    let blurred_b = if (s_b - s_a).abs() > 1e-3 { gaussian_blur(&values, w, h, s_b) } else { blurred_a.clone() };
     let mut data = Vec::with_capacity(w * h);
     for i in 0..w * h {
         let s = sigma_of(depth[i]).clamp(s_a, s_b);
-        let f = if s_b > s_a {
-            (s - s_a) / (s_b - s_a)
-        } else {
-            0.0
-        };
+        let f = if s_b > s_a { (s - s_a) / (s_b - s_a) } else { 0.0 };
         let mut x = blurred_a[i] * (1.0 - f) + blurred_b[i] * f;
         if options.gain_e_per_dn > 0.0 {
             x += (x.max(0.0) / options.gain_e_per_dn).sqrt() * rng.normal();
@@ -606,12 +521,7 @@ fn finish(
         x += options.read_noise_dn * rng.normal();
         data.push(x.round().clamp(0.0, 255.0) as f32);
     }
-    Gray {
-        width: w,
-        height: h,
-        data,
-        full_scale: 255.0,
-    }
+    Gray { width: w, height: h, data, full_scale: 255.0 }
 }
 
 /// Separable Gaussian blur (sigma in px; no blur below 0.05 px).
@@ -620,9 +530,7 @@ fn gaussian_blur(values: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
         return values.to_vec();
     }
     let radius = (3.5 * sigma).ceil() as i64;
-    let kernel: Vec<f64> = (-radius..=radius)
-        .map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp())
-        .collect();
+    let kernel: Vec<f64> = (-radius..=radius).map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp()).collect();
     let norm: f64 = kernel.iter().sum();
     let kernel: Vec<f64> = kernel.iter().map(|k| k / norm).collect();
     let mut tmp = vec![0.0; w * h];

@@ -95,11 +95,7 @@ pub fn otsu_threshold(values: &[f32], full_scale: f32) -> f32 {
         hist[((v * scale) as usize).min(255)] += 1;
     }
     let total: u64 = hist.iter().sum();
-    let sum_all: f64 = hist
-        .iter()
-        .enumerate()
-        .map(|(i, &c)| i as f64 * c as f64)
-        .sum();
+    let sum_all: f64 = hist.iter().enumerate().map(|(i, &c)| i as f64 * c as f64).sum();
     let (mut w0, mut sum0, mut best, mut best_t) = (0u64, 0f64, -1f64, 0usize);
     for (t, &c) in hist.iter().enumerate() {
         w0 += c;
@@ -126,21 +122,30 @@ pub fn otsu_threshold(values: &[f32], full_scale: f32) -> f32 {
 /// Blobs smaller than `min_area_px2` (full-resolution px²) are dropped.
 pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
     let (small, w, h) = reduced_median(img);
-    let threshold = otsu_threshold(&small, img.full_scale);
-    let mut lit: Vec<f32> = small
-        .iter()
-        .copied()
-        .filter(|&v| v >= threshold)
-        .step_by(3)
-        .collect();
-    let mut dark: Vec<f32> = small
-        .iter()
-        .copied()
-        .filter(|&v| v < threshold)
-        .step_by(3)
-        .collect();
-    let lit_level = median_f32(&mut lit);
-    let dark_level = median_f32(&mut dark);
+    // A hole is dark against the lit surface. Where Otsu splits two lit surfaces (the plate
+    // and a surface behind its edge, or the shading of one), the dark class is not dark:
+    // split the darker class again, at most twice; with no dark class, there is no hole.
+    let levels = |t: f32| {
+        let mut lit: Vec<f32> = small.iter().copied().filter(|&v| v >= t).step_by(3).collect();
+        let mut dark: Vec<f32> = small.iter().copied().filter(|&v| v < t).step_by(3).collect();
+        (median_f32(&mut lit), median_f32(&mut dark))
+    };
+    let mut threshold = otsu_threshold(&small, img.full_scale);
+    let (mut lit_level, mut dark_level) = levels(threshold);
+    for _ in 0..2 {
+        if dark_level < 0.5 * lit_level {
+            break;
+        }
+        let darker: Vec<f32> = small.iter().copied().filter(|&v| v < threshold).collect();
+        if darker.len() < 16 {
+            break;
+        }
+        threshold = otsu_threshold(&darker, img.full_scale);
+        (lit_level, dark_level) = levels(threshold);
+    }
+    if !(dark_level < 0.5 * lit_level) {
+        return BlobAnalysis { threshold, lit_level, dark_level, blobs: Vec::new() };
+    }
     let mut labels = vec![u32::MAX; w * h];
     let mut blobs = Vec::new();
     let mut stack = Vec::new();
@@ -152,8 +157,7 @@ pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
         let label = blobs.len() as u32;
         labels[start] = label;
         stack.push(start);
-        let (mut n, mut su, mut sv, mut suu, mut svv, mut suv) =
-            (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
+        let (mut n, mut su, mut sv, mut suu, mut svv, mut suv) = (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
         let (mut umin, mut vmin, mut umax, mut vmax) = (usize::MAX, usize::MAX, 0, 0);
         while let Some(i) = stack.pop() {
             let (x, y) = (i % w, i / w);
@@ -187,11 +191,7 @@ pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
         let (mu, mv) = (su / n, sv / n);
         // Cell variance (REDUCE^2 / 12) added back for the quantisation of the reduced grid.
         let q = (REDUCE * REDUCE) as f64 / 12.0;
-        let (cuu, cvv, cuv) = (
-            suu / n - mu * mu + q,
-            svv / n - mv * mv + q,
-            suv / n - mu * mv,
-        );
+        let (cuu, cvv, cuv) = (suu / n - mu * mu + q, svv / n - mv * mv + q, suv / n - mu * mv);
         let tr = cuu + cvv;
         let disc = ((cuu - cvv).powi(2) / 4.0 + cuv * cuv).sqrt();
         let (l0, l1) = (tr / 2.0 + disc, (tr / 2.0 - disc).max(0.0));
@@ -210,17 +210,9 @@ pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
             touches_border: umin == 0 || vmin == 0 || umax + 1 >= w || vmax + 1 >= h,
         });
     }
-    let mut blobs: Vec<Blob> = blobs
-        .into_iter()
-        .filter(|b| b.area_px2 >= min_area_px2)
-        .collect();
+    let mut blobs: Vec<Blob> = blobs.into_iter().filter(|b| b.area_px2 >= min_area_px2).collect();
     blobs.sort_by(|a, b| b.area_px2.total_cmp(&a.area_px2));
-    BlobAnalysis {
-        threshold,
-        lit_level,
-        dark_level,
-        blobs,
-    }
+    BlobAnalysis { threshold, lit_level, dark_level, blobs }
 }
 
 fn median_f32(values: &mut [f32]) -> f32 {
@@ -298,9 +290,7 @@ mod tests {
 
     #[test]
     fn otsu_splits_two_levels() {
-        let values: Vec<f32> = (0..1000)
-            .map(|i| if i % 3 == 0 { 10.0 } else { 200.0 })
-            .collect();
+        let values: Vec<f32> = (0..1000).map(|i| if i % 3 == 0 { 10.0 } else { 200.0 }).collect();
         let t = otsu_threshold(&values, 255.0);
         assert!(t > 10.0 && t <= 200.0);
     }

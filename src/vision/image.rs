@@ -82,12 +82,7 @@ pub struct Gray {
 impl Gray {
     /// A constant image.
     pub fn new(width: usize, height: usize, value: f32, full_scale: f32) -> Self {
-        Self {
-            width,
-            height,
-            data: vec![value; width * height],
-            full_scale,
-        }
+        Self { width, height, data: vec![value; width * height], full_scale }
     }
 
     /// Grey level at integer pixel `(u, v)`.
@@ -101,22 +96,13 @@ impl Gray {
     #[inline]
     pub fn sample(&self, pixel: Point2<f64>) -> Option<f32> {
         let (x, y) = (pixel.x, pixel.y);
-        if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64)
-        {
+        if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64) {
             return None;
         }
-        let (x0, y0) = (
-            (x as usize).min(self.width - 2),
-            (y as usize).min(self.height - 2),
-        );
+        let (x0, y0) = ((x as usize).min(self.width - 2), (y as usize).min(self.height - 2));
         let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
         let i = y0 * self.width + x0;
-        let (a, b, c, d) = (
-            self.data[i],
-            self.data[i + 1],
-            self.data[i + self.width],
-            self.data[i + self.width + 1],
-        );
+        let (a, b, c, d) = (self.data[i], self.data[i + 1], self.data[i + self.width], self.data[i + self.width + 1]);
         Some((a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy)
     }
 
@@ -135,22 +121,13 @@ impl Gray {
         match reader.format() {
             Some(image::ImageFormat::Png | image::ImageFormat::Tiff) => {}
             Some(other) => {
-                return Err(decode_err(format!(
-                    "{other:?} is not supported (PNG or TIFF)"
-                )));
+                return Err(decode_err(format!("{other:?} is not supported (PNG or TIFF)")));
             }
             None => return Err(decode_err("not a PNG or TIFF file".into())),
         }
-        let (width, height) = reader
-            .into_dimensions()
-            .map_err(|e| decode_err(e.to_string()))?;
+        let (width, height) = reader.into_dimensions().map_err(|e| decode_err(e.to_string()))?;
         if u64::from(width) * u64::from(height) > max_pixels {
-            return Err(ImageError::TooLarge {
-                role,
-                width,
-                height,
-                max_pixels,
-            });
+            return Err(ImageError::TooLarge { role, width, height, max_pixels });
         }
         let mut reader = open()?;
         let mut limits = image::Limits::default();
@@ -161,10 +138,7 @@ impl Gray {
         let decoded = reader.decode().map_err(|e| decode_err(e.to_string()))?;
         let sixteen = matches!(
             decoded.color(),
-            image::ColorType::L16
-                | image::ColorType::La16
-                | image::ColorType::Rgb16
-                | image::ColorType::Rgba16
+            image::ColorType::L16 | image::ColorType::La16 | image::ColorType::Rgb16 | image::ColorType::Rgba16
         );
         let (w, h) = (decoded.width() as usize, decoded.height() as usize);
         if sixteen {
@@ -206,16 +180,10 @@ impl Gray {
 
     /// Rounds to 8-bit PNG bytes (clipping at 0 and 255).
     pub fn to_png_8bit(&self) -> Vec<u8> {
-        let raw: Vec<u8> = self
-            .data
-            .iter()
-            .map(|&v| v.round().clamp(0.0, 255.0) as u8)
-            .collect();
-        let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, raw)
-            .expect("buffer size");
+        let raw: Vec<u8> = self.data.iter().map(|&v| v.round().clamp(0.0, 255.0) as u8).collect();
+        let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, raw).expect("buffer size");
         let mut out = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
-            .expect("PNG encoding to memory");
+        img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).expect("PNG encoding to memory");
         out
     }
 }
@@ -240,29 +208,10 @@ mod tests {
     fn refuses_truncated_and_oversized_images() {
         let png = Gray::new(64, 64, 10.0, 255.0).to_png_8bit();
         let err = Gray::decode(&png[..png.len() / 2], ImageRole::Laser, 1 << 20).unwrap_err();
-        assert!(
-            matches!(
-                err,
-                ImageError::Decode {
-                    role: ImageRole::Laser,
-                    ..
-                }
-            ),
-            "{err}"
-        );
+        assert!(matches!(err, ImageError::Decode { role: ImageRole::Laser, .. }), "{err}");
         let err = Gray::decode(&png, ImageRole::Led, 1000).unwrap_err();
-        assert!(matches!(
-            err,
-            ImageError::TooLarge {
-                width: 64,
-                height: 64,
-                ..
-            }
-        ));
+        assert!(matches!(err, ImageError::TooLarge { width: 64, height: 64, .. }));
         let err = Gray::decode(b"not an image at all", ImageRole::Led, 1000).unwrap_err();
-        assert_eq!(
-            err.to_string(),
-            "LED image: cannot decode: not a PNG or TIFF file"
-        );
+        assert_eq!(err.to_string(), "LED image: cannot decode: not a PNG or TIFF file");
     }
 }

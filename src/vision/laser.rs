@@ -40,13 +40,7 @@ pub struct StripeOptions {
 
 impl Default for StripeOptions {
     fn default() -> Self {
-        Self {
-            min_peak_fraction: 0.06,
-            min_peak_sigmas: 8.0,
-            max_run_px: 24,
-            centroid_level: 0.25,
-            continuity_px: 2.5,
-        }
+        Self { min_peak_fraction: 0.06, min_peak_sigmas: 8.0, max_run_px: 24, centroid_level: 0.25, continuity_px: 2.5 }
     }
 }
 
@@ -90,12 +84,7 @@ pub fn background_level(img: &Gray) -> BackgroundLevel {
     let max = img.data.iter().copied().fold(0.0f32, f32::max);
     let clip = img.full_scale - 0.5;
     let clipped_pixels = img.data.iter().filter(|&&v| v >= clip).count();
-    BackgroundLevel {
-        median,
-        sigma: sigma.max(0.5),
-        max,
-        clipped_pixels,
-    }
+    BackgroundLevel { median, sigma: sigma.max(0.5), max, clipped_pixels }
 }
 
 fn select_median(values: &mut [f32]) -> f32 {
@@ -106,15 +95,15 @@ fn select_median(values: &mut [f32]) -> f32 {
     *values.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
-/// The stripe centres of one laser line, one per scan line at most, in scan order.
-pub fn detect_stripe(
-    img: &Gray,
-    run: LineRun,
-    bg: &BackgroundLevel,
-    options: &StripeOptions,
-) -> Vec<StripePoint> {
-    let threshold = bg.median
-        + (options.min_peak_fraction * img.full_scale).max(options.min_peak_sigmas * bg.sigma);
+/// The stripe centres of one laser line, one per scan line at most, in scan order:
+/// [`scan_stripe`] then [`keep_continuous`].
+pub fn detect_stripe(img: &Gray, run: LineRun, bg: &BackgroundLevel, options: &StripeOptions) -> Vec<StripePoint> {
+    keep_continuous(scan_stripe(img, run, bg, options), run, options.continuity_px)
+}
+
+/// The brightest acceptable run of every scan line, before the continuity filter.
+pub fn scan_stripe(img: &Gray, run: LineRun, bg: &BackgroundLevel, options: &StripeOptions) -> Vec<StripePoint> {
+    let threshold = bg.median + (options.min_peak_fraction * img.full_scale).max(options.min_peak_sigmas * bg.sigma);
     let clip = img.full_scale - 0.5;
     let (scans, len) = match run {
         LineRun::AlongU => (img.width, img.height),
@@ -129,25 +118,17 @@ pub fn detect_stripe(
                     *p = img.data[k * img.width + scan];
                 }
             }
-            LineRun::AlongV => {
-                profile.copy_from_slice(&img.data[scan * img.width..(scan + 1) * img.width])
-            }
+            LineRun::AlongV => profile.copy_from_slice(&img.data[scan * img.width..(scan + 1) * img.width]),
         }
-        if let Some((centre, peak, clipped)) =
-            brightest_run_centre(&profile, threshold, bg.median, clip, options)
-        {
+        if let Some((centre, peak, clipped)) = brightest_run_centre(&profile, threshold, bg.median, clip, options) {
             let pixel = match run {
                 LineRun::AlongU => Point2::new(scan as f64, centre),
                 LineRun::AlongV => Point2::new(centre, scan as f64),
             };
-            points.push(StripePoint {
-                pixel,
-                peak,
-                clipped,
-            });
+            points.push(StripePoint { pixel, peak, clipped });
         }
     }
-    keep_continuous(points, run, options.continuity_px)
+    points
 }
 
 /// Sub-pixel centre, peak and clipped count of the brightest acceptable run of a profile.
@@ -172,8 +153,7 @@ fn brightest_run_centre(
             k += 1;
         }
         let touches_end = start == 0 || k == profile.len();
-        if k - start <= options.max_run_px && !touches_end && best.is_none_or(|(_, _, p)| peak > p)
-        {
+        if k - start <= options.max_run_px && !touches_end && best.is_none_or(|(_, _, p)| peak > p) {
             best = Some((start, k, peak));
         }
     }
@@ -210,11 +190,7 @@ fn brightest_run_centre(
             let (pa, pb) = (f64::from(profile[a]), f64::from(profile[b]));
             a as f64 + (b as f64 - a as f64) * (f64::from(half) - pa) / (pb - pa)
         };
-        return Some((
-            0.5 * (cross(left - 1, left) + cross(right + 1, right)),
-            peak,
-            clipped,
-        ));
+        return Some((0.5 * (cross(left - 1, left) + cross(right + 1, right)), peak, clipped));
     }
     (sum_w > 0.0).then(|| (sum_wx / sum_w, peak, clipped))
 }
@@ -224,7 +200,7 @@ fn brightest_run_centre(
 /// `tolerance_px` (median absolute residual). One-sided neighbourhoods at the end of a
 /// segment work as well as symmetric ones. Chains steeper than 50° from the run axis are
 /// dropped: they are the other laser line, seen along its length.
-fn keep_continuous(points: Vec<StripePoint>, run: LineRun, tolerance_px: f64) -> Vec<StripePoint> {
+pub fn keep_continuous(points: Vec<StripePoint>, run: LineRun, tolerance_px: f64) -> Vec<StripePoint> {
     let split = |p: &StripePoint| match run {
         LineRun::AlongU => (p.pixel.x, p.pixel.y),
         LineRun::AlongV => (p.pixel.y, p.pixel.x),
@@ -240,10 +216,7 @@ fn keep_continuous(points: Vec<StripePoint>, run: LineRun, tolerance_px: f64) ->
             lo += 1;
         }
         deltas.clear();
-        for q in points[lo..]
-            .iter()
-            .take_while(|q| split(q).0 <= along + REACH)
-        {
+        for q in points[lo..].iter().take_while(|q| split(q).0 <= along + REACH) {
             let (a, c) = split(q);
             if a != along {
                 deltas.push((a - along, c - across));
@@ -305,11 +278,7 @@ mod tests {
             let points = detect_stripe(&img, LineRun::AlongU, &bg, &StripeOptions::default());
             assert!(points.len() > 50);
             for p in &points {
-                assert!(
-                    (p.pixel.y - (20.0 + phase)).abs() < 0.02,
-                    "phase {phase}: {}",
-                    p.pixel.y
-                );
+                assert!((p.pixel.y - (20.0 + phase)).abs() < 0.02, "phase {phase}: {}", p.pixel.y);
             }
         }
     }

@@ -29,12 +29,7 @@ pub struct RimOptions {
 
 impl Default for RimOptions {
     fn default() -> Self {
-        Self {
-            rays: 720,
-            surface_fraction: 0.6,
-            plateau_fraction: 0.85,
-            fine_step_px: 0.25,
-        }
+        Self { rays: 720, surface_fraction: 0.6, plateau_fraction: 0.85, fine_step_px: 0.25 }
     }
 }
 
@@ -83,11 +78,7 @@ pub struct RimTrace {
 pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTrace {
     let span = search.surface_level - search.dark_level;
     let clip = img.full_scale - 0.5;
-    let mut trace = RimTrace {
-        edgels: Vec::with_capacity(options.rays),
-        rays_leaving_image: 0,
-        rays_without_edge: 0,
-    };
+    let mut trace = RimTrace { edgels: Vec::with_capacity(options.rays), rays_leaving_image: 0, rays_without_edge: 0 };
     let mut coarse: Vec<f32> = Vec::with_capacity(1024);
     for k in 0..options.rays {
         let angle = std::f64::consts::TAU * k as f64 / options.rays as f64;
@@ -113,27 +104,19 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
         let mut outer: Vec<f32> = coarse[outer_from..].to_vec();
         let ray_surface = if outer.len() >= 4 {
             let mid = outer.len() / 2;
-            (*outer.select_nth_unstable_by(mid, f32::total_cmp).1)
-                .max(search.dark_level + 0.5 * span)
+            (*outer.select_nth_unstable_by(mid, f32::total_cmp).1).max(search.dark_level + 0.5 * span)
         } else {
             search.surface_level
         };
-        let rise_level =
-            search.dark_level + options.surface_fraction * (ray_surface - search.dark_level);
+        let rise_level = search.dark_level + options.surface_fraction * (ray_surface - search.dark_level);
         // The first place where three consecutive samples are lit; a bright inner wall can
         // pass that test, so go on to where five consecutive samples reach the surface
         // plateau: the top rim is the rise just before it.
-        let plateau_level =
-            search.dark_level + options.plateau_fraction * (ray_surface - search.dark_level);
+        let plateau_level = search.dark_level + options.plateau_fraction * (ray_surface - search.dark_level);
         let found = coarse
             .windows(3)
             .position(|w| w.iter().all(|&v| v >= rise_level))
-            .and_then(|k| {
-                coarse[k..]
-                    .windows(5)
-                    .position(|w| w.iter().all(|&v| v >= plateau_level))
-                    .map(|j| k + j)
-            });
+            .and_then(|k| coarse[k..].windows(5).position(|w| w.iter().all(|&v| v >= plateau_level)).map(|j| k + j));
         let found = found.map(|k| search.min_radius_px + k as f64);
         let Some(r_lit) = found else {
             if left {
@@ -143,32 +126,17 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
             }
             continue;
         };
-        let Some(r_edge) = subpixel_rise(
-            img,
-            search.inside_px,
-            dir,
-            r_lit - 4.0,
-            r_lit + 1.0,
-            options.fine_step_px,
-        ) else {
+        let Some(r_edge) = subpixel_rise(img, search.inside_px, dir, r_lit - 4.0, r_lit + 1.0, options.fine_step_px)
+        else {
             trace.rays_without_edge += 1;
             continue;
         };
-        trace
-            .edgels
-            .push(edgel_at(img, search.inside_px, dir, r_edge, angle, clip));
+        trace.edgels.push(edgel_at(img, search.inside_px, dir, r_edge, angle, clip));
     }
     trace
 }
 
-fn edgel_at(
-    img: &Gray,
-    origin: Point2<f64>,
-    dir: Vector2<f64>,
-    r_edge: f64,
-    angle: f64,
-    clip: f32,
-) -> RimEdgel {
+fn edgel_at(img: &Gray, origin: Point2<f64>, dir: Vector2<f64>, r_edge: f64, angle: f64, clip: f32) -> RimEdgel {
     let at = |r: f64| img.sample(origin + dir * r);
     let outer = at(r_edge + 3.0).unwrap_or(0.0);
     RimEdgel {
@@ -203,9 +171,7 @@ pub fn subpixel_rise(
     }
     // Central difference over +-1 px; grad[j] is at r_from + j * step.
     let half = (1.0 / step).round() as usize;
-    let grad: Vec<f32> = (half..fine.len() - half)
-        .map(|i| fine[i + half] - fine[i - half])
-        .collect();
+    let grad: Vec<f32> = (half..fine.len() - half).map(|i| fine[i + half] - fine[i - half]).collect();
     let radius_of = |j: usize| r_from + j as f64 * step;
     let j_lo = ((peak_from - r_from) / step).round().max(0.0) as usize;
     let j_hi = (((peak_to - r_from) / step).round() as usize).min(grad.len() - 1);
@@ -256,14 +222,7 @@ pub fn refine_along_normals(
         if normal.dot(&(predicted[k].coords - centroid)) < 0.0 {
             normal = -normal;
         }
-        if let Some(r) = subpixel_rise(
-            img,
-            predicted[k],
-            normal,
-            -reach_px,
-            reach_px,
-            options.fine_step_px,
-        ) {
+        if let Some(r) = subpixel_rise(img, predicted[k], normal, -reach_px, reach_px, options.fine_step_px) {
             let angle = normal.y.atan2(normal.x);
             edgels.push(edgel_at(img, predicted[k], normal, r, angle, clip));
         }

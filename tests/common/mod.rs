@@ -21,10 +21,7 @@ pub fn shared(sub: &str) -> Option<PathBuf> {
         return Some(dir);
     }
     if std::env::var_os("CI").is_some() {
-        panic!(
-            "{} is missing: under CI the shared data must be present",
-            dir.display()
-        );
+        panic!("{} is missing: under CI the shared data must be present", dir.display());
     }
     eprintln!("SKIPPED: {} is absent", dir.display());
     None
@@ -32,10 +29,7 @@ pub fn shared(sub: &str) -> Option<PathBuf> {
 
 /// A fresh temporary folder under `target/`.
 pub fn temp_dir(name: &str) -> PathBuf {
-    let dir = root()
-        .join("target")
-        .join("test-tmp")
-        .join(format!("{name}-{}", std::process::id()));
+    let dir = root().join("target").join("test-tmp").join(format!("{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("temp dir");
     dir
@@ -49,12 +43,7 @@ pub fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
 
 /// Euclidean distance, in µm, of two points in mm.
 pub fn dist_um(a: [f64; 3], b: [f64; 3]) -> f64 {
-    1000.0
-        * a.iter()
-            .zip(&b)
-            .map(|(x, y)| (x - y).powi(2))
-            .sum::<f64>()
-            .sqrt()
+    1000.0 * a.iter().zip(&b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt()
 }
 
 /// Reads a file, panicking with its name.
