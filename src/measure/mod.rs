@@ -522,7 +522,9 @@ pub fn measure(
     let image_lines: Vec<Option<ImageLine>> =
         stripes.iter().map(|(run, pts)| ImageLine::fit(*run, pts, &fitted_rim.center, reach)).collect();
     for (k, line) in lines.iter().enumerate() {
-        let mismatch = image_lines[k].as_ref().and_then(|il| gap_mismatch(&stripes[k].1, il, &fitted_rim));
+        let mismatch = image_lines[k]
+            .as_ref()
+            .and_then(|il| gap_mismatch(&stripes[k].1, il, image_lines[1 - k].as_ref(), &fitted_rim));
         line_diag_mut(&mut diag, line.id).gap_mismatch_px = mismatch;
     }
     diag.timings.total_ms = ms(started);
@@ -841,6 +843,11 @@ impl ImageLine {
         }
     }
 
+    fn distance(&self, p: &Point2<f64>) -> f64 {
+        let (a, c) = Self::split(self.run, p);
+        (c - self.mc - self.slope * (a - self.ma)).abs() / (1.0 + self.slope * self.slope).sqrt()
+    }
+
     fn point_at(&self, along: f64) -> Point2<f64> {
         let across = self.mc + self.slope * (along - self.ma);
         match self.run {
@@ -882,8 +889,8 @@ fn on_plane_stripe(line: &LineObservation, run: LineRun, plane: &Plane, plane_rm
 /// or `None` when the line does not cross the hole. A robot that moved between the shots
 /// shifts the LED rim against the laser gap, and one end of the gap then lies inside it.
 /// (Stripe centres on the inner wall within the plane tolerance lie within a pixel of the
-/// rim, and the stripe crossing of the two lines leaves no centres at all.)
-fn gap_mismatch(on_plane: &[(f64, f64)], line: &ImageLine, rim: &RimShape) -> Option<f64> {
+/// rim; where the two stripes cross, near the other line, nothing is judged.)
+fn gap_mismatch(on_plane: &[(f64, f64)], line: &ImageLine, other: Option<&ImageLine>, rim: &RimShape) -> Option<f64> {
     let r_max = rim.radius_by_degree.iter().copied().fold(0.0, f64::max);
     let (ca, _) = ImageLine::split(line.run, &rim.center);
     // Does the predicted line pass through the LED rim over more than 8 px?
@@ -903,9 +910,11 @@ fn gap_mismatch(on_plane: &[(f64, f64)], line: &ImageLine, rim: &RimShape) -> Op
         LineRun::AlongU => Point2::new(a, c),
         LineRun::AlongV => Point2::new(c, a),
     };
+    // Where the two stripes cross, neither is resolved: no judgement within 12 px of the other.
     Some(
         on_plane
             .iter()
+            .filter(|&&ac| other.is_none_or(|o| o.distance(&unsplit(ac)) > 12.0))
             .map(|&ac| {
                 let (d, r) = rim.polar(&unsplit(ac));
                 (r - d).max(0.0)
