@@ -37,7 +37,7 @@ fn main() {
                     m.diagnostics.laser_y.points_detected,
                     m.diagnostics.laser_x.gap_mismatch_px,
                     m.diagnostics.laser_y.gap_mismatch_px,
-                    m.diagnostics.timings.total_ms
+                    m.timings.total_ms
                 );
             }
             Err(e) => println!("{} ERROR {e} {:?}", c.id, e.kind),

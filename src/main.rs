@@ -32,6 +32,27 @@ enum Command {
     /// Render synthetic captures with known truth as a gauge dataset.
     #[command(subcommand)]
     Synth(SynthCommand),
+    /// Replay a recorded gauge dataset and print the paper's accuracy tables.
+    Replay(ReplayArgs),
+}
+
+#[derive(Args)]
+struct ReplayArgs {
+    /// The dataset folder (with dataset.json, gauge-dataset/1).
+    dataset: PathBuf,
+    /// Write the JSON report here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Write a self-contained HTML page with the tables and plots here.
+    #[arg(long)]
+    html: Option<PathBuf>,
+    /// robust (default) or paper.
+    #[arg(long, default_value = "robust")]
+    method: Method,
+    /// Exit with status 1 when any 3D centre error exceeds this many µm, or any capture with
+    /// truth was not measured.
+    #[arg(long)]
+    fail_over_um: Option<f64>,
 }
 
 #[derive(Args, Clone)]
@@ -266,12 +287,93 @@ fn run_synth_plate(args: &SynthPlateArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
+    use holesight::replay::{ReplayOptions, Replayer, format_tables, render_html};
+    use std::io::{IsTerminal, Write};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let replayer = Replayer::open(&args.dataset)?;
+    for w in replayer.warnings() {
+        eprintln!("warning: {w}");
+    }
+    let total = replayer.dataset.dataset.captures.len();
+    let done = AtomicUsize::new(0);
+    let terminal = std::io::stderr().is_terminal();
+    let progress = |c: &holesight::replay::ReportCapture| {
+        let k = done.fetch_add(1, Ordering::SeqCst) + 1;
+        let status = if c.outcome.ok {
+            "ok".to_string()
+        } else {
+            format!("not measured: {}", c.outcome.error.as_deref().unwrap_or(""))
+        };
+        if terminal {
+            let width = 30;
+            let filled = width * k / total.max(1);
+            eprint!("\r[{}{}] {k}/{total} {:<40}", "#".repeat(filled), " ".repeat(width - filled), c.id);
+            if k == total {
+                eprintln!();
+            }
+            let _ = std::io::stderr().flush();
+        } else {
+            eprintln!("{k}/{total} {} {status}", c.id);
+        }
+    };
+    let options = ReplayOptions { measure: MeasureOptions { method: args.method, ..MeasureOptions::default() } };
+    let report = replayer.replay(&options, &progress);
+    print!("{}", format_tables(&report));
+    println!(
+        "replayed {} captures in {:.2} s on {} threads: {:.1} ms per capture (median measurement {:.2} ms, decode {:.2} ms)",
+        report.captures.len(),
+        report.timing.total_s,
+        report.timing.threads,
+        report.timing.per_capture_ms,
+        report.timing.median_measure_ms,
+        report.timing.median_decode_ms
+    );
+    if let Some(path) = &args.report {
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("report {}", path.display()))?;
+    }
+    if let Some(path) = &args.html {
+        let truths = replayer
+            .dataset
+            .dataset
+            .captures
+            .iter()
+            .filter_map(|c| c.truth.clone().map(|t| (c.feature.clone(), t)))
+            .collect();
+        std::fs::write(path, render_html(&report, &truths))
+            .with_context(|| format!("HTML report {}", path.display()))?;
+    }
+    if let Some(limit) = args.fail_over_um {
+        let truths: std::collections::HashSet<&str> =
+            replayer.dataset.dataset.captures.iter().filter(|c| c.truth.is_some()).map(|c| c.id.as_str()).collect();
+        let failed: Vec<String> = report
+            .captures
+            .iter()
+            .filter_map(|c| {
+                let e = c.error_mm.map(|e| 1000.0 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
+                match e {
+                    Some(e) if e > limit => Some(format!("{}: 3D centre error {e:.2} um", c.id)),
+                    None if truths.contains(c.id.as_str()) => Some(format!("{}: not measured", c.id)),
+                    _ => None,
+                }
+            })
+            .collect();
+        if !failed.is_empty() {
+            eprintln!("over {limit} um or not measured: {}", failed.join("; "));
+            return Ok(ExitCode::from(1));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Measure(args) => run_measure(args),
         Command::Fk(args) => run_fk(args),
         Command::Synth(SynthCommand::Plate(args)) => run_synth_plate(args),
+        Command::Replay(args) => run_replay(args),
     };
     match result {
         Ok(code) => code,

@@ -202,8 +202,6 @@ pub struct Diagnostics {
     pub other_holes_px: Vec<[f64; 2]>,
     /// Angle between the hole normal and the line of sight to its centre, deg.
     pub view_angle_deg: f64,
-    /// Timings per stage.
-    pub timings: Timings,
     /// Warnings (nothing refused, but worth a look).
     pub warnings: Vec<String>,
 }
@@ -243,6 +241,8 @@ pub struct SensorMeasurement {
     pub plane: Plane,
     /// Diagnostics.
     pub diagnostics: Diagnostics,
+    /// Time per stage.
+    pub timings: Timings,
     /// Observations in pixels.
     pub observations: Observations,
 }
@@ -269,6 +269,7 @@ pub fn measure(
     laser.check_size(ImageRole::Laser, cam.width, cam.height)?;
     led.check_size(ImageRole::Led, cam.width, cam.height)?;
     let mut diag = Diagnostics { full_scale: f64::from(laser.full_scale), ..Default::default() };
+    let mut timings = Timings::default();
 
     // 1. Laser stripes.
     let t = Instant::now();
@@ -327,7 +328,7 @@ pub fn measure(
         d.clipped_px = kept.iter().map(|s| usize::from(s.clipped)).sum();
         lines.push(LineObservation { id, points, pixels });
     }
-    diag.timings.laser_ms = ms(t);
+    timings.laser_ms = ms(t);
 
     // 2. First plane: all laser points, robust.
     let t = Instant::now();
@@ -343,20 +344,20 @@ pub fn measure(
         })?
         .plane
         .facing_origin();
-    diag.timings.plane_ms = ms(t);
+    timings.plane_ms = ms(t);
 
     // 3. The hole in the LED image.
     let t = Instant::now();
     let expected_px = options.expected_px.unwrap_or(Point2::new(cam.cx, cam.cy));
     let (blob, search, others) = locate_hole(calib, led, &first_plane, expected_px, options)?;
     diag.other_holes_px = others.iter().map(|b| b.centroid_px).collect();
-    diag.timings.hole_ms = ms(t);
+    timings.hole_ms = ms(t);
 
     let t = Instant::now();
     let trace = trace_rim(led, &search, &options.rim);
     diag.rim_rays = options.rim.rays;
     diag.rim_points = trace.edgels.len();
-    diag.timings.rim_ms = ms(t);
+    timings.rim_ms = ms(t);
     if trace.rays_leaving_image * 20 > options.rim.rays {
         return Err(MeasureError::new(
             Stage::HoleLocation,
@@ -458,7 +459,7 @@ pub fn measure(
             )));
         }
     }
-    diag.timings.plane_ms += ms(t);
+    timings.plane_ms += ms(t);
 
     // 5. Back-projection and fit.
     let t = Instant::now();
@@ -491,7 +492,7 @@ pub fn measure(
             }
         }
     }
-    diag.timings.fit_ms = ms(t);
+    timings.fit_ms = ms(t);
     diag.rim_points_used = inliers.iter().filter(|k| **k).count();
     diag.fit_rms_um = fit_rms_mm * 1000.0;
     diag.rim_coverage = sector_coverage(&plane, &hole.center_in_sensor, &rim_points, &inliers);
@@ -527,10 +528,10 @@ pub fn measure(
             .and_then(|il| gap_mismatch(&stripes[k].1, il, image_lines[1 - k].as_ref(), &fitted_rim));
         line_diag_mut(&mut diag, line.id).gap_mismatch_px = mismatch;
     }
-    diag.timings.total_ms = ms(started);
+    timings.total_ms = ms(started);
     check_gates(&diag, laser.full_scale, &options.gates)?;
     observations.laser_px.iter_mut().for_each(|v| v.shrink_to_fit());
-    Ok(SensorMeasurement { method: options.method, hole, plane, diagnostics: diag, observations })
+    Ok(SensorMeasurement { method: options.method, hole, plane, diagnostics: diag, timings, observations })
 }
 
 fn ms(t: Instant) -> f64 {

@@ -4,7 +4,7 @@
 //! object (the hole in the sensor frame and, with a robot pose, in the base frame, with
 //! the diagnostics).
 
-use super::{Diagnostics, ErrorKind, MeasureError, MeasureOptions, Method, SensorMeasurement, Stage, measure};
+use super::{Diagnostics, ErrorKind, MeasureError, MeasureOptions, Method, SensorMeasurement, Stage, Timings, measure};
 use crate::calib::SensorCalibration;
 use crate::dataset::Frame;
 use crate::robot::{Robot, RobotPose, pose::to_matrix_rows};
@@ -33,6 +33,9 @@ pub struct MeasurementRecord {
     pub base_from_sensor: Option<[[f64; 4]; 4]>,
     /// What the measurement saw.
     pub diagnostics: Diagnostics,
+    /// Time per stage, ms (left out where results must compare equal, as in replay reports).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timings: Option<Timings>,
 }
 
 /// One capture's outcome in the replay-report shape, plus the measurement object.
@@ -144,8 +147,8 @@ pub fn measure_capture(
         _ => None,
     };
     let m = measure(calib, &laser, &led, options)?;
-    let mut diagnostics = m.diagnostics.clone();
-    diagnostics.timings.decode_ms = decode_ms;
+    let mut timings = m.timings.clone();
+    timings.decode_ms = decode_ms;
     let hole = &m.hole;
     let c = hole.center_in_sensor;
     let n = hole.normal_in_sensor;
@@ -157,7 +160,8 @@ pub fn measure_capture(
         center_in_base_mm: None,
         normal_in_base: None,
         base_from_sensor: None,
-        diagnostics,
+        diagnostics: m.diagnostics.clone(),
+        timings: Some(timings),
     };
     if let Some(frames) = frames {
         let t = frames.base_from_sensor;
