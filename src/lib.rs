@@ -9,6 +9,7 @@ pub mod calib;
 pub mod dataset;
 pub mod geometry;
 pub mod measure;
+pub mod plan;
 pub mod replay;
 pub mod robot;
 pub mod synth;

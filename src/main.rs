@@ -143,6 +143,56 @@ struct FkArgs {
 enum SynthCommand {
     /// Render captures of a plate with a through hole (one, or a seeded set with --count).
     Plate(SynthPlateArgs),
+    /// Render the feature plan's holes seen from robot poses (truth in the base frame).
+    GaugeBlock(SynthGaugeArgs),
+}
+
+#[derive(Args)]
+struct SynthGaugeArgs {
+    /// Output dataset folder.
+    dir: PathBuf,
+    /// Feature plan with the nominal holes (base frame).
+    #[arg(long, default_value = "calib/features.toml")]
+    plan: PathBuf,
+    /// Sensor calibration.
+    #[arg(long, default_value = "calib/sensor.toml")]
+    calib: PathBuf,
+    /// Robot URDF with the sensor mount.
+    #[arg(long, default_value = "calib/robot.urdf")]
+    urdf: PathBuf,
+    /// Base link of the chain.
+    #[arg(long, default_value = "base_link")]
+    base_link: String,
+    /// Sensor link.
+    #[arg(long, default_value = "sensor_optical_frame")]
+    sensor_link: String,
+    /// Robot poses per hole.
+    #[arg(long, default_value_t = 2)]
+    poses: usize,
+    /// Noise seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Move a hole from nominal: FEATURE=dx,dy,dz (mm, base frame); repeatable.
+    #[arg(long, value_parser = parse_displace)]
+    displace: Vec<(String, [f64; 3])>,
+    /// Change a hole's diameter from nominal: FEATURE=dd (mm); repeatable.
+    #[arg(long, value_parser = parse_resize)]
+    resize: Vec<(String, f64)>,
+}
+
+fn parse_displace(s: &str) -> std::result::Result<(String, [f64; 3]), String> {
+    let (id, v) = s.split_once('=').ok_or_else(|| format!("expected FEATURE=dx,dy,dz, got {s:?}"))?;
+    let parts: Vec<f64> = v
+        .split(',')
+        .map(|t| t.trim().parse::<f64>().map_err(|e| format!("{t:?}: {e}")))
+        .collect::<std::result::Result<_, _>>()?;
+    let [x, y, z] = parts[..] else { return Err(format!("expected three numbers in {v:?}")) };
+    Ok((id.to_string(), [x, y, z]))
+}
+
+fn parse_resize(s: &str) -> std::result::Result<(String, f64), String> {
+    let (id, v) = s.split_once('=').ok_or_else(|| format!("expected FEATURE=dd, got {s:?}"))?;
+    Ok((id.to_string(), v.trim().parse::<f64>().map_err(|e| format!("{v:?}: {e}"))?))
 }
 
 #[derive(Args)]
@@ -287,6 +337,29 @@ fn run_synth_plate(args: &SynthPlateArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn run_synth_gauge(args: &SynthGaugeArgs) -> Result<ExitCode> {
+    use holesight::synth::gauge::{GaugeOptions, HoleChange, write_gauge_dataset};
+    let calib = load_calib(&args.calib)?;
+    let plan = holesight::plan::FeaturePlan::load(&args.plan)?;
+    let urdf_text = std::fs::read_to_string(&args.urdf).with_context(|| format!("URDF {}", args.urdf.display()))?;
+    let robot = Robot::from_model(
+        holesight::robot::UrdfModel::from_str(&urdf_text, &args.urdf.display().to_string())?,
+        &args.base_link,
+        &args.sensor_link,
+        "tool0",
+    )?;
+    let mut options = GaugeOptions { poses_per_hole: args.poses, seed: args.seed, ..GaugeOptions::default() };
+    for (id, d) in &args.displace {
+        options.changes.entry(id.clone()).or_insert_with(HoleChange::default).displace_mm = *d;
+    }
+    for (id, r) in &args.resize {
+        options.changes.entry(id.clone()).or_insert_with(HoleChange::default).resize_mm = *r;
+    }
+    let dataset = write_gauge_dataset(&args.dir, &calib, &robot, &urdf_text, &plan, &options)?;
+    eprintln!("wrote {} captures of {} to {}", dataset.captures.len(), plan.name, args.dir.display());
+    Ok(ExitCode::SUCCESS)
+}
+
 fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
     use holesight::replay::{ReplayOptions, Replayer, format_tables, render_html};
     use std::io::{IsTerminal, Write};
@@ -373,6 +446,7 @@ fn main() -> ExitCode {
         Command::Measure(args) => run_measure(args),
         Command::Fk(args) => run_fk(args),
         Command::Synth(SynthCommand::Plate(args)) => run_synth_plate(args),
+        Command::Synth(SynthCommand::GaugeBlock(args)) => run_synth_gauge(args),
         Command::Replay(args) => run_replay(args),
     };
     match result {

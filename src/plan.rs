@@ -1,0 +1,166 @@
+//! The feature plan (`calib/features.toml`, format `feature-plan/1`): the nominal geometry of
+//! each hole in the robot base frame, and its tolerances.
+
+use nalgebra::{Point3, Unit, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// The plan format this code reads.
+pub const PLAN_FORMAT: &str = "feature-plan/1";
+
+/// Why a plan was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum PlanError {
+    /// Unreadable.
+    #[error("feature plan {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Not valid TOML of the format.
+    #[error("feature plan {path}: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// What the parser said.
+        message: String,
+    },
+    /// A feature's values are not usable.
+    #[error("feature plan {path}: feature {id:?}: {message}")]
+    Feature {
+        /// The file.
+        path: String,
+        /// The feature id.
+        id: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Tolerances of one hole.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tolerances {
+    /// True-position tolerance: the diameter of the allowed zone, `2 sqrt(dx^2 + dy^2)`, mm.
+    pub position_mm: f64,
+    /// Diameter tolerance, ± mm.
+    pub diameter_mm: f64,
+    /// Largest angle between the measured and the nominal normal, deg.
+    pub normal_deg: f64,
+    /// Largest offset of the surface along the normal, ± mm (optional).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub surface_offset_mm: Option<f64>,
+}
+
+/// One hole of the plan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Feature {
+    /// Feature id (e.g. `PH001`).
+    pub id: String,
+    /// Nominal centre of the top rim, base frame, mm.
+    pub center_mm: [f64; 3],
+    /// Nominal unit normal, base frame, out of the material.
+    pub normal: [f64; 3],
+    /// Nominal diameter, mm.
+    pub diameter_mm: f64,
+    /// Plate thickness, mm.
+    pub thickness_mm: f64,
+    /// Reference in-plane x axis, base frame (projected into the plane).
+    pub x_axis: [f64; 3],
+    /// Tolerances.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<Tolerances>,
+}
+
+impl Feature {
+    /// Centre as a point, base frame.
+    pub fn center_in_base(&self) -> Point3<f64> {
+        Point3::from(self.center_mm)
+    }
+
+    /// Unit normal, base frame.
+    pub fn normal_in_base(&self) -> Unit<Vector3<f64>> {
+        Unit::new_normalize(Vector3::from(self.normal))
+    }
+
+    /// The feature's in-plane axes `(x, y)` in the base frame (`x` is `x_axis` projected
+    /// into the plane, `y = normal x x`).
+    pub fn in_plane_axes(&self) -> (Vector3<f64>, Vector3<f64>) {
+        let n = self.normal_in_base().into_inner();
+        let x = Vector3::from(self.x_axis);
+        let x = (x - n * n.dot(&x)).normalize();
+        (x, n.cross(&x))
+    }
+}
+
+/// The plan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FeaturePlan {
+    /// `feature-plan/1`.
+    pub format: String,
+    /// Plan name (the part or gauge).
+    pub name: String,
+    /// The holes.
+    #[serde(rename = "feature")]
+    pub features: Vec<Feature>,
+}
+
+impl FeaturePlan {
+    /// Reads and checks a plan.
+    ///
+    /// # Errors
+    /// I/O, parse and validation errors naming the file and feature.
+    pub fn load(path: &std::path::Path) -> Result<Self, PlanError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| PlanError::Io { path: p.clone(), source })?;
+        Self::from_toml(&text, &p)
+    }
+
+    /// Parses and checks plan text.
+    ///
+    /// # Errors
+    /// Parse and validation errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, PlanError> {
+        let plan: FeaturePlan = toml::from_str(text)
+            .map_err(|e| PlanError::Parse { path: origin.into(), message: e.message().to_string() })?;
+        if plan.format != PLAN_FORMAT {
+            return Err(PlanError::Parse {
+                path: origin.into(),
+                message: format!("unknown format {:?} (this build reads {PLAN_FORMAT:?})", plan.format),
+            });
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for f in &plan.features {
+            let bad = |message: String| PlanError::Feature { path: origin.into(), id: f.id.clone(), message };
+            if !seen.insert(f.id.as_str()) {
+                return Err(bad("given twice".into()));
+            }
+            let n = Vector3::from(f.normal);
+            if !((n.norm() - 1.0).abs() < 1e-3) {
+                return Err(bad(format!("normal {:?} is not a unit vector", f.normal)));
+            }
+            let x = Vector3::from(f.x_axis);
+            if (x - n * n.dot(&x)).norm() < 1e-3 {
+                return Err(bad("x_axis is parallel to the normal".into()));
+            }
+            if !(f.diameter_mm > 0.0 && f.thickness_mm > 0.0) {
+                return Err(bad("diameter_mm and thickness_mm must be positive".into()));
+            }
+            if let Some(t) = &f.tolerance {
+                if !(t.position_mm > 0.0 && t.diameter_mm > 0.0 && t.normal_deg > 0.0) {
+                    return Err(bad("tolerances must be positive".into()));
+                }
+            }
+        }
+        Ok(plan)
+    }
+
+    /// A feature by id.
+    pub fn feature(&self, id: &str) -> Option<&Feature> {
+        self.features.iter().find(|f| f.id == id)
+    }
+}
