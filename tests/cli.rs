@@ -1,0 +1,114 @@
+//! The `holesight` binary as a user runs it: real files, exit codes and JSON output.
+
+mod common;
+
+use std::process::Command;
+
+fn holesight(args: &[&str]) -> (i32, serde_json::Value, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_holesight")).args(args).current_dir(common::root()).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    let json = serde_json::from_str(&stdout).unwrap_or(serde_json::Value::Null);
+    (out.status.code().unwrap_or(-1), json, String::from_utf8_lossy(&out.stderr).to_string() + &stdout)
+}
+
+#[test]
+fn synth_plate_then_measure_then_replay() {
+    let dir = common::temp_dir("cli-plate");
+    let out = dir.join("plate");
+    let out_s = out.to_str().unwrap();
+    let (code, _, text) = holesight(&["synth", "plate", "--out", out_s, "--diameter-mm", "9", "--tilt-deg", "20", "--tilt-azimuth-deg", "60"]);
+    assert_eq!(code, 0, "{text}");
+    let dataset: serde_json::Value = serde_json::from_slice(&common::read(&out.join("dataset.json"))).unwrap();
+    let truth = &dataset["captures"][0]["truth"];
+    let laser = out.join("images/P001-laser.png");
+    let led = out.join("images/P001-led.png");
+    let overlay = dir.join("overlay.png");
+    let (code, json, text) = holesight(&[
+        "measure",
+        "--laser",
+        laser.to_str().unwrap(),
+        "--led",
+        led.to_str().unwrap(),
+        "--overlay",
+        overlay.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{text}");
+    assert_eq!(json["ok"], true);
+    assert_eq!(json["frame"], "sensor");
+    let c: Vec<f64> = json["center_mm"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let t: Vec<f64> = truth["center_mm"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert!(common::dist_um([c[0], c[1], c[2]], [t[0], t[1], t[2]]) < 10.0);
+    assert_eq!(json["measurement"]["method"], "robust");
+    assert!(json["measurement"]["diagnostics"]["rim_points_used"].as_u64().unwrap() > 500);
+    let png = image::open(&overlay).unwrap();
+    assert_eq!((png.width(), png.height()), (1300, 1030));
+
+    let report = dir.join("report.json");
+    let html = dir.join("report.html");
+    let (code, _, text) = holesight(&["replay", out_s, "--report", report.to_str().unwrap(), "--html", html.to_str().unwrap(), "--fail-over-um", "10"]);
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("3D centre error: RMS"), "{text}");
+    let r: serde_json::Value = serde_json::from_slice(&common::read(&report)).unwrap();
+    assert_eq!(r["summary"]["all"]["n_ok"], 1);
+    assert!(String::from_utf8(common::read(&html)).unwrap().contains("<svg"));
+    let (code, _, text) = holesight(&["replay", out_s, "--fail-over-um", "0.00001"]);
+    assert_eq!(code, 1, "{text}");
+    assert!(text.contains("over 0.00001 um"), "{text}");
+}
+
+#[test]
+fn a_black_laser_image_exits_non_zero_with_the_reason_in_json() {
+    let dir = common::temp_dir("cli-black");
+    let black = dir.join("black.png");
+    std::fs::write(&black, holesight::vision::Gray::new(1300, 1030, 2.0, 255.0).to_png_8bit()).unwrap();
+    let (code, json, _) = holesight(&["measure", "--laser", black.to_str().unwrap(), "--led", black.to_str().unwrap()]);
+    assert_eq!(code, 1);
+    assert_eq!(json["ok"], false);
+    assert_eq!(json["stage"], "laser_lines");
+    assert_eq!(json["kind"], "laser_image_black");
+    assert!(json["error"].as_str().unwrap().contains("laser image is black"));
+}
+
+#[test]
+fn a_missing_file_or_bad_joints_is_a_clear_error() {
+    let (code, _, text) = holesight(&["measure", "--laser", "nowhere.png", "--led", "nowhere.png"]);
+    assert_eq!(code, 2);
+    assert!(text.contains("error: laser image nowhere.png"), "{text}");
+    let (code, _, text) = holesight(&["fk", "--urdf", "calib/robot.urdf", "--joints", "{\"elbow_joint\": 1.0}"]);
+    assert_eq!(code, 2);
+    assert!(text.contains("joint \"shoulder_pan_joint\" is missing"), "{text}");
+    let (code, _, text) = holesight(&["fk", "--urdf", "calib/robot.urdf", "--joints", "[1, 2]"]);
+    assert_eq!(code, 2);
+    assert!(text.contains("--joints: expected a JSON object"), "{text}");
+}
+
+#[test]
+fn fk_prints_the_pose_in_every_convention() {
+    let joints = r#"{"shoulder_pan_joint":0.1,"shoulder_lift_joint":-1.4,"elbow_joint":1.6,"wrist_1_joint":-1.77,"wrist_2_joint":-1.57,"wrist_3_joint":0.2}"#;
+    let (code, json, text) = holesight(&["fk", "--urdf", "calib/robot.urdf", "--joints", joints]);
+    assert_eq!(code, 0, "{text}");
+    let rows = json["base_from_sensor"].as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    assert_eq!(rows[3], serde_json::json!([0.0, 0.0, 0.0, 1.0]));
+    for key in ["quaternion_wxyz", "kuka_abc_deg", "fanuc_wpr_deg", "rotation_vector", "position_mm"] {
+        assert!(json["flange_pose"].get(key).is_some(), "{key}");
+    }
+    // Degrees give the same pose.
+    let rad: serde_json::Map<String, serde_json::Value> = serde_json::from_str(joints).unwrap();
+    let deg: serde_json::Map<String, serde_json::Value> =
+        rad.into_iter().map(|(k, v)| (k, v.as_f64().unwrap().to_degrees().into())).collect();
+    let deg = serde_json::Value::Object(deg).to_string();
+    let (_, json_deg, _) = holesight(&["fk", "--urdf", "calib/robot.urdf", "--joints-deg", &deg]);
+    let a = json["base_from_sensor"][0][3].as_f64().unwrap();
+    let b = json_deg["base_from_sensor"][0][3].as_f64().unwrap();
+    assert!((a - b).abs() < 1e-9);
+}
+
+#[test]
+fn help_lists_the_subcommands() {
+    let (code, _, text) = holesight(&["--help"]);
+    assert_eq!(code, 0);
+    for sub in ["measure", "fk", "synth", "replay"] {
+        assert!(text.contains(sub), "{sub} missing from --help");
+    }
+}
