@@ -4,6 +4,8 @@
 //! observations, [`geometry`] turns them into millimetres in the sensor frame, [`measure`]
 //! joins them into a hole.
 #![warn(missing_docs)]
+// `!(x > 0.0)` is deliberate throughout: it is true for NaN, where `x <= 0.0` is not.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod calib;
 pub mod dataset;

@@ -338,7 +338,7 @@ fn run_synth_plate(args: &SynthPlateArgs) -> Result<ExitCode> {
 }
 
 fn run_synth_gauge(args: &SynthGaugeArgs) -> Result<ExitCode> {
-    use holesight::synth::gauge::{GaugeOptions, HoleChange, write_gauge_dataset};
+    use holesight::synth::gauge::{GaugeOptions, write_gauge_dataset};
     let calib = load_calib(&args.calib)?;
     let plan = holesight::plan::FeaturePlan::load(&args.plan)?;
     let urdf_text = std::fs::read_to_string(&args.urdf).with_context(|| format!("URDF {}", args.urdf.display()))?;
@@ -350,10 +350,10 @@ fn run_synth_gauge(args: &SynthGaugeArgs) -> Result<ExitCode> {
     )?;
     let mut options = GaugeOptions { poses_per_hole: args.poses, seed: args.seed, ..GaugeOptions::default() };
     for (id, d) in &args.displace {
-        options.changes.entry(id.clone()).or_insert_with(HoleChange::default).displace_mm = *d;
+        options.changes.entry(id.clone()).or_default().displace_mm = *d;
     }
     for (id, r) in &args.resize {
-        options.changes.entry(id.clone()).or_insert_with(HoleChange::default).resize_mm = *r;
+        options.changes.entry(id.clone()).or_default().resize_mm = *r;
     }
     let dataset = write_gauge_dataset(&args.dir, &calib, &robot, &urdf_text, &plan, &options)?;
     eprintln!("wrote {} captures of {} to {}", dataset.captures.len(), plan.name, args.dir.display());

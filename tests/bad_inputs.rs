@@ -188,6 +188,6 @@ fn sixteen_bit_and_tiff_images_measure_the_same() {
         let input = CaptureInput { laser: &laser, led: &led, pose: None };
         let (m, ..) = measure_capture(&calib(), None, &input, &MeasureOptions::default()).unwrap();
         assert!(common::dist_um(m.center_in_sensor_mm, eight.center_in_sensor_mm) < 0.05, "{format:?}");
-        assert_eq!(m.diagnostics.full_scale, 65535.0);
+        assert_eq!(m.diagnostics.full_scale_dn, 65535.0);
     }
 }

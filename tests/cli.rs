@@ -16,7 +16,18 @@ fn synth_plate_then_measure_then_replay() {
     let dir = common::temp_dir("cli-plate");
     let out = dir.join("plate");
     let out_s = out.to_str().unwrap();
-    let (code, _, text) = holesight(&["synth", "plate", "--out", out_s, "--diameter-mm", "9", "--tilt-deg", "20", "--tilt-azimuth-deg", "60"]);
+    let (code, _, text) = holesight(&[
+        "synth",
+        "plate",
+        "--out",
+        out_s,
+        "--diameter-mm",
+        "9",
+        "--tilt-deg",
+        "20",
+        "--tilt-azimuth-deg",
+        "60",
+    ]);
     assert_eq!(code, 0, "{text}");
     let dataset: serde_json::Value = serde_json::from_slice(&common::read(&out.join("dataset.json"))).unwrap();
     let truth = &dataset["captures"][0]["truth"];
@@ -45,7 +56,16 @@ fn synth_plate_then_measure_then_replay() {
 
     let report = dir.join("report.json");
     let html = dir.join("report.html");
-    let (code, _, text) = holesight(&["replay", out_s, "--report", report.to_str().unwrap(), "--html", html.to_str().unwrap(), "--fail-over-um", "10"]);
+    let (code, _, text) = holesight(&[
+        "replay",
+        out_s,
+        "--report",
+        report.to_str().unwrap(),
+        "--html",
+        html.to_str().unwrap(),
+        "--fail-over-um",
+        "10",
+    ]);
     assert_eq!(code, 0, "{text}");
     assert!(text.contains("3D centre error: RMS"), "{text}");
     let r: serde_json::Value = serde_json::from_slice(&common::read(&report)).unwrap();

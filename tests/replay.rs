@@ -23,7 +23,8 @@ fn gauge_block() -> &'static Path {
         let urdf = std::fs::read_to_string(root.join("calib/robot.urdf")).unwrap();
         let robot = Robot::load(&root.join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0").unwrap();
         let plan = FeaturePlan::load(&root.join("calib/features.toml")).unwrap();
-        write_gauge_dataset(&dir, &common::calib("sensor.toml"), &robot, &urdf, &plan, &GaugeOptions::default()).unwrap();
+        write_gauge_dataset(&dir, &common::calib("sensor.toml"), &robot, &urdf, &plan, &GaugeOptions::default())
+            .unwrap();
         dir
     })
 }

@@ -200,7 +200,7 @@ fn least_median_start(points: &[Point3<f64>], groups: Option<&[usize]>, candidat
         *group = group.iter().step_by(stride).copied().collect();
     }
     let scored: Vec<Vec<&Point3<f64>>> = scored.into_iter().filter(|g| !g.is_empty()).collect();
-    let mut rng = crate::synth::rng::SplitMix64::new(0x5eed_0f_91a7e);
+    let mut rng = crate::synth::rng::SplitMix64::new(0x5eed_0f91_a7e0);
     let mut best: Option<(f64, Plane)> = None;
     let mut residuals = Vec::with_capacity(300);
     for _ in 0..candidates {

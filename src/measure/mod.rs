@@ -141,7 +141,7 @@ pub struct LineDiagnostics {
     /// Points used by the final plane fit.
     pub points_used: usize,
     /// Median peak level of the stripe, grey levels.
-    pub peak_level: f64,
+    pub peak_level_dn: f64,
     /// Clipped pixels in the detected stripe runs.
     pub clipped_px: usize,
     /// How deep inside the LED rim the deepest stripe centre on the surface plane lies, px
@@ -191,11 +191,11 @@ pub struct Diagnostics {
     /// RMS of the used rim points about the circle (conic: about the rim), µm.
     pub fit_rms_um: f64,
     /// Median rim contrast in the LED image (surface minus inside), grey levels.
-    pub rim_contrast: f64,
+    pub rim_contrast_dn: f64,
     /// Fraction of rim edgels whose outer side is clipped.
     pub rim_clipped_fraction: f64,
     /// Full-scale level of the images (255 or 65535).
-    pub full_scale: f64,
+    pub full_scale_dn: f64,
     /// The hole in the image: centre of the fitted rim, px.
     pub hole_center_px: [f64; 2],
     /// Other hole-like blobs in the LED image, centroids px.
@@ -268,7 +268,7 @@ pub fn measure(
     let cam = &calib.camera;
     laser.check_size(ImageRole::Laser, cam.width, cam.height)?;
     led.check_size(ImageRole::Led, cam.width, cam.height)?;
-    let mut diag = Diagnostics { full_scale: f64::from(laser.full_scale), ..Default::default() };
+    let mut diag = Diagnostics { full_scale_dn: f64::from(laser.full_scale), ..Default::default() };
     let mut timings = Timings::default();
 
     // 1. Laser stripes.
@@ -324,7 +324,7 @@ pub fn measure(
         }
         let d = line_diag_mut(&mut diag, id);
         d.points_detected = points.len();
-        d.peak_level = median_f64(kept.iter().map(|s| f64::from(s.peak)).collect());
+        d.peak_level_dn = median_f64(kept.iter().map(|s| f64::from(s.peak)).collect());
         d.clipped_px = kept.iter().map(|s| usize::from(s.clipped)).sum();
         lines.push(LineObservation { id, points, pixels });
     }
@@ -376,7 +376,7 @@ pub fn measure(
             format!("top rim found on only {} of {} rays", edgels.len(), options.rim.rays),
         ));
     }
-    diag.rim_contrast = median_f64(edgels.iter().map(|e| f64::from(e.outer_level - e.inner_level)).collect());
+    diag.rim_contrast_dn = median_f64(edgels.iter().map(|e| f64::from(e.outer_level - e.inner_level)).collect());
     diag.rim_clipped_fraction = edgels.iter().filter(|e| e.outer_clipped).count() as f64 / edgels.len() as f64;
     let rim = RimShape::new(search.inside_px, &edgels);
 
@@ -959,12 +959,12 @@ fn check_gates(diag: &Diagnostics, full_scale: f32, gates: &QualityGates) -> Res
             ),
         );
     }
-    if diag.rim_contrast < gates.min_rim_contrast_fraction * f64::from(full_scale) {
+    if diag.rim_contrast_dn < gates.min_rim_contrast_fraction * f64::from(full_scale) {
         return gate(
             ErrorKind::RimContrastLow,
             format!(
                 "LED image: rim contrast {:.1} DN is below {:.1} DN",
-                diag.rim_contrast,
+                diag.rim_contrast_dn,
                 gates.min_rim_contrast_fraction * f64::from(full_scale)
             ),
         );

@@ -48,7 +48,7 @@ impl Default for GaugeOptions {
             seed: 1,
             changes: BTreeMap::new(),
             // UR elbow-up, sensor looking down.
-            seed_joints: vec![0.0, -1.40, 1.60, -1.77, -1.5708, 0.0],
+            seed_joints: vec![0.0, -1.40, 1.60, -1.77, -std::f64::consts::FRAC_PI_2, 0.0],
         }
     }
 }

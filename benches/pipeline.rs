@@ -1,0 +1,97 @@
+//! Benchmarks (not tests, not in CI): the measurement on 1300 x 1030 captures, decode
+//! reported apart, on one core; and forward kinematics. Medians over repeated runs.
+//!
+//! `cargo bench --bench pipeline` (release profile).
+
+use holesight::calib::SensorCalibration;
+use holesight::measure::{MeasureOptions, measure};
+use holesight::robot::{Robot, RobotPose};
+use holesight::synth::seeded_plate_set;
+use holesight::vision::{Gray, ImageRole};
+use std::path::Path;
+use std::time::Instant;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, f64) {
+    let mut samples = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let t = Instant::now();
+        std::hint::black_box(f());
+        samples.push(t.elapsed().as_secs_f64());
+    }
+    let p90 = {
+        let mut s = samples.clone();
+        s.sort_by(f64::total_cmp);
+        s[(s.len() * 9 / 10).min(s.len() - 1)]
+    };
+    (median(samples), p90)
+}
+
+fn main() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let calib = SensorCalibration::load(&root.join("calib/sensor.toml")).unwrap();
+    let cases = seeded_plate_set(&calib, 8, 7);
+    println!("measurement of 1300 x 1030 captures, one core ({} captures, 30 runs each):", cases.len());
+    let mut all_measure = Vec::new();
+    let mut all_decode = Vec::new();
+    for case in &cases {
+        let r = case.render(&calib);
+        let (laser_png, led_png) = (r.laser.to_png_8bit(), r.led.to_png_8bit());
+        let (decode, _) = time(30, || {
+            (
+                Gray::decode(&laser_png, ImageRole::Laser, 1 << 26).unwrap(),
+                Gray::decode(&led_png, ImageRole::Led, 1 << 26).unwrap(),
+            )
+        });
+        let options = MeasureOptions::default();
+        let (m, p90) = time(30, || measure(&calib, &r.laser, &r.led, &options).unwrap());
+        println!(
+            "  {}: measure median {:6.2} ms (p90 {:6.2} ms), decode of both PNGs {:6.2} ms",
+            case.id,
+            m * 1e3,
+            p90 * 1e3,
+            decode * 1e3
+        );
+        if case.id == "P001" {
+            println!("    stages: {:?}", measure(&calib, &r.laser, &r.led, &options).unwrap().timings);
+        }
+        all_measure.push(m);
+        all_decode.push(decode);
+    }
+    println!(
+        "median over captures: measure {:.2} ms, decode {:.2} ms",
+        median(all_measure) * 1e3,
+        median(all_decode) * 1e3
+    );
+
+    let robot = Robot::load(&root.join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0").unwrap();
+    let chain = &robot.base_from_sensor_chain;
+    let q = vec![0.1, -1.4, 1.6, -1.77, -1.57, 0.2];
+    const N: usize = 1_000_000;
+    let (t, _) = time(9, || {
+        let mut acc = 0.0;
+        for i in 0..N {
+            let mut qi = q.clone();
+            qi[0] += i as f64 * 1e-9;
+            acc += chain.forward_with(std::hint::black_box(&qi)).translation.vector.x;
+        }
+        acc
+    });
+    println!(
+        "forward kinematics base_link -> sensor_optical_frame (6 joints + mount): {:.1} ns per pose (median of 9 x {N})",
+        t / N as f64 * 1e9
+    );
+    let joints = RobotPose::Joints(chain.joints.iter().zip(&q).map(|(j, v)| (j.name.clone(), *v)).collect());
+    let (t, _) = time(9, || {
+        let mut acc = 0.0;
+        for _ in 0..100_000 {
+            acc += robot.frames(std::hint::black_box(&joints)).unwrap().base_from_sensor.translation.vector.x;
+        }
+        acc
+    });
+    println!("  with joint-name lookup and limit checks: {:.1} ns per pose", t / 100_000.0 * 1e9);
+}
