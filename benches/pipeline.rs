@@ -58,6 +58,7 @@ fn main() {
         );
         if case.id == "P001" {
             println!("    stages: {:?}", measure(&calib, &r.laser, &r.led, &options).unwrap().timings);
+            stages(&calib, &r.laser, &r.led);
         }
         all_measure.push(m);
         all_decode.push(decode);
@@ -94,4 +95,19 @@ fn main() {
         acc
     });
     println!("  with joint-name lookup and limit checks: {:.1} ns per pose", t / 100_000.0 * 1e9);
+}
+
+#[allow(dead_code)]
+fn stages(calib: &SensorCalibration, laser: &Gray, led: &Gray) {
+    use holesight::vision::{hole, laser as stripe};
+    let (t, _) = time(20, || stripe::background_level(laser));
+    println!("    background_level {:.2} ms", t * 1e3);
+    let bg = stripe::background_level(laser);
+    for id in holesight::calib::LaserId::BOTH {
+        let run = holesight::measure::line_run(calib, id);
+        let (t, _) = time(20, || stripe::scan_stripe(laser, run, &bg, &stripe::StripeOptions::default()));
+        println!("    scan_stripe {id} {:.2} ms", t * 1e3);
+    }
+    let (t, _) = time(20, || hole::find_dark_blobs(led, 1000.0));
+    println!("    find_dark_blobs {:.2} ms", t * 1e3);
 }

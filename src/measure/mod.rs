@@ -482,9 +482,9 @@ pub fn measure(
     if options.method == Method::Robust {
         // Second pass: the rim again, across the edge along the normals of the fitted rim,
         // then the circle again.
-        let predicted = project_circle(calib, &plane, &hole, options.rim.rays);
+        let predicted = project_circle(calib, &plane, &hole, options.rim.refine_points);
         let refined = refine_along_normals(led, &predicted, 2.5, &options.rim);
-        if refined.len() * 2 >= options.rim.rays {
+        if refined.len() * 2 >= options.rim.refine_points {
             let (points, pixels) = back_project(&refined);
             if let Some(fit) = fit_hole_robust(&plane, &points) {
                 (hole, inliers, fit_rms_mm) = fit;
@@ -643,14 +643,16 @@ fn locate_hole(
 ) -> Result<(Blob, RimSearch, Vec<Blob>), MeasureError> {
     let cam = &calib.camera;
     let clip = led.full_scale - 0.5;
-    let clipped = led.data.iter().filter(|&&v| v >= clip).count();
-    if clipped * 2 > led.data.len() {
+    // Saturation of the whole image, from every fourth pixel.
+    let sampled = led.data.len().div_ceil(4);
+    let clipped = led.data.iter().step_by(4).filter(|&&v| v >= clip).count();
+    if clipped * 2 > sampled {
         return Err(MeasureError::new(
             Stage::HoleLocation,
             ErrorKind::LedSaturated,
             format!(
                 "LED image is saturated: {:.0} % of its pixels are at full scale, the rim has no usable contrast",
-                100.0 * clipped as f64 / led.data.len() as f64
+                100.0 * clipped as f64 / sampled as f64
             ),
         ));
     }

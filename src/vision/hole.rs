@@ -2,15 +2,15 @@
 //! threshold, 8-connected blob analysis with size and aspect filters, then the FCCSP
 //! centre of the chosen blob as the first sub-pixel estimate.
 //!
-//! The blob search runs on a 4 x 4 box-averaged copy of the image (which also removes most
-//! of the noise), so that it costs well under a millisecond on a 1300 x 1030 image; FCCSP
+//! The blob search runs on an 8 x 8 reduced copy of the image (8-pixel means, which with the
+//! median also remove most of the noise), so that it costs well under a millisecond on a 1300 x 1030 image; FCCSP
 //! then runs at full resolution inside the blob's window.
 
 use super::image::Gray;
 use nalgebra::{Matrix3, Point2, Vector3};
 
 /// Factor of the reduced image used for the blob search.
-const REDUCE: usize = 4;
+const REDUCE: usize = 8;
 
 /// A dark blob of the LED image, in full-resolution pixels.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -54,46 +54,100 @@ pub struct BlobAnalysis {
     pub blobs: Vec<Blob>,
 }
 
-/// Box-averages by [`REDUCE`] and median-filters 3 x 3.
+/// Reduces by [`REDUCE`] and median-filters 3 x 3.
 fn reduced_median(img: &Gray) -> (Vec<f32>, usize, usize) {
+    // One cell of the reduced grid is the mean of the 8 adjacent pixels of one of its 8 rows:
+    // an eighth of the memory traffic of a full mean, which matters more than the arithmetic
+    // here; the median that follows removes what noise is left.
     let (w, h) = (img.width / REDUCE, img.height / REDUCE);
     let mut small = vec![0f32; w * h];
-    for y in 0..h {
-        for dy in 0..REDUCE {
-            let row = &img.data[(y * REDUCE + dy) * img.width..];
-            for x in 0..w {
-                let s: f32 = row[x * REDUCE..x * REDUCE + REDUCE].iter().sum();
-                small[y * w + x] += s;
-            }
+    let scale = 1.0 / REDUCE as f32;
+    for (y, out) in small.chunks_exact_mut(w).enumerate() {
+        let start = (y * REDUCE + REDUCE / 2) * img.width;
+        let row = &img.data[start..start + w * REDUCE];
+        for (o, c) in out.iter_mut().zip(row.chunks_exact(REDUCE)) {
+            *o = c.iter().sum::<f32>() * scale;
         }
     }
-    let scale = 1.0 / (REDUCE * REDUCE) as f32;
-    small.iter_mut().for_each(|v| *v *= scale);
     let mut filtered = small.clone();
-    let mut window = [0f32; 9];
     for y in 1..h.saturating_sub(1) {
+        let (up, mid, down) =
+            (&small[(y - 1) * w..y * w], &small[y * w..(y + 1) * w], &small[(y + 1) * w..(y + 2) * w]);
+        let out = &mut filtered[y * w..(y + 1) * w];
         for x in 1..w.saturating_sub(1) {
-            let mut k = 0;
-            for dy in 0..3 {
-                for dx in 0..3 {
-                    window[k] = small[(y + dy - 1) * w + x + dx - 1];
-                    k += 1;
-                }
-            }
-            window.select_nth_unstable_by(4, f32::total_cmp);
-            filtered[y * w + x] = window[4];
+            out[x] = median9([
+                up[x - 1],
+                up[x],
+                up[x + 1],
+                mid[x - 1],
+                mid[x],
+                mid[x + 1],
+                down[x - 1],
+                down[x],
+                down[x + 1],
+            ]);
         }
     }
     (filtered, w, h)
 }
 
-/// Otsu's threshold over a 256-bin histogram spanning `0..=full_scale`.
-pub fn otsu_threshold(values: &[f32], full_scale: f32) -> f32 {
+/// Median of nine values by the 19-exchange sorting network (Paeth, Graphics Gems).
+fn median9(mut p: [f32; 9]) -> f32 {
+    const NETWORK: [(usize, usize); 19] = [
+        (1, 2),
+        (4, 5),
+        (7, 8),
+        (0, 1),
+        (3, 4),
+        (6, 7),
+        (1, 2),
+        (4, 5),
+        (7, 8),
+        (0, 3),
+        (5, 8),
+        (4, 7),
+        (3, 6),
+        (1, 4),
+        (2, 5),
+        (4, 7),
+        (4, 2),
+        (6, 4),
+        (4, 2),
+    ];
+    for (a, b) in NETWORK {
+        let (lo, hi) = (p[a].min(p[b]), p[a].max(p[b]));
+        p[a] = lo;
+        p[b] = hi;
+    }
+    p[4]
+}
+
+/// A 256-bin histogram of grey levels spanning `0..=full_scale`.
+fn histogram(values: &[f32], full_scale: f32) -> [u64; 256] {
     let mut hist = [0u64; 256];
     let scale = 255.0 / full_scale;
     for &v in values {
         hist[((v * scale) as usize).min(255)] += 1;
     }
+    hist
+}
+
+/// Median grey level of the bins `from..to` of a histogram (bin centres), 0 when empty.
+fn histogram_median(hist: &[u64; 256], from: usize, to: usize, full_scale: f32) -> f32 {
+    let total: u64 = hist[from..to].iter().sum();
+    let mut seen = 0;
+    for (i, &c) in hist.iter().enumerate().take(to).skip(from) {
+        seen += c;
+        if seen * 2 >= total && total > 0 {
+            return (i as f32 + 0.5) * full_scale / 255.0;
+        }
+    }
+    0.0
+}
+
+/// Otsu's threshold over the bins `0..to` of a histogram, as a grey level.
+fn otsu_bins(hist: &[u64; 256], to: usize, full_scale: f32) -> f32 {
+    let hist = &hist[..to];
     let total: u64 = hist.iter().sum();
     let sum_all: f64 = hist.iter().enumerate().map(|(i, &c)| i as f64 * c as f64).sum();
     let (mut w0, mut sum0, mut best, mut best_t) = (0u64, 0f64, -1f64, 0usize);
@@ -115,7 +169,12 @@ pub fn otsu_threshold(values: &[f32], full_scale: f32) -> f32 {
             best_t = t;
         }
     }
-    (best_t as f32 + 1.0) / scale
+    (best_t as f32 + 1.0) * full_scale / 255.0
+}
+
+/// Otsu's threshold over a 256-bin histogram spanning `0..=full_scale`.
+pub fn otsu_threshold(values: &[f32], full_scale: f32) -> f32 {
+    otsu_bins(&histogram(values, full_scale), 256, full_scale)
 }
 
 /// Finds the dark blobs of an LED image: median filter, Otsu, 8-connected components.
@@ -125,22 +184,19 @@ pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
     // A hole is dark against the lit surface. Where Otsu splits two lit surfaces (the plate
     // and a surface behind its edge, or the shading of one), the dark class is not dark:
     // split the darker class again, at most twice; with no dark class, there is no hole.
+    let hist = histogram(&small, img.full_scale);
+    let bin_of = |t: f32| ((t * 255.0 / img.full_scale).round() as usize).min(256);
     let levels = |t: f32| {
-        let mut lit: Vec<f32> = small.iter().copied().filter(|&v| v >= t).step_by(3).collect();
-        let mut dark: Vec<f32> = small.iter().copied().filter(|&v| v < t).step_by(3).collect();
-        (median_f32(&mut lit), median_f32(&mut dark))
+        let b = bin_of(t);
+        (histogram_median(&hist, b, 256, img.full_scale), histogram_median(&hist, 0, b, img.full_scale))
     };
-    let mut threshold = otsu_threshold(&small, img.full_scale);
+    let mut threshold = otsu_bins(&hist, 256, img.full_scale);
     let (mut lit_level, mut dark_level) = levels(threshold);
     for _ in 0..2 {
-        if dark_level < 0.5 * lit_level {
+        if dark_level < 0.5 * lit_level || bin_of(threshold) < 2 {
             break;
         }
-        let darker: Vec<f32> = small.iter().copied().filter(|&v| v < threshold).collect();
-        if darker.len() < 16 {
-            break;
-        }
-        threshold = otsu_threshold(&darker, img.full_scale);
+        threshold = otsu_bins(&hist, bin_of(threshold), img.full_scale);
         (lit_level, dark_level) = levels(threshold);
     }
     if !(dark_level < 0.5 * lit_level) {
@@ -162,7 +218,7 @@ pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
         while let Some(i) = stack.pop() {
             let (x, y) = (i % w, i / w);
             // Full-resolution centre of this reduced cell.
-            let (u, v) = ((x * REDUCE) as f64 + 1.5, (y * REDUCE) as f64 + 1.5);
+            let (u, v) = ((x * REDUCE) as f64 + (REDUCE - 1) as f64 / 2.0, (y * REDUCE + REDUCE / 2) as f64);
             n += 1.0;
             su += u;
             sv += v;
@@ -213,14 +269,6 @@ pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
     let mut blobs: Vec<Blob> = blobs.into_iter().filter(|b| b.area_px2 >= min_area_px2).collect();
     blobs.sort_by(|a, b| b.area_px2.total_cmp(&a.area_px2));
     BlobAnalysis { threshold, lit_level, dark_level, blobs }
-}
-
-fn median_f32(values: &mut [f32]) -> f32 {
-    if values.is_empty() {
-        return 0.0;
-    }
-    let mid = values.len() / 2;
-    *values.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
 /// FCCSP centre of a dark region: in the window, the count `m_j` of pixels darker than
@@ -286,6 +334,17 @@ mod tests {
         assert!(!blob.touches_border);
         let c = fccsp_center(&img, blob.bbox_px, analysis.threshold).unwrap();
         assert!((c - Point2::new(170.3, 110.6)).norm() < 0.3, "{c}");
+    }
+
+    #[test]
+    fn the_median_network_is_the_median() {
+        let mut rng = crate::synth::rng::SplitMix64::new(3);
+        for _ in 0..2000 {
+            let p: [f32; 9] = std::array::from_fn(|_| (rng.below(20)) as f32);
+            let mut sorted = p;
+            sorted.sort_by(f32::total_cmp);
+            assert_eq!(median9(p), sorted[4], "{p:?}");
+        }
     }
 
     #[test]

@@ -68,31 +68,36 @@ pub struct BackgroundLevel {
     pub clipped_pixels: usize,
 }
 
-/// Median, noise and maximum of an image, from a regular sample of its pixels.
+/// Median, noise and maximum of an image: median and noise from a regular sample of its
+/// pixels (histogram medians at 1/256 of full scale), maximum and clipped count from all of
+/// them.
 pub fn background_level(img: &Gray) -> BackgroundLevel {
-    let step = 7;
-    let mut values = Vec::with_capacity(img.data.len() / step + 1);
-    let mut diffs = Vec::with_capacity(img.data.len() / step + 1);
+    const STEP: usize = 13;
+    let clip = img.full_scale - 0.5;
+    let bin = 255.0 / img.full_scale;
+    let (mut levels, mut diffs) = ([0u32; 256], [0u32; 256]);
     let mut i = 0;
     while i + 1 < img.data.len() {
-        values.push(img.data[i]);
-        diffs.push((img.data[i + 1] - img.data[i]).abs());
-        i += step;
+        let (a, b) = (img.data[i], img.data[i + 1]);
+        levels[((a * bin) as usize).min(255)] += 1;
+        diffs[(((b - a).abs() * bin * 2.0) as usize).min(255)] += 1;
+        i += STEP;
     }
-    let median = select_median(&mut values);
-    let sigma = 1.4826 * select_median(&mut diffs) / std::f32::consts::SQRT_2;
+    let median_bin = |hist: &[u32; 256]| {
+        let total: u32 = hist.iter().sum();
+        let mut seen = 0;
+        hist.iter()
+            .position(|&c| {
+                seen += c;
+                seen * 2 >= total
+            })
+            .unwrap_or(0) as f32
+    };
+    let median = (median_bin(&levels) + 0.5) / bin;
+    let sigma = 1.4826 * (median_bin(&diffs) + 0.5) / (2.0 * bin) / std::f32::consts::SQRT_2;
     let max = img.data.iter().copied().fold(0.0f32, f32::max);
-    let clip = img.full_scale - 0.5;
     let clipped_pixels = img.data.iter().filter(|&&v| v >= clip).count();
     BackgroundLevel { median, sigma: sigma.max(0.5), max, clipped_pixels }
-}
-
-fn select_median(values: &mut [f32]) -> f32 {
-    if values.is_empty() {
-        return 0.0;
-    }
-    let mid = values.len() / 2;
-    *values.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
 /// The stripe centres of one laser line, one per scan line at most, in scan order:
@@ -105,27 +110,39 @@ pub fn detect_stripe(img: &Gray, run: LineRun, bg: &BackgroundLevel, options: &S
 pub fn scan_stripe(img: &Gray, run: LineRun, bg: &BackgroundLevel, options: &StripeOptions) -> Vec<StripePoint> {
     let threshold = bg.median + (options.min_peak_fraction * img.full_scale).max(options.min_peak_sigmas * bg.sigma);
     let clip = img.full_scale - 0.5;
-    let (scans, len) = match run {
-        LineRun::AlongU => (img.width, img.height),
-        LineRun::AlongV => (img.height, img.width),
-    };
-    let mut profile = vec![0f32; len];
     let mut points = Vec::new();
-    for scan in 0..scans {
-        match run {
-            LineRun::AlongU => {
-                for (k, p) in profile.iter_mut().enumerate() {
-                    *p = img.data[k * img.width + scan];
-                }
-            }
-            LineRun::AlongV => profile.copy_from_slice(&img.data[scan * img.width..(scan + 1) * img.width]),
-        }
-        if let Some((centre, peak, clipped)) = brightest_run_centre(&profile, threshold, bg.median, clip, options) {
+    let mut emit = |scan: usize, profile: &[f32]| {
+        if let Some((centre, peak, clipped)) = brightest_run_centre(profile, threshold, bg.median, clip, options) {
             let pixel = match run {
                 LineRun::AlongU => Point2::new(scan as f64, centre),
                 LineRun::AlongV => Point2::new(centre, scan as f64),
             };
             points.push(StripePoint { pixel, peak, clipped });
+        }
+    };
+    match run {
+        LineRun::AlongV => {
+            for (v, row) in img.data.chunks_exact(img.width).enumerate() {
+                emit(v, row);
+            }
+        }
+        LineRun::AlongU => {
+            // Columns are gathered a strip of 16 at a time, reading whole row segments, so
+            // that the scan down each column reads contiguous memory.
+            const STRIP: usize = 16;
+            let (w, h) = (img.width, img.height);
+            let mut strip = vec![0f32; STRIP * h];
+            for u0 in (0..w).step_by(STRIP) {
+                let n = STRIP.min(w - u0);
+                for v in 0..h {
+                    for (k, &value) in img.data[v * w + u0..v * w + u0 + n].iter().enumerate() {
+                        strip[k * h + v] = value;
+                    }
+                }
+                for k in 0..n {
+                    emit(u0 + k, &strip[k * h..(k + 1) * h]);
+                }
+            }
         }
     }
     points

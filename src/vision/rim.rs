@@ -16,8 +16,10 @@ use nalgebra::{Point2, Vector2};
 /// Options of the rim search.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RimOptions {
-    /// Number of rays.
+    /// Number of rays of the first pass.
     pub rays: usize,
+    /// Number of points of the second pass, along the normals of the fitted rim.
+    pub refine_points: usize,
     /// The rise that counts as "reaching the surface", as a fraction from the dark level to
     /// the surface level.
     pub surface_fraction: f32,
@@ -29,7 +31,7 @@ pub struct RimOptions {
 
 impl Default for RimOptions {
     fn default() -> Self {
-        Self { rays: 720, surface_fraction: 0.6, plateau_fraction: 0.85, fine_step_px: 0.25 }
+        Self { rays: 360, refine_points: 720, surface_fraction: 0.6, plateau_fraction: 0.85, fine_step_px: 0.25 }
     }
 }
 
@@ -268,7 +270,7 @@ mod tests {
             dark_level: 10.0,
         };
         let trace = trace_rim(&img, &search, &RimOptions::default());
-        assert_eq!(trace.edgels.len(), 720);
+        assert_eq!(trace.edgels.len(), 360);
         let mut worst = 0f64;
         let mut mean = 0.0;
         for e in &trace.edgels {
