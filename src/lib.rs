@@ -7,12 +7,16 @@
 // `!(x > 0.0)` is deliberate throughout: it is true for NaN, where `x <= 0.0` is not.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod api;
 pub mod calib;
 pub mod dataset;
 pub mod geometry;
+pub mod inspect;
 pub mod measure;
 pub mod plan;
 pub mod replay;
 pub mod robot;
+pub mod store;
 pub mod synth;
+pub mod time;
 pub mod vision;

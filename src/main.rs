@@ -34,6 +34,22 @@ enum Command {
     Synth(SynthCommand),
     /// Replay a recorded gauge dataset and print the paper's accuracy tables.
     Replay(ReplayArgs),
+    /// Run the inspection service (HTTP API, SQLite history).
+    Serve(ServeArgs),
+}
+
+#[derive(Args)]
+struct ServeArgs {
+    /// Settings file (TOML, see README); environment variables HOLESIGHT_BIND, HOLESIGHT_DATABASE,
+    /// HOLESIGHT_IMAGES and HOLESIGHT_WORKERS override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Address to bind, overriding the settings (port 0 picks a free port).
+    #[arg(long)]
+    bind: Option<String>,
+    /// SQLite database, overriding the settings.
+    #[arg(long)]
+    database: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -440,6 +456,79 @@ fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn run_serve(args: &ServeArgs) -> Result<ExitCode> {
+    use holesight::api::config::Config;
+    let mut config = Config::load(args.config.as_deref()).map_err(anyhow::Error::msg)?;
+    if let Some(b) = &args.bind {
+        config.bind = b.clone();
+    }
+    if let Some(d) = &args.database {
+        config.database = d.clone();
+    }
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let addr: std::net::SocketAddr = config.bind.parse().with_context(|| format!("bind address {:?}", config.bind))?;
+    if config.tokens.is_empty() && !addr.ip().is_loopback() {
+        bail!("no bearer tokens are configured: refusing to bind {addr}, which is not a loopback address");
+    }
+    let sensor_toml = std::fs::read_to_string(&config.sensor)
+        .with_context(|| format!("sensor calibration {}", config.sensor.display()))?;
+    let calib = SensorCalibration::from_toml(&sensor_toml, &config.sensor.display().to_string())?;
+    for w in &calib.warnings {
+        tracing::warn!("{}: {w}", config.sensor.display());
+    }
+    let urdf = std::fs::read_to_string(&config.urdf).with_context(|| format!("URDF {}", config.urdf.display()))?;
+    let robot = Robot::from_model(
+        holesight::robot::UrdfModel::from_str(&urdf, &config.urdf.display().to_string())?,
+        &config.base_link,
+        &config.sensor_link,
+        &config.flange_link,
+    )?;
+    let plan = holesight::plan::FeaturePlan::load(&config.features)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    runtime.block_on(async move {
+        let store = holesight::store::Store::open(&config.database, &config.images_dir()).await?;
+        let pruned = store.prune_images(config.image_retention_days)?;
+        let calibration_hash = holesight::store::sha256_hex(&[sensor_toml.as_bytes(), &[0], urdf.as_bytes()]);
+        store.put_calibration(&calibration_hash, &sensor_toml, &urdf).await?;
+        let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("binding {addr}"))?;
+        let local = listener.local_addr()?;
+        let workers = config.workers;
+        let state = std::sync::Arc::new(holesight::api::AppState {
+            calib,
+            robot,
+            plan,
+            store,
+            calibration_hash,
+            pool: std::sync::Arc::new(tokio::sync::Semaphore::new(workers)),
+            inflight: Default::default(),
+            metrics: Default::default(),
+            config,
+        });
+        tracing::info!(%local, workers, pruned_images = pruned, "serving");
+        println!("listening on http://{local}");
+        use std::io::Write;
+        let _ = std::io::stdout().flush();
+        let shutdown = async {
+            let ctrl_c = tokio::signal::ctrl_c();
+            #[cfg(unix)]
+            {
+                let mut term =
+                    tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
+                tokio::select! { _ = ctrl_c => {}, _ = term.recv() => {} }
+            }
+            #[cfg(not(unix))]
+            let _ = ctrl_c.await;
+            tracing::info!("shutting down after the requests in flight");
+        };
+        axum::serve(listener, holesight::api::router(state)).with_graceful_shutdown(shutdown).await?;
+        Ok::<_, anyhow::Error>(())
+    })?;
+    Ok(ExitCode::SUCCESS)
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
@@ -448,6 +537,7 @@ fn main() -> ExitCode {
         Command::Synth(SynthCommand::Plate(args)) => run_synth_plate(args),
         Command::Synth(SynthCommand::GaugeBlock(args)) => run_synth_gauge(args),
         Command::Replay(args) => run_replay(args),
+        Command::Serve(args) => run_serve(args),
     };
     match result {
         Ok(code) => code,

@@ -94,7 +94,7 @@ impl ErrorKind {
 }
 
 /// A measurement failure.
-#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, serde::Deserialize)]
 #[error("{stage_name}: {message}", stage_name = stage.name())]
 pub struct MeasureError {
     /// Where it failed.

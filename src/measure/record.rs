@@ -7,7 +7,7 @@
 use super::{Diagnostics, ErrorKind, MeasureError, MeasureOptions, Method, SensorMeasurement, Stage, Timings, measure};
 use crate::calib::SensorCalibration;
 use crate::dataset::Frame;
-use crate::robot::{Robot, RobotPose, pose::to_matrix_rows};
+use crate::robot::{Robot, RobotFrames, RobotPose, pose::to_matrix_rows};
 use crate::vision::{Gray, ImageRole};
 use serde::{Deserialize, Serialize};
 
@@ -147,16 +147,22 @@ pub fn measure_capture(
         _ => None,
     };
     let m = measure(calib, &laser, &led, options)?;
+    let record = record_of(&m, frames.as_ref(), decode_ms);
+    Ok((record, m, laser, led))
+}
+
+/// The measurement object of a measurement, with the hole mapped into the base frame when
+/// the robot's frames are given.
+pub fn record_of(m: &SensorMeasurement, frames: Option<&RobotFrames>, decode_ms: f64) -> MeasurementRecord {
     let mut timings = m.timings.clone();
     timings.decode_ms = decode_ms;
-    let hole = &m.hole;
-    let c = hole.center_in_sensor;
-    let n = hole.normal_in_sensor;
+    let c = m.hole.center_in_sensor;
+    let n = m.hole.normal_in_sensor;
     let mut record = MeasurementRecord {
         method: m.method,
         center_in_sensor_mm: [c.x, c.y, c.z],
         normal_in_sensor: [n.x, n.y, n.z],
-        diameter_mm: hole.diameter_mm,
+        diameter_mm: m.hole.diameter_mm,
         center_in_base_mm: None,
         normal_in_base: None,
         base_from_sensor: None,
@@ -171,5 +177,5 @@ pub fn measure_capture(
         record.normal_in_base = Some([nb.x, nb.y, nb.z]);
         record.base_from_sensor = Some(to_matrix_rows(&t));
     }
-    Ok((record, m, laser, led))
+    record
 }

@@ -1,0 +1,154 @@
+//! Judging a measured hole against its nominal: deviations in the feature's own frame (the
+//! in-plane axes x, y of the plan and the normal) and in the base frame, and a verdict per
+//! tolerance and overall.
+//!
+//! True position is `2 sqrt(dx^2 + dy^2)`: the diameter of the smallest zone around the
+//! nominal centre, in the nominal surface plane, that holds the measured centre.
+
+use crate::plan::{Feature, Tolerances};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+/// Pass, fail, or nothing measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Verdict {
+    /// Within every tolerance.
+    Pass,
+    /// Outside at least one tolerance.
+    Fail,
+    /// The capture could not be measured.
+    Error,
+}
+
+impl Verdict {
+    /// The name used in JSON and the database.
+    pub fn name(self) -> &'static str {
+        match self {
+            Verdict::Pass => "pass",
+            Verdict::Fail => "fail",
+            Verdict::Error => "error",
+        }
+    }
+}
+
+/// Deviations of the measured hole from nominal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Deviations {
+    /// Measured minus nominal centre, base frame, mm.
+    pub center_in_base_mm: [f64; 3],
+    /// Along the feature's in-plane x axis, mm.
+    pub dx_mm: f64,
+    /// Along the feature's in-plane y axis, mm.
+    pub dy_mm: f64,
+    /// Along the nominal normal (the surface offset), mm.
+    pub dn_mm: f64,
+    /// True position, `2 sqrt(dx^2 + dy^2)`, mm.
+    pub true_position_mm: f64,
+    /// Measured minus nominal diameter, mm.
+    pub diameter_mm: f64,
+    /// Angle between the measured and the nominal normal, deg.
+    pub normal_deg: f64,
+}
+
+/// The verdict of one tolerance.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Check {
+    /// What was checked: `position`, `diameter`, `normal`, `surface_offset`.
+    pub tolerance: String,
+    /// The deviation, in `unit`.
+    pub value: f64,
+    /// The limit, in `unit` (a zone diameter for position, ± for the others).
+    pub limit: f64,
+    /// `mm` or `deg`.
+    pub unit: String,
+    /// Pass or fail.
+    pub verdict: Verdict,
+}
+
+/// Deviations of a measured hole (base frame) from a feature's nominal.
+pub fn deviations(
+    feature: &Feature,
+    center_in_base: [f64; 3],
+    normal_in_base: [f64; 3],
+    diameter_mm: f64,
+) -> Deviations {
+    let d = Vector3::from(center_in_base) - feature.center_in_base().coords;
+    let (x, y) = feature.in_plane_axes();
+    let n = feature.normal_in_base().into_inner();
+    let (dx, dy) = (d.dot(&x), d.dot(&y));
+    let cos = Vector3::from(normal_in_base).normalize().dot(&n).clamp(-1.0, 1.0);
+    Deviations {
+        center_in_base_mm: d.into(),
+        dx_mm: dx,
+        dy_mm: dy,
+        dn_mm: d.dot(&n),
+        true_position_mm: 2.0 * dx.hypot(dy),
+        diameter_mm: diameter_mm - feature.diameter_mm,
+        normal_deg: cos.acos().to_degrees(),
+    }
+}
+
+/// The checks of the tolerances and the overall verdict.
+pub fn judge(dev: &Deviations, tol: &Tolerances) -> (Vec<Check>, Verdict) {
+    let check = |name: &str, value: f64, limit: f64, unit: &str, ok: bool| Check {
+        tolerance: name.into(),
+        value,
+        limit,
+        unit: unit.into(),
+        verdict: if ok { Verdict::Pass } else { Verdict::Fail },
+    };
+    let mut checks = vec![
+        check("position", dev.true_position_mm, tol.position_mm, "mm", dev.true_position_mm <= tol.position_mm),
+        check("diameter", dev.diameter_mm, tol.diameter_mm, "mm", dev.diameter_mm.abs() <= tol.diameter_mm),
+        check("normal", dev.normal_deg, tol.normal_deg, "deg", dev.normal_deg <= tol.normal_deg),
+    ];
+    if let Some(s) = tol.surface_offset_mm {
+        checks.push(check("surface_offset", dev.dn_mm, s, "mm", dev.dn_mm.abs() <= s));
+    }
+    let overall = if checks.iter().all(|c| c.verdict == Verdict::Pass) { Verdict::Pass } else { Verdict::Fail };
+    (checks, overall)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn feature() -> Feature {
+        Feature {
+            id: "PH001".into(),
+            center_mm: [700.0, 0.0, 200.0],
+            normal: [0.0, 0.0, 1.0],
+            diameter_mm: 8.0,
+            thickness_mm: 2.0,
+            x_axis: [0.0, 1.0, 0.0],
+            tolerance: Some(Tolerances {
+                position_mm: 0.2,
+                diameter_mm: 0.05,
+                normal_deg: 1.0,
+                surface_offset_mm: Some(0.3),
+            }),
+        }
+    }
+
+    #[test]
+    fn hand_worked_deviations_and_verdicts() {
+        // 0.054 mm along base y = the feature's x axis, 0.072 mm along base -x = the feature's
+        // y axis (n x x = z x y = -x): true position 2 * 0.09 = 0.18 mm, inside 0.2.
+        let f = feature();
+        let dev = deviations(&f, [699.928, 0.054, 200.1], [0.0, 0.0, 1.0], 8.03);
+        assert!((dev.dx_mm - 0.054).abs() < 1e-9 && (dev.dy_mm - 0.072).abs() < 1e-9);
+        assert!((dev.true_position_mm - 0.18).abs() < 1e-9);
+        assert!((dev.dn_mm - 0.1).abs() < 1e-9 && (dev.diameter_mm - 0.03).abs() < 1e-9);
+        let (checks, verdict) = judge(&dev, f.tolerance.as_ref().unwrap());
+        assert_eq!(verdict, Verdict::Pass, "{checks:?}");
+        let dev = deviations(&f, [700.0, 0.0, 200.0], [0.0, 0.0174524064, 0.9998476952], 7.94);
+        let (checks, verdict) = judge(&dev, f.tolerance.as_ref().unwrap());
+        assert_eq!(verdict, Verdict::Fail);
+        assert_eq!(
+            checks.iter().filter(|c| c.verdict == Verdict::Fail).map(|c| c.tolerance.as_str()).collect::<Vec<_>>(),
+            ["diameter"]
+        );
+        assert!((dev.normal_deg - 1.0).abs() < 1e-6);
+    }
+}
