@@ -9,9 +9,334 @@ info:
     (`_mm`, `_um`, `_deg`, `_px`, `_dn`, `_ms`); lengths without a suffix are mm, angles rad.
     Frames: `shared/spec/sensor-model.md` (sensor = camera optical frame; base = the robot's
     base link).
-paths: {}
+paths:
+  /healthz:
+    get:
+      summary: Liveness.
+      responses:
+        '200': { description: alive, content: { application/json: { schema: { $ref: '#/components/schemas/Status' } } } }
+  /readyz:
+    get:
+      summary: Readiness (database answers, calibration and plan loaded).
+      responses:
+        '200': { description: ready, content: { application/json: { schema: { $ref: '#/components/schemas/Status' } } } }
+        '503': { $ref: '#/components/responses/Problem' }
+  /metrics:
+    get:
+      summary: Prometheus text format (requests, latencies, inspection outcomes).
+      responses:
+        '200': { description: metrics, content: { text/plain: { schema: { type: string } } } }
+  /v1/features:
+    get:
+      summary: The feature plan (nominal holes and tolerances).
+      security: [ { bearer: [] } ]
+      responses:
+        '200': { description: the plan, content: { application/json: { schema: { $ref: '#/components/schemas/FeatureList' } } } }
+        '401': { $ref: '#/components/responses/Problem' }
+        '403': { $ref: '#/components/responses/Problem' }
+  /v1/features/{id}/stats:
+    get:
+      summary: Statistics of a feature over a time window.
+      description: |
+        Only the last measured inspection per (part_serial, feature) counts. σ is the overall
+        sample standard deviation (n - 1), so the indices are Pp / Ppk; null below `min_n`.
+      security: [ { bearer: [] } ]
+      parameters:
+        - { name: id, in: path, required: true, schema: { type: string } }
+        - { name: since, in: query, schema: { type: string, format: date-time }, description: 'RFC 3339 with an offset, inclusive' }
+        - { name: until, in: query, schema: { type: string, format: date-time }, description: 'RFC 3339 with an offset, exclusive' }
+      responses:
+        '200': { description: statistics, content: { application/json: { schema: { $ref: '#/components/schemas/Stats' } } } }
+        '400': { $ref: '#/components/responses/Problem' }
+        '401': { $ref: '#/components/responses/Problem' }
+        '403': { $ref: '#/components/responses/Problem' }
+        '404': { $ref: '#/components/responses/Problem' }
+  /v1/inspections:
+    post:
+      summary: Inspect one hole (cell controllers).
+      description: |
+        Idempotent on (cell, request_id): a retry with the same content returns the original
+        status and body and stores nothing; other content under the same key is a 409. A 400
+        stores nothing; a 422 is a valid request whose capture could not be measured, stored
+        with verdict `error`.
+      security: [ { bearer: [] } ]
+      requestBody:
+        required: true
+        content:
+          multipart/form-data:
+            schema:
+              type: object
+              required: [laser, led, meta]
+              properties:
+                laser: { type: string, format: binary, description: 'laser image, PNG or TIFF, 8 or 16 bit' }
+                led: { type: string, format: binary, description: 'LED image, PNG or TIFF, 8 or 16 bit' }
+                meta: { $ref: '#/components/schemas/InspectionMeta' }
+      responses:
+        '201': { description: measured and judged, content: { application/json: { schema: { $ref: '#/components/schemas/Inspection' } } } }
+        '400': { $ref: '#/components/responses/Problem' }
+        '401': { $ref: '#/components/responses/Problem' }
+        '403': { $ref: '#/components/responses/Problem' }
+        '409': { $ref: '#/components/responses/Problem' }
+        '413': { $ref: '#/components/responses/Problem' }
+        '422': { description: not measured (stored with verdict error), content: { application/problem+json: { schema: { $ref: '#/components/schemas/MeasurementProblem' } } } }
+        '503': { $ref: '#/components/responses/Problem' }
+    get:
+      summary: History, newest first, keyset pagination; CSV with Accept text/csv or format=csv.
+      security: [ { bearer: [] } ]
+      parameters:
+        - { name: feature, in: query, schema: { type: string } }
+        - { name: part_serial, in: query, schema: { type: string } }
+        - { name: cell, in: query, schema: { type: string } }
+        - { name: verdict, in: query, schema: { type: string, enum: [pass, fail, error] } }
+        - { name: since, in: query, schema: { type: string, format: date-time }, description: 'RFC 3339 with an offset, inclusive' }
+        - { name: until, in: query, schema: { type: string, format: date-time }, description: 'RFC 3339 with an offset, exclusive' }
+        - { name: limit, in: query, schema: { type: integer, minimum: 1, maximum: 1000, default: 50 } }
+        - { name: cursor, in: query, schema: { type: integer }, description: next_cursor of the previous page }
+        - { name: format, in: query, schema: { type: string, enum: [json, csv] } }
+      responses:
+        '200':
+          description: |
+            A page of inspections. CSV columns, in order: id, created_at_utc, cell, request_id,
+            part_serial, feature, verdict, center_x_base_mm, center_y_base_mm, center_z_base_mm,
+            diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, true_position_mm, diameter_dev_mm,
+            normal_dev_deg, calibration_hash ('.' decimals, UTC timestamps, CRLF lines).
+          content:
+            application/json: { schema: { $ref: '#/components/schemas/InspectionList' } }
+            text/csv: { schema: { type: string } }
+        '400': { $ref: '#/components/responses/Problem' }
+        '401': { $ref: '#/components/responses/Problem' }
+        '403': { $ref: '#/components/responses/Problem' }
+  /v1/inspections/{id}:
+    get:
+      summary: One stored inspection.
+      security: [ { bearer: [] } ]
+      parameters:
+        - { name: id, in: path, required: true, schema: { type: integer } }
+      responses:
+        '200': { description: the inspection, content: { application/json: { schema: { $ref: '#/components/schemas/Inspection' } } } }
+        '401': { $ref: '#/components/responses/Problem' }
+        '403': { $ref: '#/components/responses/Problem' }
+        '404': { $ref: '#/components/responses/Problem' }
+  /v1/inspections/{id}/images/{which}:
+    get:
+      summary: The stored laser or LED image as received, or an overlay of what was measured.
+      security: [ { bearer: [] } ]
+      parameters:
+        - { name: id, in: path, required: true, schema: { type: integer } }
+        - { name: which, in: path, required: true, schema: { type: string, enum: [laser, led, overlay] } }
+      responses:
+        '200': { description: the image, content: { image/png: { schema: { type: string, format: binary } } } }
+        '401': { $ref: '#/components/responses/Problem' }
+        '403': { $ref: '#/components/responses/Problem' }
+        '404': { $ref: '#/components/responses/Problem' }
 components:
+  securitySchemes:
+    bearer: { type: http, scheme: bearer, description: 'tokens from the configuration; roles cell (POST), viewer (GET), admin (all)' }
+  responses:
+    Problem:
+      description: An RFC 9457 problem document.
+      content: { application/problem+json: { schema: { $ref: '#/components/schemas/Problem' } } }
   schemas:
+    Status:
+      type: object
+      required: [status]
+      properties:
+        status: { type: string }
+        features: { type: integer }
+    Problem:
+      type: object
+      additionalProperties: false
+      required: [type, title, status, detail, kind]
+      properties:
+        type: { type: string }
+        title: { type: string }
+        status: { type: integer }
+        detail: { type: string }
+        kind:
+          type: string
+          description: >-
+            unauthorized, forbidden, multipart, unknown_part, missing_part, bad_json, unknown_feature,
+            bad_pose, image_decode, image_too_large, bad_query, too_large, not_found, conflict, busy,
+            timeout, not_ready, internal
+    MeasurementProblem:
+      type: object
+      additionalProperties: false
+      required: [type, title, status, detail, stage, kind, inspection_id, inspection]
+      properties:
+        type: { type: string }
+        title: { type: string }
+        status: { type: integer }
+        detail: { type: string }
+        stage: { $ref: '#/components/schemas/Stage' }
+        kind: { $ref: '#/components/schemas/ErrorKind' }
+        inspection_id: { type: integer }
+        inspection: { $ref: '#/components/schemas/Inspection' }
+    InspectionMeta:
+      type: object
+      additionalProperties: false
+      required: [request_id, feature]
+      description: Exactly one of joints, joints_deg, flange_pose.
+      properties:
+        request_id: { type: string }
+        cell: { type: string, default: default }
+        part_serial: { type: string }
+        feature: { type: string }
+        joints: { type: object, additionalProperties: { type: number }, description: 'rad; mm for prismatic joints' }
+        joints_deg: { type: object, additionalProperties: { type: number }, description: 'deg; mm for prismatic joints' }
+        flange_pose: { $ref: '#/components/schemas/FlangePose' }
+    FlangePose:
+      type: object
+      additionalProperties: false
+      required: [position_mm]
+      description: frame_from_flange; exactly one orientation.
+      properties:
+        frame_link: { type: string, default: base_link }
+        flange_link: { type: string, default: tool0 }
+        position_mm: { $ref: '#/components/schemas/Vec3' }
+        quaternion_wxyz: { type: array, items: { type: number }, minItems: 4, maxItems: 4 }
+        kuka_abc_deg: { $ref: '#/components/schemas/Vec3' }
+        fanuc_wpr_deg: { $ref: '#/components/schemas/Vec3' }
+        rotation_vector: { $ref: '#/components/schemas/Vec3' }
+    Verdict:
+      type: string
+      enum: [pass, fail, error]
+    Deviations:
+      type: object
+      additionalProperties: false
+      required: [center_in_base_mm, dx_mm, dy_mm, dn_mm, true_position_mm, diameter_mm, normal_deg]
+      properties:
+        center_in_base_mm: { $ref: '#/components/schemas/Vec3' }
+        dx_mm: { type: number, description: along the feature's in-plane x axis }
+        dy_mm: { type: number, description: along the feature's in-plane y axis }
+        dn_mm: { type: number, description: along the nominal normal (surface offset) }
+        true_position_mm: { type: number, description: '2 sqrt(dx^2 + dy^2)' }
+        diameter_mm: { type: number, description: measured minus nominal }
+        normal_deg: { type: number }
+    Check:
+      type: object
+      additionalProperties: false
+      required: [tolerance, value, limit, unit, verdict]
+      properties:
+        tolerance: { type: string, enum: [position, diameter, normal, surface_offset] }
+        value: { type: number }
+        limit: { type: number }
+        unit: { type: string, enum: [mm, deg] }
+        verdict: { $ref: '#/components/schemas/Verdict' }
+    MeasureError:
+      type: object
+      additionalProperties: false
+      required: [stage, kind, message]
+      properties:
+        stage: { $ref: '#/components/schemas/Stage' }
+        kind: { $ref: '#/components/schemas/ErrorKind' }
+        message: { type: string }
+    Inspection:
+      type: object
+      additionalProperties: false
+      required: [id, created_at, request_id, cell, feature, verdict, checks, calibration_hash, method, software_version]
+      properties:
+        id: { type: integer }
+        created_at: { type: string, format: date-time, description: 'UTC, RFC 3339' }
+        request_id: { type: string }
+        cell: { type: string }
+        part_serial: { type: [string, 'null'] }
+        feature: { type: string }
+        verdict: { $ref: '#/components/schemas/Verdict' }
+        measurement:
+          oneOf:
+            - { type: 'null' }
+            - { $ref: '#/components/schemas/Measurement' }
+        deviations:
+          oneOf:
+            - { type: 'null' }
+            - { $ref: '#/components/schemas/Deviations' }
+        checks: { type: array, items: { $ref: '#/components/schemas/Check' } }
+        error:
+          oneOf:
+            - { type: 'null' }
+            - { $ref: '#/components/schemas/MeasureError' }
+        calibration_hash: { type: string, description: 'sha256 of the sensor calibration and URDF it was measured with' }
+        method: { type: string }
+        software_version: { type: string }
+    InspectionList:
+      type: object
+      additionalProperties: false
+      required: [items, next_cursor]
+      properties:
+        items: { type: array, items: { $ref: '#/components/schemas/Inspection' } }
+        next_cursor: { type: [integer, 'null'] }
+    FeatureList:
+      type: object
+      additionalProperties: false
+      required: [name, features]
+      properties:
+        name: { type: string }
+        features:
+          type: array
+          items:
+            type: object
+            required: [id, center_mm, normal, diameter_mm, thickness_mm, x_axis]
+            properties:
+              id: { type: string }
+              center_mm: { $ref: '#/components/schemas/Vec3' }
+              normal: { $ref: '#/components/schemas/Vec3' }
+              diameter_mm: { type: number }
+              thickness_mm: { type: number }
+              x_axis: { $ref: '#/components/schemas/Vec3' }
+              tolerance: { type: object }
+    MeanStd:
+      type: [object, 'null']
+      properties:
+        mean: { type: number }
+        std: { type: [number, 'null'] }
+    Capability:
+      type: object
+      additionalProperties: false
+      required: [cp, cpk, lsl, usl]
+      properties:
+        cp: { type: [number, 'null'], description: Pp }
+        cpk: { type: [number, 'null'], description: Ppk }
+        lsl: { type: [number, 'null'] }
+        usl: { type: number }
+    Stats:
+      type: object
+      additionalProperties: false
+      required: [feature, count, pass, fail, error, n, min_n, sigma, deviations, capability, values]
+      properties:
+        feature: { type: string }
+        since: { type: [string, 'null'] }
+        until: { type: [string, 'null'] }
+        count: { type: integer, description: all inspections in the window }
+        pass: { type: integer }
+        fail: { type: integer }
+        error: { type: integer }
+        n: { type: integer, description: the sample size (last valid inspection per part_serial) }
+        min_n: { type: integer }
+        sigma: { type: string }
+        deviations:
+          type: object
+          additionalProperties: { $ref: '#/components/schemas/MeanStd' }
+        capability:
+          oneOf:
+            - { type: 'null' }
+            - type: object
+              additionalProperties: { $ref: '#/components/schemas/Capability' }
+        values:
+          type: array
+          description: the values in time order, for a control chart
+          items:
+            type: object
+            additionalProperties: false
+            required: [id, created_at, part_serial, dev_x_mm, dev_y_mm, true_position_mm, diameter_dev_mm, normal_dev_deg]
+            properties:
+              id: { type: integer }
+              created_at: { type: string }
+              part_serial: { type: [string, 'null'] }
+              dev_x_mm: { type: number }
+              dev_y_mm: { type: number }
+              true_position_mm: { type: number }
+              diameter_dev_mm: { type: number }
+              normal_dev_deg: { type: number }
     Vec3:
       type: array
       items: { type: number }

@@ -3,90 +3,15 @@
 
 mod common;
 
+use common::openapi::{check_schema, spec};
 use holesight::measure::record::{CaptureInput, CaptureOutcome, measure_capture};
 use holesight::measure::{ErrorKind, MeasureOptions, Stage};
 use holesight::synth::plate::{RenderOptions, render};
 use holesight::synth::{PlateParams, scene_from_params};
 use serde_json::Value;
 
-pub fn spec() -> Value {
-    let text = std::fs::read_to_string(common::root().join("openapi.yaml")).unwrap();
-    let yaml: serde_norway::Value = serde_norway::from_str(&text).unwrap();
-    serde_json::to_value(yaml).unwrap()
-}
-
-/// A minimal JSON Schema check for the subset the spec uses.
-fn validate(spec: &Value, schema: &Value, value: &Value, path: &str, errors: &mut Vec<String>) {
-    if let Some(r) = schema.get("$ref").and_then(Value::as_str) {
-        let name = r.trim_start_matches("#/components/schemas/");
-        return validate(spec, &spec["components"]["schemas"][name], value, path, errors);
-    }
-    if let Some(types) = schema.get("type") {
-        let names: Vec<&str> = match types {
-            Value::String(s) => vec![s.as_str()],
-            Value::Array(a) => a.iter().filter_map(Value::as_str).collect(),
-            _ => vec![],
-        };
-        let ok = names.iter().any(|t| match *t {
-            "object" => value.is_object(),
-            "array" => value.is_array(),
-            "string" => value.is_string(),
-            "number" => value.is_number(),
-            "integer" => value.is_u64() || value.is_i64(),
-            "boolean" => value.is_boolean(),
-            "null" => value.is_null(),
-            _ => false,
-        });
-        if !ok {
-            errors.push(format!("{path}: {value} is not {names:?}"));
-            return;
-        }
-    }
-    if let Some(values) = schema.get("enum").and_then(Value::as_array) {
-        if !values.contains(value) {
-            errors.push(format!("{path}: {value} not in the enum"));
-        }
-    }
-    if let Some(obj) = value.as_object() {
-        let props = schema.get("properties").and_then(Value::as_object);
-        for req in schema.get("required").and_then(Value::as_array).into_iter().flatten() {
-            if !obj.contains_key(req.as_str().unwrap()) {
-                errors.push(format!("{path}: required {req} missing"));
-            }
-        }
-        for (k, v) in obj {
-            match props.and_then(|p| p.get(k)) {
-                Some(s) => validate(spec, s, v, &format!("{path}.{k}"), errors),
-                None if schema.get("additionalProperties") == Some(&Value::Bool(false)) => {
-                    errors.push(format!("{path}.{k}: not in the spec"))
-                }
-                None => {}
-            }
-        }
-    }
-    if let Some(items) = value.as_array() {
-        if let Some(n) = schema.get("minItems").and_then(Value::as_u64) {
-            if (items.len() as u64) < n {
-                errors.push(format!("{path}: fewer than {n} items"));
-            }
-        }
-        if let Some(n) = schema.get("maxItems").and_then(Value::as_u64) {
-            if (items.len() as u64) > n {
-                errors.push(format!("{path}: more than {n} items"));
-            }
-        }
-        if let Some(s) = schema.get("items") {
-            for (i, v) in items.iter().enumerate() {
-                validate(spec, s, v, &format!("{path}[{i}]"), errors);
-            }
-        }
-    }
-}
-
 fn check(name: &str, value: &Value) {
-    let spec = spec();
-    let mut errors = Vec::new();
-    validate(&spec, &spec["components"]["schemas"][name], value, name, &mut errors);
+    let errors = check_schema(&spec(), name, value);
     assert!(errors.is_empty(), "{errors:#?}");
 }
 

@@ -3,7 +3,7 @@
 //! status in one `match`. Measurement runs off the async runtime in a bounded pool.
 
 pub mod config;
-mod handlers;
+pub mod handlers;
 mod metrics;
 pub mod stats;
 
@@ -16,6 +16,9 @@ use axum::response::{IntoResponse, Response};
 use config::{Config, Role};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
+
+/// The lock one (cell, request_id) holds while its request is in flight.
+pub type InflightLock = Arc<tokio::sync::Mutex<()>>;
 
 /// Everything a request needs, shared.
 pub struct AppState {
@@ -34,7 +37,7 @@ pub struct AppState {
     /// Measurements running at once.
     pub pool: Arc<tokio::sync::Semaphore>,
     /// Requests in flight by (cell, request_id), so that a duplicate waits for the first.
-    pub inflight: Mutex<HashMap<(String, String), Arc<tokio::sync::Mutex<()>>>>,
+    pub inflight: Mutex<HashMap<(String, String), InflightLock>>,
     /// Counters for `/metrics`.
     pub metrics: metrics::Metrics,
 }
@@ -164,4 +167,4 @@ impl AppState {
     }
 }
 
-pub use handlers::router;
+pub use handlers::{CSV_COLUMNS, router};

@@ -1,6 +1,9 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+pub mod http;
+pub mod openapi;
+
 use holesight::calib::SensorCalibration;
 use std::path::{Path, PathBuf};
 

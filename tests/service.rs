@@ -1,0 +1,467 @@
+//! The inspection service end to end: the real server on 127.0.0.1 with an ephemeral port and
+//! a fresh SQLite file, synthetic gauge-block captures (some holes displaced or resized so
+//! that they fail) posted over real HTTP, every response validated against `openapi.yaml`.
+
+mod common;
+
+use common::http::{Response, Server, config_file, multipart};
+use holesight::dataset::{Capture, DatasetDir};
+use holesight::plan::FeaturePlan;
+use holesight::robot::Robot;
+use holesight::synth::gauge::{GaugeOptions, HoleChange, write_gauge_dataset};
+use serde_json::{Value, json};
+use std::path::Path;
+
+const CELL: &str = "Bearer cell-secret";
+const VIEWER: &str = "Bearer viewer-secret";
+
+/// PH001 from 5 poses (for statistics), the other holes from 1; PH003 displaced 0.3 mm in
+/// its plane (fails position), PH005 0.1 mm larger (fails diameter).
+fn dataset(dir: &Path) -> DatasetDir {
+    let root = common::root();
+    let urdf = std::fs::read_to_string(root.join("calib/robot.urdf")).unwrap();
+    let robot = Robot::load(&root.join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0").unwrap();
+    let plan = FeaturePlan::load(&root.join("calib/features.toml")).unwrap();
+    let calib = common::calib("sensor.toml");
+    let mut ph001 = plan.clone();
+    ph001.features.retain(|f| f.id == "PH001");
+    let mut others = plan.clone();
+    others.features.retain(|f| f.id != "PH001");
+    let mut options = GaugeOptions { poses_per_hole: 5, ..GaugeOptions::default() };
+    write_gauge_dataset(&dir.join("ph001"), &calib, &robot, &urdf, &ph001, &options).unwrap();
+    options.poses_per_hole = 1;
+    options.changes.insert("PH003".into(), HoleChange { displace_mm: [0.3, 0.0, 0.0], resize_mm: 0.0 });
+    options.changes.insert("PH005".into(), HoleChange { displace_mm: [0.0; 3], resize_mm: 0.1 });
+    let ds = write_gauge_dataset(&dir.join("others"), &calib, &robot, &urdf, &others, &options).unwrap();
+    let mut first = DatasetDir::open(&dir.join("ph001")).unwrap();
+    for c in ds.captures {
+        let mut c = c;
+        c.laser_image = format!("../others/{}", c.laser_image);
+        c.led_image = format!("../others/{}", c.led_image);
+        first.dataset.captures.push(c);
+    }
+    first
+}
+
+struct Client {
+    server: Server,
+    spec: Value,
+}
+
+impl Client {
+    fn call(&self, method: &str, path: &str, token: Option<&str>, content_type: Option<&str>, body: &[u8]) -> Response {
+        let mut headers = Vec::new();
+        if let Some(t) = token {
+            headers.push(("Authorization", t));
+        }
+        if let Some(c) = content_type {
+            headers.push(("Content-Type", c));
+        }
+        let r = self.server.request(method, path, &headers, body);
+        let errors = common::openapi::check_response(
+            &self.spec,
+            method,
+            path,
+            r.status,
+            r.header("content-type").unwrap_or(""),
+            &r.body,
+        );
+        assert!(errors.is_empty(), "{method} {path} -> {} {}: {errors:#?}", r.status, r.text());
+        r
+    }
+
+    fn get(&self, path: &str) -> Response {
+        self.call("GET", path, Some(VIEWER), None, &[])
+    }
+
+    fn post(&self, parts: &[(&str, &[u8])], token: &str) -> Response {
+        let (ct, body) = multipart(parts);
+        self.call("POST", "/v1/inspections", Some(token), Some(&ct), &body)
+    }
+
+    fn count(&self) -> usize {
+        self.get("/v1/inspections?limit=1000").json()["items"].as_array().unwrap().len()
+    }
+}
+
+fn meta(capture: &Capture, request_id: &str, serial: &str) -> Vec<u8> {
+    json!({"request_id": request_id, "cell": "cell-A", "part_serial": serial, "feature": capture.feature, "joints": capture.joints})
+        .to_string()
+        .into_bytes()
+}
+
+fn images(ds: &DatasetDir, c: &Capture) -> (Vec<u8>, Vec<u8>) {
+    (common::read(&ds.path(&c.laser_image)), common::read(&ds.path(&c.led_image)))
+}
+
+fn start(dir: &Path, db: &Path) -> Client {
+    let config = config_file(
+        dir,
+        r#"max_body_mib = 4
+workers = 2
+tokens = [
+  { token = "cell-secret", role = "cell", name = "cell A" },
+  { token = "viewer-secret", role = "viewer", name = "quality" },
+  { token = "admin-secret", role = "admin", name = "admin" },
+]
+"#,
+    );
+    Client { server: Server::start(&config, db), spec: common::openapi::spec() }
+}
+
+#[test]
+fn the_service_end_to_end() {
+    let dir = common::temp_dir("service");
+    let ds = dataset(&dir);
+    let db = dir.join("data/holesight.db");
+    let client = start(&dir, &db);
+    assert_eq!(client.call("GET", "/healthz", None, None, &[]).json()["status"], "ok");
+    let features = client.get("/v1/features").json();
+    assert_eq!(features["features"].as_array().unwrap().len(), 8);
+
+    // Post every capture: PH001 five parts, one part for each other hole.
+    let mut ids = Vec::new();
+    for (k, c) in ds.dataset.captures.iter().enumerate() {
+        let (laser, led) = images(&ds, c);
+        let serial = format!("S-{k:03}");
+        let r =
+            client.post(&[("laser", &laser), ("led", &led), ("meta", &meta(c, &format!("req-{k}"), &serial))], CELL);
+        assert_eq!(r.status, 201, "{}: {}", c.id, r.text());
+        let body = r.json();
+        let truth = c.truth.as_ref().unwrap();
+        let centre: Vec<f64> =
+            body["measurement"]["center_in_base_mm"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let err = common::dist_um([centre[0], centre[1], centre[2]], truth.center_mm);
+        assert!(err < 10.0, "{}: {err} um from the rendered truth", c.id);
+        let expected = match c.feature.as_str() {
+            "PH003" | "PH005" => "fail",
+            _ => "pass",
+        };
+        assert_eq!(body["verdict"], expected, "{}: {}", c.id, body["checks"]);
+        if c.feature == "PH003" {
+            let failed: Vec<&str> = body["checks"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter(|ch| ch["verdict"] == "fail")
+                .map(|ch| ch["tolerance"].as_str().unwrap())
+                .collect();
+            assert_eq!(failed, ["position"]);
+            assert!((body["deviations"]["true_position_mm"].as_f64().unwrap() - 0.6).abs() < 0.01);
+        }
+        if c.feature == "PH005" {
+            assert!((body["deviations"]["diameter_mm"].as_f64().unwrap() - 0.1).abs() < 0.005);
+        }
+        ids.push(body["id"].as_i64().unwrap());
+    }
+    let stored = client.count();
+    assert_eq!(stored, ds.dataset.captures.len());
+
+    // A valid request whose capture cannot be measured: 422, stored with verdict error.
+    let c0 = &ds.dataset.captures[0];
+    let (laser0, led0) = images(&ds, c0);
+    let black = holesight::vision::Gray::new(1300, 1030, 3.0, 255.0).to_png_8bit();
+    let r = client.post(&[("laser", &black), ("led", &led0), ("meta", &meta(c0, "req-black", "S-000"))], CELL);
+    assert_eq!(r.status, 422);
+    assert_eq!(r.header("content-type"), Some("application/problem+json"));
+    let problem = r.json();
+    assert_eq!((problem["stage"].as_str(), problem["kind"].as_str()), (Some("laser_lines"), Some("laser_image_black")));
+    let error_id = problem["inspection_id"].as_i64().unwrap();
+    assert_eq!(client.get(&format!("/v1/inspections/{error_id}")).json()["verdict"], "error");
+    assert_eq!(client.count(), stored + 1);
+
+    // Retries: the same content returns the original status and body; other content is a 409.
+    let again = client.post(&[("laser", &black), ("led", &led0), ("meta", &meta(c0, "req-black", "S-000"))], CELL);
+    assert_eq!((again.status, again.body.clone()), (422, r.body.clone()));
+    let (l1, e1) = images(&ds, &ds.dataset.captures[1]);
+    let first =
+        client.post(&[("laser", &l1), ("led", &e1), ("meta", &meta(&ds.dataset.captures[1], "req-1", "S-001"))], CELL);
+    assert_eq!(first.status, 201);
+    assert_eq!(first.json()["id"].as_i64(), Some(ids[1]));
+    let other = client
+        .post(&[("laser", &laser0), ("led", &led0), ("meta", &meta(&ds.dataset.captures[1], "req-1", "S-001"))], CELL);
+    assert_eq!(other.status, 409);
+    assert_eq!(client.count(), stored + 1, "retries store nothing");
+
+    // Bad requests: a clear 4xx, never a 500, and nothing stored.
+    let good_meta = meta(c0, "req-bad", "S-900");
+    let ihdr = png_with_size(100_000, 100_000);
+    let oversize = vec![7u8; 5 * 1024 * 1024];
+    let mut bad_joints = c0.joints.clone().unwrap();
+    bad_joints.remove("elbow_joint");
+    let mut far_joints = c0.joints.clone().unwrap();
+    far_joints.insert("elbow_joint".into(), 4.0);
+    let meta_with = |f: &dyn Fn(&mut Value)| {
+        let mut m: Value = serde_json::from_slice(&good_meta).unwrap();
+        f(&mut m);
+        m.to_string().into_bytes()
+    };
+    type Case<'a> = (&'a str, Vec<(&'a str, Vec<u8>)>, &'a str, u16, &'a str);
+    let cases: Vec<Case> = vec![
+        ("missing part", vec![("laser", laser0.clone()), ("meta", good_meta.clone())], CELL, 400, "missing_part"),
+        (
+            "not an image",
+            vec![("laser", b"hello".to_vec()), ("led", led0.clone()), ("meta", good_meta.clone())],
+            CELL,
+            400,
+            "image_decode",
+        ),
+        (
+            "truncated image",
+            vec![("laser", laser0[..laser0.len() / 3].to_vec()), ("led", led0.clone()), ("meta", good_meta.clone())],
+            CELL,
+            400,
+            "image_decode",
+        ),
+        (
+            "huge declared size",
+            vec![("laser", ihdr.clone()), ("led", led0.clone()), ("meta", good_meta.clone())],
+            CELL,
+            400,
+            "image_too_large",
+        ),
+        (
+            "oversize body",
+            vec![("laser", oversize.clone()), ("led", led0.clone()), ("meta", good_meta.clone())],
+            CELL,
+            413,
+            "too_large",
+        ),
+        (
+            "bad JSON",
+            vec![("laser", laser0.clone()), ("led", led0.clone()), ("meta", b"{\"request_id\": ".to_vec())],
+            CELL,
+            400,
+            "bad_json",
+        ),
+        (
+            "unknown feature",
+            vec![
+                ("laser", laser0.clone()),
+                ("led", led0.clone()),
+                ("meta", meta_with(&|m| m["feature"] = json!("PH999"))),
+            ],
+            CELL,
+            400,
+            "unknown_feature",
+        ),
+        (
+            "missing joint",
+            vec![
+                ("laser", laser0.clone()),
+                ("led", led0.clone()),
+                ("meta", meta_with(&|m| m["joints"] = json!(bad_joints))),
+            ],
+            CELL,
+            400,
+            "bad_pose",
+        ),
+        (
+            "joint out of limits",
+            vec![
+                ("laser", laser0.clone()),
+                ("led", led0.clone()),
+                ("meta", meta_with(&|m| m["joints"] = json!(far_joints))),
+            ],
+            CELL,
+            400,
+            "bad_pose",
+        ),
+        (
+            "wrong token",
+            vec![("laser", laser0.clone()), ("led", led0.clone()), ("meta", good_meta.clone())],
+            "Bearer nope",
+            401,
+            "unauthorized",
+        ),
+        (
+            "wrong role",
+            vec![("laser", laser0.clone()), ("led", led0.clone()), ("meta", good_meta.clone())],
+            VIEWER,
+            403,
+            "forbidden",
+        ),
+    ];
+    for (what, parts, token, status, kind) in &cases {
+        let parts: Vec<(&str, &[u8])> = parts.iter().map(|(n, b)| (*n, b.as_slice())).collect();
+        let r = client.post(&parts, token);
+        assert_eq!(r.status, *status, "{what}: {}", r.text());
+        assert_eq!(r.json()["kind"], *kind, "{what}: {}", r.text());
+    }
+    let r = client.call("GET", "/v1/inspections", None, None, &[]);
+    assert_eq!(r.status, 401, "reading needs a token");
+    let r = client.call("GET", "/v1/inspections", Some(CELL), None, &[]);
+    assert_eq!(r.status, 403, "a cell token may not read");
+    assert_eq!(client.count(), stored + 1, "no bad request stored anything");
+
+    // History: filters, paging, CSV.
+    let page = |q: &str| client.get(&format!("/v1/inspections?{q}")).json();
+    assert_eq!(page("feature=PH001")["items"].as_array().unwrap().len(), 6);
+    assert_eq!(page("verdict=fail")["items"].as_array().unwrap().len(), 2);
+    assert_eq!(page("verdict=error")["items"].as_array().unwrap().len(), 1);
+    assert_eq!(page("part_serial=S-003")["items"].as_array().unwrap().len(), 1);
+    assert_eq!(page("cell=cell-A")["items"].as_array().unwrap().len(), stored + 1);
+    assert_eq!(page("cell=cell-B")["items"].as_array().unwrap().len(), 0);
+    let all = page("limit=1000");
+    let times: Vec<&str> = all["items"].as_array().unwrap().iter().map(|i| i["created_at"].as_str().unwrap()).collect();
+    assert!(times.windows(2).all(|w| w[0] >= w[1]), "newest first");
+    let pivot = times[times.len() / 2];
+    let since = page(&format!("since={}", pivot.replace('Z', "%2B00:00")))["items"].as_array().unwrap().len();
+    let until = page(&format!("until={pivot}"))["items"].as_array().unwrap().len();
+    assert_eq!(since + until, stored + 1, "since is inclusive and until exclusive");
+    let mut seen = Vec::new();
+    let mut cursor: Option<i64> = None;
+    loop {
+        let q = match cursor {
+            Some(c) => format!("limit=4&cursor={c}"),
+            None => "limit=4".into(),
+        };
+        let p = page(&q);
+        seen.extend(p["items"].as_array().unwrap().iter().map(|i| i["id"].as_i64().unwrap()));
+        match p["next_cursor"].as_i64() {
+            Some(c) => cursor = Some(c),
+            None => break,
+        }
+    }
+    let mut sorted = seen.clone();
+    sorted.sort_unstable_by(|a, b| b.cmp(a));
+    sorted.dedup();
+    assert_eq!((seen.len(), sorted), (stored + 1, seen.clone()), "pages cover everything once, newest first");
+    let csv = client.call("GET", "/v1/inspections?feature=PH003", Some(VIEWER), None, &[]);
+    assert!(csv.header("content-type").unwrap().starts_with("application/json"));
+    let csv = client.server.request(
+        "GET",
+        "/v1/inspections?feature=PH003",
+        &[("Authorization", VIEWER), ("Accept", "text/csv")],
+        &[],
+    );
+    assert_eq!(csv.header("content-type"), Some("text/csv; charset=utf-8"));
+    let lines: Vec<&str> = std::str::from_utf8(&csv.body).unwrap().lines().collect();
+    assert_eq!(lines[0], holesight::api::CSV_COLUMNS.join(","));
+    assert_eq!(lines.len(), 2);
+    assert!(lines[1].contains(",PH003,fail,") && lines[1].contains('.'), "{}", lines[1]);
+    assert_eq!(client.get("/v1/inspections?format=csv").text().lines().count(), stored + 2);
+
+    // Images as received, and an overlay.
+    let r = client.get(&format!("/v1/inspections/{}/images/laser", ids[0]));
+    assert_eq!(r.body, laser0);
+    let overlay = client.get(&format!("/v1/inspections/{}/images/overlay", ids[0]));
+    assert_eq!(image::load_from_memory(&overlay.body).unwrap().width(), 1300);
+    assert_eq!(client.get("/v1/inspections/99999").status, 404);
+
+    // Statistics of PH001: recompute by hand from the stored deviations. A re-measurement of
+    // part S-000 (new request id, same serial) replaces its first value.
+    let (l2, e2) = images(&ds, &ds.dataset.captures[2]);
+    let re = client.post(
+        &[("laser", &l2), ("led", &e2), ("meta", &meta(&ds.dataset.captures[2], "req-remeasure", "S-000"))],
+        CELL,
+    );
+    assert_eq!(re.status, 201);
+    let stats = client.get("/v1/features/PH001/stats").json();
+    assert_eq!((stats["count"].as_i64(), stats["error"].as_i64(), stats["pass"].as_i64()), (Some(7), Some(1), Some(6)));
+    assert_eq!(stats["n"], 5, "one value per part serial");
+    let items = page("feature=PH001&limit=1000");
+    let mut by_serial: std::collections::BTreeMap<String, f64> = std::collections::BTreeMap::new();
+    for item in items["items"].as_array().unwrap().iter().rev().filter(|i| i["verdict"] != "error") {
+        by_serial
+            .insert(item["part_serial"].as_str().unwrap().into(), item["deviations"]["diameter_mm"].as_f64().unwrap());
+    }
+    let v: Vec<f64> = by_serial.values().copied().collect();
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    let std = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt();
+    let d = &stats["deviations"]["diameter_dev_mm"];
+    assert!((d["mean"].as_f64().unwrap() - mean).abs() < 1e-12 && (d["std"].as_f64().unwrap() - std).abs() < 1e-12);
+    let cap = &stats["capability"]["diameter_dev_mm"];
+    let tol = 0.05;
+    assert!((cap["cp"].as_f64().unwrap() - 2.0 * tol / (6.0 * std)).abs() < 1e-9);
+    assert!((cap["cpk"].as_f64().unwrap() - (tol - mean).min(mean + tol) / (3.0 * std)).abs() < 1e-9);
+    assert!(stats["capability"]["true_position_mm"]["cp"].is_null(), "one-sided");
+    assert_eq!(stats["values"].as_array().unwrap().len(), 5);
+    let few = client.get("/v1/features/PH003/stats").json();
+    assert!(few["capability"]["diameter_dev_mm"]["cpk"].is_null(), "null below the minimum n");
+    let metrics = client.call("GET", "/metrics", None, None, &[]).text();
+    assert!(metrics.contains("holesight_inspections_total{verdict=\"fail\"} 2"), "{metrics}");
+
+    // Restart on the same file: everything is still there.
+    let before = client.get("/v1/inspections?limit=1000").body;
+    let one = client.get(&format!("/v1/inspections/{}", ids[3])).body;
+    client.server.stop();
+    let client = start(&dir, &db);
+    assert_eq!(client.get("/v1/inspections?limit=1000").body, before);
+    assert_eq!(client.get(&format!("/v1/inspections/{}", ids[3])).body, one);
+    let retry =
+        client.post(&[("laser", &l1), ("led", &e1), ("meta", &meta(&ds.dataset.captures[1], "req-1", "S-001"))], CELL);
+    assert_eq!(retry.json()["id"].as_i64(), Some(ids[1]), "idempotency survives a restart");
+}
+
+/// A PNG declaring `w` x `h` with a few bytes of pixel data (a decompression bomb's header).
+fn png_with_size(w: u32, h: u32) -> Vec<u8> {
+    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+    let mut chunk = |kind: &[u8], data: &[u8]| {
+        let mut c = kind.to_vec();
+        c.extend_from_slice(data);
+        png.extend_from_slice(&(data.len() as u32).to_be_bytes());
+        png.extend_from_slice(&c);
+        png.extend_from_slice(&crc32(&c).to_be_bytes());
+    };
+    let mut ihdr = w.to_be_bytes().to_vec();
+    ihdr.extend_from_slice(&h.to_be_bytes());
+    ihdr.extend_from_slice(&[8, 0, 0, 0, 0]);
+    chunk(b"IHDR", &ihdr);
+    chunk(b"IDAT", &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01]);
+    chunk(b"IEND", &[]);
+    png
+}
+
+fn crc32(data: &[u8]) -> u32 {
+    let mut crc = 0xffff_ffffu32;
+    for &b in data {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 { (crc >> 1) ^ 0xedb8_8320 } else { crc >> 1 };
+        }
+    }
+    !crc
+}
+
+#[test]
+fn a_database_of_a_newer_schema_is_refused_at_start_up() {
+    let dir = common::temp_dir("newer-schema");
+    let db = dir.join("h.db");
+    let config = config_file(&dir, "");
+    Server::start(&config, &db).stop();
+    // Pretend a newer holesight migrated this file.
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display())).await.unwrap();
+        sqlx::query("INSERT INTO _sqlx_migrations (version, description, success, checksum, execution_time) VALUES (99, 'future', 1, x'00', 0)")
+            .execute(&pool)
+            .await
+            .unwrap();
+        pool.close().await;
+    });
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_holesight"))
+        .args(["serve", "--bind", "127.0.0.1:0", "--config"])
+        .arg(&config)
+        .arg("--database")
+        .arg(&db)
+        .current_dir(common::root())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("has schema version 99, newer than this build knows (1)"), "{stderr}");
+}
+
+#[test]
+fn without_tokens_the_server_refuses_a_non_loopback_address() {
+    let dir = common::temp_dir("no-tokens");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_holesight"))
+        .args(["serve", "--bind", "0.0.0.0:0", "--database"])
+        .arg(dir.join("h.db"))
+        .current_dir(common::root())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("refusing to bind 0.0.0.0:0"));
+}
