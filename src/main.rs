@@ -36,6 +36,30 @@ enum Command {
     Replay(ReplayArgs),
     /// Run the inspection service (HTTP API, SQLite history).
     Serve(ServeArgs),
+    /// Write stored inspections as a gauge dataset (images, poses and the calibration they were
+    /// measured with), so production captures can be replayed.
+    Export(ExportArgs),
+}
+
+#[derive(Args)]
+struct ExportArgs {
+    /// Output dataset folder.
+    dir: PathBuf,
+    /// SQLite database of the service.
+    #[arg(long, default_value = "data/holesight.db")]
+    database: PathBuf,
+    /// Folder of the stored images (default: images/ beside the database).
+    #[arg(long)]
+    images: Option<PathBuf>,
+    /// Only this feature.
+    #[arg(long)]
+    feature: Option<String>,
+    /// Only inspections at or after this time (RFC 3339 with an offset).
+    #[arg(long)]
+    since: Option<String>,
+    /// Only inspections before this time (RFC 3339 with an offset).
+    #[arg(long)]
+    until: Option<String>,
 }
 
 #[derive(Args)]
@@ -529,6 +553,107 @@ fn run_serve(args: &ServeArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn run_export(args: &ExportArgs) -> Result<ExitCode> {
+    use holesight::dataset::{Capture, DATASET_FORMAT, Dataset, DatasetDir, RobotRef};
+    let time = |name: &str, v: &Option<String>| -> Result<Option<String>> {
+        v.as_ref()
+            .map(|t| {
+                holesight::time::parse_rfc3339(t)
+                    .map(holesight::time::format_ms)
+                    .ok_or_else(|| anyhow::anyhow!("--{name} {t:?} is not an RFC 3339 time with an offset"))
+            })
+            .transpose()
+    };
+    let filter = holesight::store::Filter {
+        feature: args.feature.clone(),
+        since: time("since", &args.since)?,
+        until: time("until", &args.until)?,
+        ..Default::default()
+    };
+    if !args.database.is_file() {
+        bail!("database {} not found", args.database.display());
+    }
+    let images = args
+        .images
+        .clone()
+        .unwrap_or_else(|| args.database.parent().map(|p| p.join("images")).unwrap_or_else(|| "images".into()));
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let (rows, calibrations, store) = runtime.block_on(async {
+        let store = holesight::store::Store::open(&args.database, &images).await?;
+        let mut rows = store.list(&filter, i64::MAX).await?;
+        rows.reverse();
+        let mut calibrations = std::collections::BTreeMap::new();
+        for r in &rows {
+            if !calibrations.contains_key(&r.calibration_hash) {
+                if let Some(c) = store.calibration(&r.calibration_hash).await? {
+                    calibrations.insert(r.calibration_hash.clone(), c);
+                }
+            }
+        }
+        Ok::<_, anyhow::Error>((rows, calibrations, store))
+    })?;
+    // One dataset per calibration: a dataset has one sensor file and one URDF.
+    let several = calibrations.len() > 1;
+    let mut written = 0;
+    for (hash, (sensor_toml, urdf)) in &calibrations {
+        let dir = if several { args.dir.join(&hash[..12]) } else { args.dir.clone() };
+        std::fs::create_dir_all(dir.join("images"))?;
+        std::fs::write(dir.join("sensor.toml"), sensor_toml)?;
+        std::fs::write(dir.join("robot.urdf"), urdf)?;
+        let robot = holesight::robot::UrdfModel::from_str(urdf, "stored URDF")
+            .and_then(|m| Robot::from_model(m, "base_link", "sensor_optical_frame", "tool0"))
+            .ok();
+        let mut captures = Vec::new();
+        for r in rows.iter().filter(|r| &r.calibration_hash == hash) {
+            let meta: serde_json::Value = serde_json::from_str(&r.meta_json).unwrap_or_default();
+            let (Some(laser), Some(led)) = (store.image(&r.laser_sha256), store.image(&r.led_sha256)) else {
+                eprintln!("warning: inspection {}: images no longer kept, left out", r.id);
+                continue;
+            };
+            let id = format!("{}-{}", r.feature, r.id);
+            let (laser_path, led_path) = (format!("images/{id}-laser.png"), format!("images/{id}-led.png"));
+            std::fs::write(dir.join(&laser_path), laser)?;
+            std::fs::write(dir.join(&led_path), led)?;
+            let joints = match (meta.get("joints"), meta.get("joints_deg")) {
+                (Some(j), _) => serde_json::from_value(j.clone()).ok(),
+                // Degrees as they came become radians for the dataset format (mm stay mm).
+                (None, Some(j)) => serde_json::from_value::<BTreeMap<String, f64>>(j.clone())
+                    .ok()
+                    .and_then(|m| robot.as_ref().map(|robot| robot.joints_from_deg(&m))),
+                _ => None,
+            };
+            let flange_pose = meta.get("flange_pose").and_then(|f| serde_json::from_value(f.clone()).ok());
+            captures.push(Capture {
+                id,
+                feature: r.feature.clone(),
+                laser_image: laser_path,
+                led_image: led_path,
+                joints,
+                flange_pose,
+                truth: None,
+            });
+        }
+        written += captures.len();
+        let dataset = Dataset {
+            format: DATASET_FORMAT.into(),
+            name: format!("holesight-export-{}", &hash[..12]),
+            sensor: "sensor.toml".into(),
+            robot: Some(RobotRef {
+                urdf: "robot.urdf".into(),
+                base_link: "base_link".into(),
+                sensor_link: "sensor_optical_frame".into(),
+            }),
+            captures,
+        };
+        DatasetDir::write_json(&dir, &dataset)?;
+        eprintln!("wrote {} captures to {}", dataset.captures.len(), dir.display());
+    }
+    if written == 0 {
+        eprintln!("no stored inspection matched");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
@@ -538,6 +663,7 @@ fn main() -> ExitCode {
         Command::Synth(SynthCommand::GaugeBlock(args)) => run_synth_gauge(args),
         Command::Replay(args) => run_replay(args),
         Command::Serve(args) => run_serve(args),
+        Command::Export(args) => run_export(args),
     };
     match result {
         Ok(code) => code,

@@ -392,6 +392,34 @@ fn the_service_end_to_end() {
     let retry =
         client.post(&[("laser", &l1), ("led", &e1), ("meta", &meta(&ds.dataset.captures[1], "req-1", "S-001"))], CELL);
     assert_eq!(retry.json()["id"].as_i64(), Some(ids[1]), "idempotency survives a restart");
+
+    // Export PH001 as a dataset and replay it: the same numbers as the service stored.
+    let export = dir.join("export");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_holesight"))
+        .args(["export", "--feature", "PH001", "--database"])
+        .arg(&db)
+        .arg(&export)
+        .current_dir(common::root())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report = holesight::replay::Replayer::open(&export).unwrap().replay(&Default::default(), &|_| {});
+    assert_eq!(report.captures.len(), 7);
+    let stored = client.get("/v1/inspections?feature=PH001&limit=100").json();
+    for item in stored["items"].as_array().unwrap() {
+        let id = format!("PH001-{}", item["id"]);
+        let replayed = report.captures.iter().find(|c| c.id == id).unwrap();
+        assert_eq!(replayed.outcome.ok, item["verdict"] != "error", "{id}");
+        if let Some(c) = replayed.outcome.center_mm {
+            let s: Vec<f64> = item["measurement"]["center_in_base_mm"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            assert!(common::dist_um(c, [s[0], s[1], s[2]]) < 1e-6, "{id}: replay equals the service");
+        }
+    }
 }
 
 /// A PNG declaring `w` x `h` with a few bytes of pixel data (a decompression bomb's header).
