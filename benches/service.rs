@@ -23,12 +23,15 @@ fn main() {
     std::fs::create_dir_all(&dir).unwrap();
     // One gauge-block capture of PH003.
     let urdf = std::fs::read_to_string(root().join("calib/robot.urdf")).unwrap();
-    let robot = holesight::robot::Robot::load(&root().join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0").unwrap();
+    let robot =
+        holesight::robot::Robot::load(&root().join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0")
+            .unwrap();
     let mut plan = holesight::plan::FeaturePlan::load(&root().join("calib/features.toml")).unwrap();
     plan.features.retain(|f| f.id == "PH003");
     let calib = holesight::calib::SensorCalibration::load(&root().join("calib/sensor.toml")).unwrap();
     let options = holesight::synth::gauge::GaugeOptions { poses_per_hole: 1, ..Default::default() };
-    let ds = holesight::synth::gauge::write_gauge_dataset(&dir.join("ds"), &calib, &robot, &urdf, &plan, &options).unwrap();
+    let ds =
+        holesight::synth::gauge::write_gauge_dataset(&dir.join("ds"), &calib, &robot, &urdf, &plan, &options).unwrap();
     let c = &ds.captures[0];
     let laser = std::fs::read(dir.join("ds").join(&c.laser_image)).unwrap();
     let led = std::fs::read(dir.join("ds").join(&c.led_image)).unwrap();
@@ -54,7 +57,9 @@ fn main() {
         percentile(&mut one, 0.99)
     );
     let mut four: Vec<f64> = std::thread::scope(|s| {
-        let handles: Vec<_> = (0..4).map(|t| s.spawn(move || (0..50).map(|k| post(10_000 * (t + 1) + k)).collect::<Vec<f64>>())).collect();
+        let handles: Vec<_> = (0..4)
+            .map(|t| s.spawn(move || (0..50).map(|k| post(10_000 * (t + 1) + k)).collect::<Vec<f64>>()))
+            .collect();
         handles.into_iter().flat_map(|h| h.join().unwrap()).collect()
     });
     println!(

@@ -62,6 +62,8 @@ pub struct Config {
     pub request_timeout_s: f64,
     /// Bearer tokens; none: open, and only loopback addresses may be bound.
     pub tokens: Vec<Token>,
+    /// Quality gates of the measurement (`[gates]`, see `QualityGates`).
+    pub gates: crate::measure::QualityGates,
 }
 
 impl Default for Config {
@@ -82,6 +84,7 @@ impl Default for Config {
             workers: 2,
             request_timeout_s: 10.0,
             tokens: Vec::new(),
+            gates: crate::measure::QualityGates::default(),
         }
     }
 }
@@ -123,5 +126,26 @@ impl Config {
         self.images_dir
             .clone()
             .unwrap_or_else(|| self.database.parent().map(|p| p.join("images")).unwrap_or_else(|| "images".into()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_readme_example_is_a_valid_configuration_with_the_defaults() {
+        let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+        let start = readme.find("```toml\nbind =").expect("the settings example") + "```toml\n".len();
+        let end = start + readme[start..].find("```").unwrap();
+        let config: Config = toml::from_str(&readme[start..end]).unwrap();
+        let defaults = Config::default();
+        assert_eq!(config.tokens.len(), 3);
+        assert_eq!(Config { tokens: Vec::new(), ..config }, defaults, "the example shows the defaults");
+    }
+
+    #[test]
+    fn a_misspelt_setting_is_refused() {
+        assert!(toml::from_str::<Config>("wokers = 3").is_err());
     }
 }

@@ -248,7 +248,12 @@ async fn inspect(
             let c = sensor_from_base * feature.center_in_base();
             state.calib.camera.project(&c)
         };
-        let options = MeasureOptions { expected_px: expected, nominal_diameter_mm: Some(feature.diameter_mm), ..MeasureOptions::default() };
+        let options = MeasureOptions {
+            expected_px: expected,
+            nominal_diameter_mm: Some(feature.diameter_mm),
+            gates: state.config.gates,
+            ..MeasureOptions::default()
+        };
         let measured = tokio::task::spawn_blocking(move || {
             let _permit = permit;
             let t = Instant::now();

@@ -550,6 +550,32 @@ mod tests {
     }
 
     #[test]
+    fn a_mimic_joint_follows_its_master() {
+        // j3 mimics j1 with multiplier -0.5 and offset 0.1 rad: at j1 = 0.4, j3 = -0.1.
+        let mimic = TWO_LINK.replace(
+            "<link name=\"cam\"/>",
+            "<link name=\"cam\"/><link name=\"c\"/>",
+        ).replace(
+            "</robot>",
+            r#"<joint name="j3" type="revolute"><parent link="cam"/><child link="c"/><origin xyz="0.1 0 0" rpy="0 0 0"/>
+               <axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="0" velocity="1"/><mimic joint="j1" multiplier="-0.5" offset="0.1"/></joint></robot>"#,
+        );
+        let model = UrdfModel::from_str(&mimic, "m.urdf").unwrap();
+        let chain = model.chain("base_link", "c").unwrap();
+        assert_eq!(chain.input_joints().count(), 2, "a mimic joint is not given by users");
+        let q: JointPositions = [("j1".to_string(), 0.4), ("j2".to_string(), 0.0)].into();
+        let values = chain.resolve(&q, &model.movable_joint_names(), LimitTolerance::default()).unwrap();
+        assert!((values[2] + 0.1).abs() < 1e-15, "{values:?}");
+        let t = chain.forward_with(&values);
+        // Total rotation about z: 0.4 (j1) - 0.1 (j3), with the pitch of tool0 in between; the
+        // frame's x axis is Rz(0.4) Ry(90°) Rz(-0.1) e_x.
+        let expected = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), 0.4)
+            * nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_2)
+            * nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), -0.1);
+        assert!((t.rotation.to_rotation_matrix().into_inner() - expected.into_inner()).abs().max() < 1e-12);
+    }
+
+    #[test]
     fn refuses_bad_urdfs_naming_the_culprit() {
         let zero = TWO_LINK.replace("<axis xyz=\"0 0 2\"/>", "<axis xyz=\"0 0 0\"/>");
         let model = UrdfModel::from_str(&zero, "z.urdf").unwrap();
