@@ -584,9 +584,9 @@ fn run_export(args: &ExportArgs) -> Result<ExitCode> {
         rows.reverse();
         let mut calibrations = std::collections::BTreeMap::new();
         for r in &rows {
-            if !calibrations.contains_key(&r.calibration_hash) {
-                if let Some(c) = store.calibration(&r.calibration_hash).await? {
-                    calibrations.insert(r.calibration_hash.clone(), c);
+            if !calibrations.contains_key(&r.record.calibration_hash) {
+                if let Some(c) = store.calibration(&r.record.calibration_hash).await? {
+                    calibrations.insert(r.record.calibration_hash.clone(), c);
                 }
             }
         }
@@ -604,13 +604,14 @@ fn run_export(args: &ExportArgs) -> Result<ExitCode> {
             .and_then(|m| Robot::from_model(m, "base_link", "sensor_optical_frame", "tool0"))
             .ok();
         let mut captures = Vec::new();
-        for r in rows.iter().filter(|r| &r.calibration_hash == hash) {
-            let meta: serde_json::Value = serde_json::from_str(&r.meta_json).unwrap_or_default();
-            let (Some(laser), Some(led)) = (store.image(&r.laser_sha256), store.image(&r.led_sha256)) else {
+        for r in rows.iter().filter(|r| &r.record.calibration_hash == hash) {
+            let meta: serde_json::Value = serde_json::from_str(&r.record.meta_json).unwrap_or_default();
+            let (Some(laser), Some(led)) = (store.image(&r.record.laser_sha256), store.image(&r.record.led_sha256))
+            else {
                 eprintln!("warning: inspection {}: images no longer kept, left out", r.id);
                 continue;
             };
-            let id = format!("{}-{}", r.feature, r.id);
+            let id = format!("{}-{}", r.record.feature, r.id);
             let (laser_path, led_path) = (format!("images/{id}-laser.png"), format!("images/{id}-led.png"));
             std::fs::write(dir.join(&laser_path), laser)?;
             std::fs::write(dir.join(&led_path), led)?;
@@ -625,7 +626,7 @@ fn run_export(args: &ExportArgs) -> Result<ExitCode> {
             let flange_pose = meta.get("flange_pose").and_then(|f| serde_json::from_value(f.clone()).ok());
             captures.push(Capture {
                 id,
-                feature: r.feature.clone(),
+                feature: r.record.feature.clone(),
                 laser_image: laser_path,
                 led_image: led_path,
                 joints,

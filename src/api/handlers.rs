@@ -7,7 +7,7 @@ use crate::inspect::{Check, Deviations, Verdict, deviations, judge};
 use crate::measure::record::{MeasurementRecord, record_of};
 use crate::measure::{MeasureError, MeasureOptions, measure};
 use crate::robot::{FlangePose, RobotPose};
-use crate::store::{Filter, NewInspection, Numbers, StoredInspection, sha256_hex};
+use crate::store::{Filter, InspectionRecord, Numbers, StoredInspection, sha256_hex};
 use crate::vision::{Gray, ImageRole};
 use axum::extract::{DefaultBodyLimit, Multipart, Path, Query, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
@@ -230,8 +230,8 @@ async fn inspect(
     let state = &state;
     let outcome = async {
         if let Some(existing) = state.store.by_key(&meta.cell, &meta.request_id).await? {
-            return if existing.content_hash == content_hash {
-                Ok(inspection_response(existing.http_status, &existing.response_json))
+            return if existing.record.content_hash == content_hash {
+                Ok(inspection_response(existing.record.http_status, &existing.response_json))
             } else {
                 Err(ApiError::Conflict(format!(
                     "request_id {:?} of cell {:?} was used for other content (inspection {})",
@@ -304,7 +304,7 @@ async fn inspect(
         };
         let status: u16 = if verdict == Verdict::Error { 422 } else { 201 };
         let created_at = crate::time::format_ms(crate::time::now_ms());
-        let new = NewInspection {
+        let new = InspectionRecord {
             cell: meta.cell.clone(),
             request_id: meta.request_id.clone(),
             content_hash: content_hash.clone(),
@@ -410,15 +410,16 @@ fn csv_field(s: &str) -> String {
 fn to_csv(rows: &[StoredInspection]) -> String {
     let mut out = CSV_COLUMNS.join(",") + "\r\n";
     for r in rows {
-        let num = |f: fn(&Numbers) -> f64| r.numbers.as_ref().map(|n| format!("{:.6}", f(n))).unwrap_or_default();
+        let num =
+            |f: fn(&Numbers) -> f64| r.record.numbers.as_ref().map(|n| format!("{:.6}", f(n))).unwrap_or_default();
         let fields = [
             r.id.to_string(),
-            r.created_at.clone(),
-            csv_field(&r.cell),
-            csv_field(&r.request_id),
-            csv_field(r.part_serial.as_deref().unwrap_or("")),
-            csv_field(&r.feature),
-            r.verdict.clone(),
+            r.record.created_at.clone(),
+            csv_field(&r.record.cell),
+            csv_field(&r.record.request_id),
+            csv_field(r.record.part_serial.as_deref().unwrap_or("")),
+            csv_field(&r.record.feature),
+            r.record.verdict.clone(),
             num(|n| n.center_base_mm[0]),
             num(|n| n.center_base_mm[1]),
             num(|n| n.center_base_mm[2]),
@@ -429,7 +430,7 @@ fn to_csv(rows: &[StoredInspection]) -> String {
             num(|n| n.true_position_mm),
             num(|n| n.diameter_dev_mm),
             num(|n| n.normal_dev_deg),
-            r.calibration_hash.clone(),
+            r.record.calibration_hash.clone(),
         ];
         out += &(fields.join(",") + "\r\n");
     }
@@ -512,11 +513,11 @@ async fn get_image(
     let row = state.store.get(id).await?.ok_or_else(|| ApiError::NotFound(format!("no inspection {id}")))?;
     let gone = || ApiError::NotFound(format!("the images of inspection {id} are no longer kept"));
     let bytes = match which.as_str() {
-        "laser" => state.store.image(&row.laser_sha256).ok_or_else(gone)?,
-        "led" => state.store.image(&row.led_sha256).ok_or_else(gone)?,
+        "laser" => state.store.image(&row.record.laser_sha256).ok_or_else(gone)?,
+        "led" => state.store.image(&row.record.led_sha256).ok_or_else(gone)?,
         "overlay" => {
-            let laser = state.store.image(&row.laser_sha256).ok_or_else(gone)?;
-            let led = state.store.image(&row.led_sha256).ok_or_else(gone)?;
+            let laser = state.store.image(&row.record.laser_sha256).ok_or_else(gone)?;
+            let led = state.store.image(&row.record.led_sha256).ok_or_else(gone)?;
             let job = state.clone();
             tokio::task::spawn_blocking(move || -> Result<Vec<u8>, ApiError> {
                 let max = job.config.max_image_pixels;
@@ -573,7 +574,7 @@ async fn feature_stats(
     let feature = state.plan.feature(&id).cloned().ok_or_else(|| ApiError::NotFound(format!("no feature {id:?}")))?;
     let (since, until) = (canonical_time("since", &q.since)?, canonical_time("until", &q.until)?);
     let (rows, counts) = state.store.for_stats(&id, since.as_deref(), until.as_deref()).await?;
-    let nums: Vec<&Numbers> = rows.iter().filter_map(|r| r.numbers.as_ref()).collect();
+    let nums: Vec<&Numbers> = rows.iter().filter_map(|r| r.record.numbers.as_ref()).collect();
     let col = |f: fn(&Numbers) -> f64| nums.iter().map(|n| f(n)).collect::<Vec<f64>>();
     let (dx, dy, tp, dd, dn, na) = (
         col(|n| n.dev_x_mm),
@@ -596,10 +597,10 @@ async fn feature_stats(
     let chart: Vec<ChartPoint> = rows
         .iter()
         .filter_map(|r| {
-            r.numbers.map(|n| ChartPoint {
+            r.record.numbers.map(|n| ChartPoint {
                 id: r.id,
-                created_at: r.created_at.clone(),
-                part_serial: r.part_serial.clone(),
+                created_at: r.record.created_at.clone(),
+                part_serial: r.record.part_serial.clone(),
                 dev_x_mm: n.dev_x_mm,
                 dev_y_mm: n.dev_y_mm,
                 true_position_mm: n.true_position_mm,

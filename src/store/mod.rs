@@ -49,9 +49,9 @@ pub fn sha256_hex(parts: &[&[u8]]) -> String {
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// A new inspection to store.
-#[derive(Debug, Clone, Default)]
-pub struct NewInspection {
+/// An inspection's record: what is stored about it, besides its id and response body.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct InspectionRecord {
     /// Cell name.
     pub cell: String,
     /// Client request id.
@@ -112,34 +112,10 @@ pub struct Numbers {
 pub struct StoredInspection {
     /// Id.
     pub id: i64,
-    /// Cell.
-    pub cell: String,
-    /// Request id.
-    pub request_id: String,
-    /// Content hash.
-    pub content_hash: String,
-    /// RFC 3339 UTC.
-    pub created_at: String,
-    /// Feature.
-    pub feature: String,
-    /// Part serial.
-    pub part_serial: Option<String>,
-    /// Verdict.
-    pub verdict: String,
-    /// HTTP status answered.
-    pub http_status: u16,
-    /// Body answered (JSON).
+    /// Body answered (JSON), returned again on a retry.
     pub response_json: String,
-    /// Meta as it came.
-    pub meta_json: String,
-    /// Calibration hash.
-    pub calibration_hash: String,
-    /// Laser image sha256.
-    pub laser_sha256: String,
-    /// LED image sha256.
-    pub led_sha256: String,
-    /// Numbers, when measured.
-    pub numbers: Option<Numbers>,
+    /// What is stored about it.
+    pub record: InspectionRecord,
 }
 
 /// Filters of the history.
@@ -169,7 +145,8 @@ pub struct Store {
 }
 
 const COLUMNS: &str = "id, cell, request_id, content_hash, created_at, feature, part_serial, verdict, http_status, \
-    response_json, meta_json, calibration_hash, laser_sha256, led_sha256, center_x_base_mm, center_y_base_mm, \
+    response_json, meta_json, calibration_hash, tolerances_json, method, software_version, laser_sha256, led_sha256, \
+    center_x_base_mm, center_y_base_mm, \
     center_z_base_mm, diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, true_position_mm, diameter_dev_mm, normal_dev_deg";
 
 fn row_to_inspection(row: &sqlx::sqlite::SqliteRow) -> Result<StoredInspection, sqlx::Error> {
@@ -189,20 +166,25 @@ fn row_to_inspection(row: &sqlx::sqlite::SqliteRow) -> Result<StoredInspection, 
     };
     Ok(StoredInspection {
         id: row.try_get("id")?,
-        cell: row.try_get("cell")?,
-        request_id: row.try_get("request_id")?,
-        content_hash: row.try_get("content_hash")?,
-        created_at: row.try_get("created_at")?,
-        feature: row.try_get("feature")?,
-        part_serial: row.try_get("part_serial")?,
-        verdict: row.try_get("verdict")?,
-        http_status: row.try_get::<i64, _>("http_status")? as u16,
         response_json: row.try_get("response_json")?,
-        meta_json: row.try_get("meta_json")?,
-        calibration_hash: row.try_get("calibration_hash")?,
-        laser_sha256: row.try_get("laser_sha256")?,
-        led_sha256: row.try_get("led_sha256")?,
-        numbers,
+        record: InspectionRecord {
+            cell: row.try_get("cell")?,
+            request_id: row.try_get("request_id")?,
+            content_hash: row.try_get("content_hash")?,
+            created_at: row.try_get("created_at")?,
+            feature: row.try_get("feature")?,
+            part_serial: row.try_get("part_serial")?,
+            verdict: row.try_get("verdict")?,
+            http_status: row.try_get::<i64, _>("http_status")? as u16,
+            meta_json: row.try_get("meta_json")?,
+            calibration_hash: row.try_get("calibration_hash")?,
+            tolerances_json: row.try_get("tolerances_json")?,
+            method: row.try_get("method")?,
+            software_version: row.try_get("software_version")?,
+            laser_sha256: row.try_get("laser_sha256")?,
+            led_sha256: row.try_get("led_sha256")?,
+            numbers,
+        },
     })
 }
 
@@ -293,7 +275,7 @@ impl Store {
     /// [`StoreError::Conflict`] when (cell, request_id) exists; database errors.
     pub async fn insert(
         &self,
-        new: &NewInspection,
+        new: &InspectionRecord,
         respond: impl FnOnce(i64) -> String,
     ) -> Result<(i64, String), StoreError> {
         let mut tx = self.pool.begin().await?;
