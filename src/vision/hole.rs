@@ -279,22 +279,27 @@ pub fn fccsp_center(img: &Gray, bbox_px: [f64; 4], threshold: f32) -> Option<Poi
     let clamp = |x: f64, n: usize| (x.round().max(0.0) as usize).min(n - 1);
     let (u0, v0) = (clamp(bbox_px[0], img.width), clamp(bbox_px[1], img.height));
     let (u1, v1) = (clamp(bbox_px[2], img.width), clamp(bbox_px[3], img.height));
+    // Every second row and column of the window: the counts double, the fit does not change
+    // in expectation, and the first estimate costs a quarter.
     let mut rows = vec![0f64; v1 - v0 + 1];
     let mut cols = vec![0f64; u1 - u0 + 1];
-    for v in v0..=v1 {
-        for u in u0..=u1 {
-            if img.at(u, v) < threshold {
-                rows[v - v0] += 1.0;
-                cols[u - u0] += 1.0;
+    for v in (v0..=v1).step_by(2) {
+        let row = &img.data[v * img.width..(v + 1) * img.width];
+        for u in (u0..=u1).step_by(2) {
+            if row[u] < threshold {
+                rows[v - v0] += 2.0;
+                cols[u - u0] += 2.0;
             }
         }
     }
-    let centre = |counts: &[f64], offset: usize| -> Option<f64> {
+    let rows: Vec<(usize, f64)> = rows.into_iter().enumerate().step_by(2).collect();
+    let cols: Vec<(usize, f64)> = cols.into_iter().enumerate().step_by(2).collect();
+    let centre = |counts: &[(usize, f64)], offset: usize| -> Option<f64> {
         let mut ata = Matrix3::zeros();
         let mut atb = Vector3::zeros();
         // Rows that only graze the blob are dominated by noise: use the inner part.
-        let max = counts.iter().copied().fold(0.0, f64::max);
-        for (k, &m) in counts.iter().enumerate().filter(|(_, m)| **m > 0.25 * max) {
+        let max = counts.iter().map(|c| c.1).fold(0.0, f64::max);
+        for &(k, m) in counts.iter().filter(|(_, m)| *m > 0.25 * max) {
             let s = (k + offset) as f64;
             let row = Vector3::new(1.0, s, s * s);
             ata += row * row.transpose();

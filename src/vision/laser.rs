@@ -95,8 +95,19 @@ pub fn background_level(img: &Gray) -> BackgroundLevel {
     };
     let median = (median_bin(&levels) + 0.5) / bin;
     let sigma = 1.4826 * (median_bin(&diffs) + 0.5) / (2.0 * bin) / std::f32::consts::SQRT_2;
-    let max = img.data.iter().copied().fold(0.0f32, f32::max);
-    let clipped_pixels = img.data.iter().filter(|&&v| v >= clip).count();
+    // Eight lanes of maxima and counts, so that the pass over every pixel vectorises.
+    let (mut lanes_max, mut lanes_clipped) = ([0f32; 8], [0u32; 8]);
+    let chunks = img.data.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for k in 0..8 {
+            lanes_max[k] = if c[k] > lanes_max[k] { c[k] } else { lanes_max[k] };
+            lanes_clipped[k] += u32::from(c[k] >= clip);
+        }
+    }
+    let max = tail.iter().chain(&lanes_max).copied().fold(0.0f32, f32::max);
+    let clipped_pixels =
+        lanes_clipped.iter().map(|&c| c as usize).sum::<usize>() + tail.iter().filter(|&&v| v >= clip).count();
     BackgroundLevel { median, sigma: sigma.max(0.5), max, clipped_pixels }
 }
 
