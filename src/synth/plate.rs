@@ -533,27 +533,20 @@ fn gaussian_blur(values: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
     let kernel: Vec<f64> = (-radius..=radius).map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp()).collect();
     let norm: f64 = kernel.iter().sum();
     let kernel: Vec<f64> = kernel.iter().map(|k| k / norm).collect();
-    let mut tmp = vec![0.0; w * h];
-    tmp.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
-        for (u, out) in row.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for (k, kv) in kernel.iter().enumerate() {
-                let x = (u as i64 + k as i64 - radius).clamp(0, w as i64 - 1) as usize;
-                s += kv * values[v * w + x];
+    // One pass along u, then one along v: the same 1-D convolution with clamped borders.
+    let pass = |src: &[f64], along_u: bool| {
+        let mut dst = vec![0.0; w * h];
+        dst.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
+            for (u, out) in row.iter_mut().enumerate() {
+                let mut s = 0.0;
+                for (k, kv) in kernel.iter().enumerate() {
+                    let at = |c: usize, n: usize| (c as i64 + k as i64 - radius).clamp(0, n as i64 - 1) as usize;
+                    s += kv * if along_u { src[v * w + at(u, w)] } else { src[at(v, h) * w + u] };
+                }
+                *out = s;
             }
-            *out = s;
-        }
-    });
-    let mut out = vec![0.0; w * h];
-    out.par_chunks_mut(w).enumerate().for_each(|(v, row)| {
-        for (u, o) in row.iter_mut().enumerate() {
-            let mut s = 0.0;
-            for (k, kv) in kernel.iter().enumerate() {
-                let y = (v as i64 + k as i64 - radius).clamp(0, h as i64 - 1) as usize;
-                s += kv * tmp[y * w + u];
-            }
-            *o = s;
-        }
-    });
-    out
+        });
+        dst
+    };
+    pass(&pass(values, true), false)
 }
