@@ -430,7 +430,7 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 8px;te
             ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf"];
         PALETTE[features.iter().position(|x| x.as_str() == f).unwrap_or(0) % PALETTE.len()]
     };
-    let max_e = errors.iter().filter_map(|e| e.2).fold(1.0, f64::max);
+    let max_e = errors.iter().filter_map(|e| e.2).fold(0.1, f64::max) * 1.1;
     let (w, ht, pad) = (900.0, 260.0, 40.0);
     let _ = write!(
         h,
@@ -439,7 +439,7 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 8px;te
     let _ = write!(h, "<line x1=\"{pad}\" y1=\"{0}\" x2=\"{1}\" y2=\"{0}\" stroke=\"#888\"/>", ht - pad, w - 10.0);
     let _ = write!(
         h,
-        "<text x=\"2\" y=\"{}\" font-size=\"11\">{max_e:.1}</text><text x=\"2\" y=\"{}\" font-size=\"11\">0</text>",
+        "<text x=\"2\" y=\"{}\" font-size=\"11\">{max_e:.2}</text><text x=\"2\" y=\"{}\" font-size=\"11\">0</text>",
         pad,
         ht - pad
     );
@@ -486,7 +486,7 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 8px;te
                 })
             })
             .collect();
-        let reach = points.iter().map(|p| p.0.abs().max(p.1.abs())).fold(1.0, f64::max) * 1.2;
+        let reach = points.iter().map(|p| p.0.abs().max(p.1.abs())).fold(0.05, f64::max) * 1.3;
         let s = 220.0;
         let map = |v: f64| s / 2.0 + v / reach * (s / 2.0 - 10.0);
         let _ = write!(
@@ -513,7 +513,7 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 8px;te
                 esc(id)
             );
         }
-        let _ = write!(h, "</svg><figcaption>{} (±{reach:.1} µm)</figcaption></figure>", esc(feature));
+        let _ = write!(h, "</svg><figcaption>{} (±{reach:.2} µm)</figcaption></figure>", esc(feature));
     }
     h.push_str("<h2>Captures</h2><table><tr><th>id</th><th>feature</th><th>ok</th><th>centre mm</th><th>diameter mm</th><th>error µm</th><th>reason</th></tr>");
     for c in &report.captures {
