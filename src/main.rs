@@ -464,7 +464,7 @@ fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
             .captures
             .iter()
             .filter_map(|c| {
-                let e = c.error_mm.map(|e| 1000.0 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
+                let e = c.center_error_um();
                 match e {
                     Some(e) if e > limit => Some(format!("{}: 3D centre error {e:.2} um", c.id)),
                     None if truths.contains(c.id.as_str()) => Some(format!("{}: not measured", c.id)),

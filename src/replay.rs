@@ -49,6 +49,13 @@ pub struct ReportCapture {
     pub diameter_error_mm: Option<f64>,
 }
 
+impl ReportCapture {
+    /// The 3D centre error (length of `error_mm`), µm, when truth is given and it was measured.
+    pub fn center_error_um(&self) -> Option<f64> {
+        self.error_mm.map(|e| 1000.0 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt())
+    }
+}
+
 /// Max, min, range and sample standard deviation of one quantity.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Spread {
@@ -333,7 +340,7 @@ fn table(captures: &[&ReportCapture]) -> Table {
     let measured = axes(&|c| c.outcome.center_mm, &|c| c.outcome.diameter_mm);
     let with_truth = captures.iter().any(|c| c.error_mm.is_some());
     let error = with_truth.then(|| {
-        let e3: Vec<f64> = pick(&|c| c.error_mm.map(|e| 1000.0 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()));
+        let e3: Vec<f64> = pick(&|c| c.center_error_um());
         ErrorTable {
             axes: axes(&|c| c.error_mm, &|c| c.diameter_error_mm),
             center_3d_um: (!e3.is_empty()).then(|| Center3d {
@@ -413,17 +420,8 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 8px;te
     );
     let _ = write!(h, "<h2>Tables</h2><pre>{}</pre>", esc(&format_tables(report)));
     // Plot 1: 3D centre error per capture.
-    let errors: Vec<(String, String, Option<f64>)> = report
-        .captures
-        .iter()
-        .map(|c| {
-            (
-                c.id.clone(),
-                c.feature.clone(),
-                c.error_mm.map(|e| 1000.0 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()),
-            )
-        })
-        .collect();
+    let errors: Vec<(String, String, Option<f64>)> =
+        report.captures.iter().map(|c| (c.id.clone(), c.feature.clone(), c.center_error_um())).collect();
     let features: Vec<&String> = report.summary.features.keys().collect();
     let colour = |f: &str| {
         const PALETTE: [&str; 8] =
@@ -519,10 +517,7 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:2px 8px;te
     for c in &report.captures {
         let centre = c.outcome.center_mm.map(|v| format!("{:.4}, {:.4}, {:.4}", v[0], v[1], v[2])).unwrap_or_default();
         let d = c.outcome.diameter_mm.map(|d| format!("{d:.4}")).unwrap_or_default();
-        let e = c
-            .error_mm
-            .map(|e| format!("{:.2}", 1000.0 * (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt()))
-            .unwrap_or_default();
+        let e = c.center_error_um().map(|e| format!("{e:.2}")).unwrap_or_default();
         let class = if c.outcome.ok { "" } else { " class=\"bad\"" };
         let _ = write!(
             h,
