@@ -555,19 +555,12 @@ fn run_serve(args: &ServeArgs) -> Result<ExitCode> {
 
 fn run_export(args: &ExportArgs) -> Result<ExitCode> {
     use holesight::dataset::{Capture, DATASET_FORMAT, Dataset, DatasetDir, RobotRef};
-    let time = |name: &str, v: &Option<String>| -> Result<Option<String>> {
-        v.as_ref()
-            .map(|t| {
-                holesight::time::parse_rfc3339(t)
-                    .map(holesight::time::format_ms)
-                    .ok_or_else(|| anyhow::anyhow!("--{name} {t:?} is not an RFC 3339 time with an offset"))
-            })
-            .transpose()
-    };
+    let time =
+        |name: &str, v: &Option<String>| holesight::time::canonical(name, v.as_deref()).map_err(anyhow::Error::msg);
     let filter = holesight::store::Filter {
         feature: args.feature.clone(),
-        since: time("since", &args.since)?,
-        until: time("until", &args.until)?,
+        since: time("--since", &args.since)?,
+        until: time("--until", &args.until)?,
         ..Default::default()
     };
     if !args.database.is_file() {

@@ -85,6 +85,18 @@ pub fn parse_rfc3339(text: &str) -> Option<i64> {
     Some(((days * 24 + h) * 60 + mi - offset_min) * 60_000 + s * 1000 + frac_ms)
 }
 
+/// The canonical stored form (`format_ms`) of an RFC 3339 time with any offset: the form that
+/// compares as text with what the database holds. `Err` carries a sentence naming `name`.
+///
+/// # Errors
+/// A message when `text` is not an RFC 3339 time with an offset.
+pub fn canonical(name: &str, text: Option<&str>) -> Result<Option<String>, String> {
+    text.map(|t| {
+        parse_rfc3339(t).map(format_ms).ok_or_else(|| format!("{name} {t:?} is not an RFC 3339 time with an offset"))
+    })
+    .transpose()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -97,6 +109,12 @@ mod tests {
         assert_eq!(parse_rfc3339("2026-12-12T09:49:31.123+01:00"), Some(1_797_065_371_123));
         assert_eq!(parse_rfc3339("2026-12-12T03:19:31.123456-05:30"), Some(1_797_065_371_123));
         assert_eq!(format_ms(0), "1970-01-01T00:00:00.000Z");
+        assert_eq!(
+            canonical("since", Some("2026-12-12T09:49:31.123+01:00")),
+            Ok(Some("2026-12-12T08:49:31.123Z".into()))
+        );
+        assert_eq!(canonical("since", None), Ok(None));
+        assert_eq!(canonical("since", Some("now")), Err("since \"now\" is not an RFC 3339 time with an offset".into()));
         assert_eq!(format_ms(951_782_400_000), "2000-02-29T00:00:00.000Z");
         for bad in
             ["2026-12-12", "2026-12-12T08:49:31", "2026-13-12T08:49:31Z", "yesterday", "2026-12-12T08:49:31+0100"]

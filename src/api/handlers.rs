@@ -372,13 +372,7 @@ struct ListQuery {
 }
 
 fn canonical_time(name: &str, v: &Option<String>) -> Result<Option<String>, ApiError> {
-    v.as_ref()
-        .map(|t| {
-            crate::time::parse_rfc3339(t)
-                .map(crate::time::format_ms)
-                .ok_or_else(|| bad("bad_query", format!("{name}={t:?} is not an RFC 3339 time with an offset")))
-        })
-        .transpose()
+    crate::time::canonical(name, v.as_deref()).map_err(|m| bad("bad_query", m))
 }
 
 /// The CSV columns, in order (units in the names).
