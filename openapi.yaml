@@ -125,7 +125,11 @@ paths:
         - { name: id, in: path, required: true, schema: { type: integer } }
         - { name: which, in: path, required: true, schema: { type: string, enum: [laser, led, overlay] } }
       responses:
-        '200': { description: the image, content: { image/png: { schema: { type: string, format: binary } } } }
+        '200':
+          description: the image (laser and LED as received, PNG or TIFF; the overlay is PNG)
+          content:
+            image/png: { schema: { type: string, format: binary } }
+            image/tiff: { schema: { type: string, format: binary } }
         '401': { $ref: '#/components/responses/Problem' }
         '403': { $ref: '#/components/responses/Problem' }
         '404': { $ref: '#/components/responses/Problem' }

@@ -526,14 +526,17 @@ async fn get_image(
         }
         other => return Err(ApiError::NotFound(format!("no image {other:?} (laser, led, overlay)"))),
     };
+    // The images are served as they were received: PNG or TIFF, told by their signature.
+    let kind = if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        "image/png"
+    } else if bytes.starts_with(b"II*\0") || bytes.starts_with(b"MM\0*") {
+        "image/tiff"
+    } else {
+        "application/octet-stream"
+    };
     let mut r = bytes.into_response();
-    let kind = if bytes_are_png(&r) { "image/png" } else { "application/octet-stream" };
     r.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static(kind));
     Ok(r)
-}
-
-fn bytes_are_png(_r: &Response) -> bool {
-    true
 }
 
 /// Query of the statistics.
