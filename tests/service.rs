@@ -381,6 +381,14 @@ fn the_service_end_to_end() {
     assert!(few["capability"]["diameter_dev_mm"]["cpk"].is_null(), "null below the minimum n");
     let metrics = client.call("GET", "/metrics", None, None, &[]).text();
     assert!(metrics.contains("holesight_inspections_total{verdict=\"fail\"} 2"), "{metrics}");
+    assert!(
+        metrics.contains("holesight_http_requests_total{route=\"GET /v1/features\",status=\"200\"} 1"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("holesight_http_requests_total{route=\"POST /v1/inspections\",status=\"409\"} 1"),
+        "{metrics}"
+    );
 
     // Restart on the same file: everything is still there.
     let before = client.get("/v1/inspections?limit=1000").body;

@@ -32,13 +32,25 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/inspections/{id}", get(get_inspection))
         .route("/v1/inspections/{id}/images/{which}", get(get_image))
         .fallback(|| async { ApiError::NotFound("no such route".into()) })
+        .layer(axum::middleware::from_fn_with_state(state.clone(), count_request))
         .layer(DefaultBodyLimit::max(limit))
         .with_state(state)
 }
 
-/// Counts a request in the metrics.
-fn counted(state: &AppState, route: &str, started: Instant, response: Response) -> Response {
-    state.metrics.request(route, response.status().as_u16(), started.elapsed().as_secs_f64());
+/// Counts every request in the metrics, by method and route template, with its status and
+/// duration.
+async fn count_request(
+    State(state): State<Arc<AppState>>,
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let started = Instant::now();
+    let route = match request.extensions().get::<axum::extract::MatchedPath>() {
+        Some(p) => format!("{} {}", request.method(), p.as_str()),
+        None => format!("{} (unmatched)", request.method()),
+    };
+    let response = next.run(request).await;
+    state.metrics.request(&route, response.status().as_u16(), started.elapsed().as_secs_f64());
     response
 }
 
@@ -165,14 +177,12 @@ async fn post_inspection(
     headers: HeaderMap,
     multipart: Result<Multipart, axum::extract::multipart::MultipartRejection>,
 ) -> Response {
-    let started = Instant::now();
     let timeout = std::time::Duration::from_secs_f64(state.config.request_timeout_s);
     let result = match tokio::time::timeout(timeout, inspect(state.clone(), headers, multipart)).await {
         Ok(r) => r,
         Err(_) => Err(ApiError::Timeout(state.config.request_timeout_s)),
     };
-    let response = result.unwrap_or_else(IntoResponse::into_response);
-    counted(&state, "/v1/inspections POST", started, response)
+    result.unwrap_or_else(IntoResponse::into_response)
 }
 
 async fn inspect(
@@ -436,7 +446,6 @@ async fn list_inspections(
     headers: HeaderMap,
     query: Result<Query<ListQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Response {
-    let started = Instant::now();
     let result = async {
         state.authorize(&headers, Role::Viewer)?;
         let Query(q) = query.map_err(|e| bad("bad_query", e.body_text()))?;
@@ -477,7 +486,7 @@ async fn list_inspections(
         Ok(Json(serde_json::json!({"items": items, "next_cursor": next})).into_response())
     }
     .await;
-    counted(&state, "/v1/inspections GET", started, result.unwrap_or_else(IntoResponse::into_response))
+    result.unwrap_or_else(IntoResponse::into_response)
 }
 
 fn parse_id(id: &str) -> Result<i64, ApiError> {
