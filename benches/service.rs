@@ -5,7 +5,7 @@
 #[path = "../tests/common/http.rs"]
 mod http;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 fn root() -> PathBuf {
@@ -69,5 +69,4 @@ fn main() {
         std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
     );
     server.stop();
-    let _ = Path::new(&dir);
 }

@@ -499,7 +499,7 @@ pub fn measure(
     let line_of_sight = -hole.center_in_sensor.coords.normalize();
     diag.view_angle_deg = hole.normal_in_sensor.dot(&line_of_sight).clamp(-1.0, 1.0).acos().to_degrees();
 
-    let mut observations = Observations {
+    let observations = Observations {
         laser_px,
         rim_px: rim_pixels.iter().copied().zip(inliers.iter().copied()).collect(),
         fitted_rim_px: project_circle(calib, &plane, &hole, 180),
@@ -530,7 +530,6 @@ pub fn measure(
     }
     timings.total_ms = ms(started);
     check_gates(&diag, laser.full_scale, &options.gates)?;
-    observations.laser_px.iter_mut().for_each(|v| v.shrink_to_fit());
     Ok(SensorMeasurement { method: options.method, hole, plane, diagnostics: diag, timings, observations })
 }
 
