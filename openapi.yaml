@@ -119,7 +119,9 @@ paths:
         '404': { $ref: '#/components/responses/Problem' }
   /v1/inspections/{id}/images/{which}:
     get:
-      summary: The stored laser or LED image as received, or an overlay of what was measured.
+      summary: >-
+        The stored laser or LED image as received, or an overlay of what was measured (re-measured
+        through the worker pool; for a refused capture, what was seen up to the failing stage).
       security: [ { bearer: [] } ]
       parameters:
         - { name: id, in: path, required: true, schema: { type: integer } }
@@ -133,6 +135,7 @@ paths:
         '401': { $ref: '#/components/responses/Problem' }
         '403': { $ref: '#/components/responses/Problem' }
         '404': { $ref: '#/components/responses/Problem' }
+        '503': { $ref: '#/components/responses/Problem' }
 components:
   securitySchemes:
     bearer: { type: http, scheme: bearer, description: 'tokens from the configuration; roles cell (POST), viewer (GET), admin (all)' }
@@ -159,7 +162,7 @@ components:
         kind:
           type: string
           description: >-
-            unauthorized, forbidden, multipart, unknown_part, missing_part, bad_json, unknown_feature,
+            unauthorized, forbidden, multipart, unknown_part, missing_part, duplicate_part, bad_json, unknown_feature,
             bad_pose, image_decode, image_too_large, bad_query, too_large, not_found, conflict, busy,
             timeout, not_ready, internal
     MeasurementProblem:
@@ -194,8 +197,8 @@ components:
       required: [position_mm]
       description: frame_from_flange; exactly one orientation.
       properties:
-        frame_link: { type: string, default: base_link }
-        flange_link: { type: string, default: tool0 }
+        frame_link: { type: string, description: "the service's base_link setting when absent" }
+        flange_link: { type: string, description: "the service's flange_link setting when absent" }
         position_mm: { $ref: '#/components/schemas/Vec3' }
         quaternion_wxyz: { type: array, items: { type: number }, minItems: 4, maxItems: 4 }
         kuka_abc_deg: { $ref: '#/components/schemas/Vec3' }
@@ -234,6 +237,9 @@ components:
         stage: { $ref: '#/components/schemas/Stage' }
         kind: { $ref: '#/components/schemas/ErrorKind' }
         message: { type: string }
+        diagnostics:
+          $ref: '#/components/schemas/Diagnostics'
+          description: what the measurement saw up to the failing stage (absent when it stopped at decoding)
     Inspection:
       type: object
       additionalProperties: false
@@ -260,7 +266,7 @@ components:
             - { type: 'null' }
             - { $ref: '#/components/schemas/MeasureError' }
         calibration_hash: { type: string, description: 'sha256 of the sensor calibration and URDF it was measured with' }
-        method: { type: string }
+        method: { type: string, enum: [robust, paper] }
         software_version: { type: string }
     InspectionList:
       type: object
@@ -296,10 +302,10 @@ components:
     Capability:
       type: object
       additionalProperties: false
-      required: [cp, cpk, lsl, usl]
+      required: [pp, ppk, lsl, usl]
       properties:
-        cp: { type: [number, 'null'], description: Pp }
-        cpk: { type: [number, 'null'], description: Ppk }
+        pp: { type: [number, 'null'], description: Pp }
+        ppk: { type: [number, 'null'], description: Ppk }
         lsl: { type: [number, 'null'] }
         usl: { type: number }
     Stats:

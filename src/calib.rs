@@ -258,8 +258,11 @@ impl SensorCalibration {
     }
 
     /// The calibration as TOML text.
-    pub fn to_toml(&self) -> String {
-        toml::to_string(&self.to_file()).unwrap_or_default()
+    ///
+    /// # Errors
+    /// The TOML serialiser's error (it cannot write a non-finite number).
+    pub fn to_toml(&self) -> Result<String, String> {
+        toml::to_string(&self.to_file()).map_err(|e| format!("sensor calibration as TOML: {e}"))
     }
 }
 

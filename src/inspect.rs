@@ -6,7 +6,7 @@
 //! nominal centre, in the nominal surface plane, that holds the measured centre.
 
 use crate::plan::{Feature, Tolerances};
-use nalgebra::Vector3;
+use nalgebra::{Point3, Unit, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Pass, fail, or nothing measured.
@@ -22,6 +22,9 @@ pub enum Verdict {
 }
 
 impl Verdict {
+    /// Every verdict.
+    pub const ALL: [Verdict; 3] = [Verdict::Pass, Verdict::Fail, Verdict::Error];
+
     /// The name used in JSON and the database.
     pub fn name(self) -> &'static str {
         match self {
@@ -30,6 +33,37 @@ impl Verdict {
             Verdict::Error => "error",
         }
     }
+}
+
+impl std::str::FromStr for Verdict {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Verdict::ALL.into_iter().find(|v| v.name() == s).ok_or_else(|| format!("{s:?} is not pass, fail or error"))
+    }
+}
+
+/// What a check is of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ToleranceKind {
+    /// True position (a zone diameter).
+    Position,
+    /// Diameter, ±.
+    Diameter,
+    /// Angle of the normal.
+    Normal,
+    /// Offset of the surface along the normal, ±.
+    SurfaceOffset,
+}
+
+/// The unit of a check's value and limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CheckUnit {
+    /// Millimetres.
+    Mm,
+    /// Degrees.
+    Deg,
 }
 
 /// Deviations of the measured hole from nominal.
@@ -54,14 +88,14 @@ pub struct Deviations {
 /// The verdict of one tolerance.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Check {
-    /// What was checked: `position`, `diameter`, `normal`, `surface_offset`.
-    pub tolerance: String,
+    /// What was checked.
+    pub tolerance: ToleranceKind,
     /// The deviation, in `unit`.
     pub value: f64,
     /// The limit, in `unit` (a zone diameter for position, ± for the others).
     pub limit: f64,
-    /// `mm` or `deg`.
-    pub unit: String,
+    /// The unit of `value` and `limit`.
+    pub unit: CheckUnit,
     /// Pass or fail.
     pub verdict: Verdict,
 }
@@ -69,15 +103,15 @@ pub struct Check {
 /// Deviations of a measured hole (base frame) from a feature's nominal.
 pub fn deviations(
     feature: &Feature,
-    center_in_base: [f64; 3],
-    normal_in_base: [f64; 3],
+    center_in_base: &Point3<f64>,
+    normal_in_base: &Unit<Vector3<f64>>,
     diameter_mm: f64,
 ) -> Deviations {
-    let d = Vector3::from(center_in_base) - feature.center_in_base().coords;
+    let d = center_in_base - feature.center_in_base();
     let (x, y) = feature.in_plane_axes();
     let n = feature.normal_in_base().into_inner();
     let (dx, dy) = (d.dot(&x), d.dot(&y));
-    let cos = Vector3::from(normal_in_base).normalize().dot(&n).clamp(-1.0, 1.0);
+    let cos = normal_in_base.dot(&n).clamp(-1.0, 1.0);
     Deviations {
         center_in_base_mm: d.into(),
         dx_mm: dx,
@@ -91,20 +125,32 @@ pub fn deviations(
 
 /// The checks of the tolerances and the overall verdict.
 pub fn judge(dev: &Deviations, tol: &Tolerances) -> (Vec<Check>, Verdict) {
-    let check = |name: &str, value: f64, limit: f64, unit: &str, ok: bool| Check {
-        tolerance: name.into(),
+    let check = |tolerance: ToleranceKind, value: f64, limit: f64, unit: CheckUnit, ok: bool| Check {
+        tolerance,
         value,
         limit,
-        unit: unit.into(),
+        unit,
         verdict: if ok { Verdict::Pass } else { Verdict::Fail },
     };
     let mut checks = vec![
-        check("position", dev.true_position_mm, tol.position_mm, "mm", dev.true_position_mm <= tol.position_mm),
-        check("diameter", dev.diameter_mm, tol.diameter_mm, "mm", dev.diameter_mm.abs() <= tol.diameter_mm),
-        check("normal", dev.normal_deg, tol.normal_deg, "deg", dev.normal_deg <= tol.normal_deg),
+        check(
+            ToleranceKind::Position,
+            dev.true_position_mm,
+            tol.position_mm,
+            CheckUnit::Mm,
+            dev.true_position_mm <= tol.position_mm,
+        ),
+        check(
+            ToleranceKind::Diameter,
+            dev.diameter_mm,
+            tol.diameter_mm,
+            CheckUnit::Mm,
+            dev.diameter_mm.abs() <= tol.diameter_mm,
+        ),
+        check(ToleranceKind::Normal, dev.normal_deg, tol.normal_deg, CheckUnit::Deg, dev.normal_deg <= tol.normal_deg),
     ];
     if let Some(s) = tol.surface_offset_mm {
-        checks.push(check("surface_offset", dev.dn_mm, s, "mm", dev.dn_mm.abs() <= s));
+        checks.push(check(ToleranceKind::SurfaceOffset, dev.dn_mm, s, CheckUnit::Mm, dev.dn_mm.abs() <= s));
     }
     let overall = if checks.iter().all(|c| c.verdict == Verdict::Pass) { Verdict::Pass } else { Verdict::Fail };
     (checks, overall)
@@ -136,18 +182,20 @@ mod tests {
         // 0.054 mm along base y = the feature's x axis, 0.072 mm along base -x = the feature's
         // y axis (n x x = z x y = -x): true position 2 * 0.09 = 0.18 mm, inside 0.2.
         let f = feature();
-        let dev = deviations(&f, [699.928, 0.054, 200.1], [0.0, 0.0, 1.0], 8.03);
+        let up = Unit::new_normalize(Vector3::z());
+        let dev = deviations(&f, &Point3::new(699.928, 0.054, 200.1), &up, 8.03);
         assert!((dev.dx_mm - 0.054).abs() < 1e-9 && (dev.dy_mm - 0.072).abs() < 1e-9);
         assert!((dev.true_position_mm - 0.18).abs() < 1e-9);
         assert!((dev.dn_mm - 0.1).abs() < 1e-9 && (dev.diameter_mm - 0.03).abs() < 1e-9);
         let (checks, verdict) = judge(&dev, f.tolerance.as_ref().unwrap());
         assert_eq!(verdict, Verdict::Pass, "{checks:?}");
-        let dev = deviations(&f, [700.0, 0.0, 200.0], [0.0, 0.0174524064, 0.9998476952], 7.94);
+        let tilted = Unit::new_normalize(Vector3::new(0.0, 0.0174524064, 0.9998476952));
+        let dev = deviations(&f, &Point3::new(700.0, 0.0, 200.0), &tilted, 7.94);
         let (checks, verdict) = judge(&dev, f.tolerance.as_ref().unwrap());
         assert_eq!(verdict, Verdict::Fail);
         assert_eq!(
-            checks.iter().filter(|c| c.verdict == Verdict::Fail).map(|c| c.tolerance.as_str()).collect::<Vec<_>>(),
-            ["diameter"]
+            checks.iter().filter(|c| c.verdict == Verdict::Fail).map(|c| c.tolerance).collect::<Vec<_>>(),
+            [ToleranceKind::Diameter]
         );
         assert!((dev.normal_deg - 1.0).abs() < 1e-6);
     }

@@ -8,6 +8,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod api;
+pub mod app;
 pub mod calib;
 pub mod dataset;
 pub mod geometry;
@@ -16,6 +17,7 @@ pub mod measure;
 pub mod plan;
 pub mod replay;
 pub mod robot;
+pub mod settings;
 pub mod store;
 pub mod synth;
 pub mod time;

@@ -2,15 +2,23 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
+use holesight::app::{Inspector, InspectorParts, Limits};
 use holesight::calib::SensorCalibration;
 use holesight::dataset::Frame;
-use holesight::measure::record::{CaptureInput, CaptureOutcome, measure_capture};
+use holesight::measure::record::{CaptureOutcome, DEFAULT_MAX_PIXELS, frames_at, measure_capture};
 use holesight::measure::{MeasureOptions, Method};
 use holesight::robot::{PoseConventions, Robot, RobotPose};
+use holesight::settings::{Overrides, Settings};
+use holesight::store::{
+    ImageStore, InspectionStore, StoredCalibration,
+    sqlite::{OpenMode, SqliteStore},
+};
+use holesight::time::UtcTime;
 use nalgebra::Point2;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
 
 #[derive(Parser)]
 #[command(
@@ -45,10 +53,14 @@ enum Command {
 struct ExportArgs {
     /// Output dataset folder.
     dir: PathBuf,
-    /// SQLite database of the service.
-    #[arg(long, default_value = "data/holesight.db")]
-    database: PathBuf,
-    /// Folder of the stored images (default: images/ beside the database).
+    /// Settings file of the service (the database, images folder and link names are read
+    /// from it, as `serve` reads them).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Database (a SQLite file or `sqlite:` URL), overriding the settings; opened read-only.
+    #[arg(long)]
+    database: Option<String>,
+    /// Folder of the stored images, overriding the settings.
     #[arg(long)]
     images: Option<PathBuf>,
     /// Only this feature.
@@ -71,9 +83,9 @@ struct ServeArgs {
     /// Address to bind, overriding the settings (port 0 picks a free port).
     #[arg(long)]
     bind: Option<String>,
-    /// SQLite database, overriding the settings.
+    /// Database (a SQLite file or `sqlite:` URL), overriding the settings.
     #[arg(long)]
-    database: Option<PathBuf>,
+    database: Option<String>,
 }
 
 #[derive(Args)]
@@ -308,20 +320,20 @@ fn run_measure(args: &MeasureArgs) -> Result<ExitCode> {
         nominal_diameter_mm: args.diameter_mm,
         ..MeasureOptions::default()
     };
-    let input = CaptureInput { laser: &laser, led: &led, pose: pose.as_ref() };
-    let result = measure_capture(&calib, robot.as_ref(), &input, &options);
+    let result = frames_at(robot.as_ref(), pose.as_ref())
+        .and_then(|frames| measure_capture(&calib, frames.as_ref(), &laser, &led, &options, DEFAULT_MAX_PIXELS));
     let frame = if pose.is_some() { Frame::Base } else { Frame::Sensor };
     let code = match &result {
-        Ok((_, m, laser_img, led_img)) => {
+        Ok(c) => {
             if let Some(path) = &args.overlay {
-                let png = holesight::measure::overlay::draw_measurement(laser_img, led_img, m).to_png();
+                let png = holesight::measure::overlay::draw_measurement(&c.laser, &c.led, &c.measurement).to_png();
                 std::fs::write(path, png).with_context(|| format!("overlay {}", path.display()))?;
             }
             ExitCode::SUCCESS
         }
         Err(_) => ExitCode::from(1),
     };
-    let outcome = CaptureOutcome::from_result(result.map(|r| r.0), frame);
+    let outcome = CaptureOutcome::from_result(result.map(|c| c.record), frame);
     println!("{}", serde_json::to_string_pretty(&outcome)?);
     Ok(code)
 }
@@ -480,169 +492,157 @@ fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Reads the settings (file, environment, flags) and everything they point at, and checks
+/// them against each other.
+fn load_settings(config: Option<&Path>, overrides: &Overrides) -> Result<(Settings, Loaded)> {
+    let settings = Settings::load(config, overrides)?;
+    let sensor_toml = std::fs::read_to_string(&settings.sensor)
+        .with_context(|| format!("sensor calibration {}", settings.sensor.display()))?;
+    let calib = SensorCalibration::from_toml(&sensor_toml, &settings.sensor.display().to_string())?;
+    for w in &calib.warnings {
+        tracing::warn!("{}: {w}", settings.sensor.display());
+    }
+    settings.check_against(calib.camera.width, calib.camera.height)?;
+    let urdf = std::fs::read_to_string(&settings.urdf).with_context(|| format!("URDF {}", settings.urdf.display()))?;
+    let links = &settings.links;
+    let robot = Robot::from_model(
+        holesight::robot::UrdfModel::from_str(&urdf, &settings.urdf.display().to_string())?,
+        &links.base_link,
+        &links.sensor_link,
+        &links.flange_link,
+    )?;
+    let plan = holesight::plan::FeaturePlan::load(&settings.features)?;
+    Ok((settings, Loaded { calib, robot, plan, calibration: StoredCalibration { sensor_toml, urdf } }))
+}
+
+/// The files the settings point at.
+struct Loaded {
+    calib: SensorCalibration,
+    robot: Robot,
+    plan: holesight::plan::FeaturePlan,
+    calibration: StoredCalibration,
+}
+
 fn run_serve(args: &ServeArgs) -> Result<ExitCode> {
-    use holesight::api::config::Config;
-    let mut config = Config::load(args.config.as_deref()).map_err(anyhow::Error::msg)?;
-    if let Some(b) = &args.bind {
-        config.bind = b.clone();
-    }
-    if let Some(d) = &args.database {
-        config.database = d.clone();
-    }
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         .init();
-    let addr: std::net::SocketAddr = config.bind.parse().with_context(|| format!("bind address {:?}", config.bind))?;
-    if config.tokens.is_empty() && !addr.ip().is_loopback() {
-        bail!("no bearer tokens are configured: refusing to bind {addr}, which is not a loopback address");
-    }
-    let sensor_toml = std::fs::read_to_string(&config.sensor)
-        .with_context(|| format!("sensor calibration {}", config.sensor.display()))?;
-    let calib = SensorCalibration::from_toml(&sensor_toml, &config.sensor.display().to_string())?;
-    for w in &calib.warnings {
-        tracing::warn!("{}: {w}", config.sensor.display());
-    }
-    let urdf = std::fs::read_to_string(&config.urdf).with_context(|| format!("URDF {}", config.urdf.display()))?;
-    let robot = Robot::from_model(
-        holesight::robot::UrdfModel::from_str(&urdf, &config.urdf.display().to_string())?,
-        &config.base_link,
-        &config.sensor_link,
-        &config.flange_link,
-    )?;
-    let plan = holesight::plan::FeaturePlan::load(&config.features)?;
+    let overrides = Overrides { bind: args.bind.clone(), database: args.database.clone() };
+    let (settings, loaded) = load_settings(args.config.as_deref(), &overrides)?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
-    runtime.block_on(async move {
-        let store = holesight::store::Store::open(&config.database, &config.images_dir()).await?;
-        let pruned = store.prune_images(config.image_retention_days)?;
-        let calibration_hash = holesight::store::sha256_hex(&[sensor_toml.as_bytes(), &[0], urdf.as_bytes()]);
-        store.put_calibration(&calibration_hash, &sensor_toml, &urdf).await?;
-        let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("binding {addr}"))?;
-        let local = listener.local_addr()?;
-        let workers = config.workers;
-        let state = std::sync::Arc::new(holesight::api::AppState {
-            calib,
-            robot,
-            plan,
-            store,
-            calibration_hash,
-            pool: std::sync::Arc::new(tokio::sync::Semaphore::new(workers)),
-            inflight: Default::default(),
-            metrics: Default::default(),
-            config,
-        });
-        tracing::info!(%local, workers, pruned_images = pruned, "serving");
-        println!("listening on http://{local}");
-        use std::io::Write;
-        let _ = std::io::stdout().flush();
-        let shutdown = async {
-            let ctrl_c = tokio::signal::ctrl_c();
-            #[cfg(unix)]
-            {
-                let mut term =
-                    tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("SIGTERM handler");
-                tokio::select! { _ = ctrl_c => {}, _ = term.recv() => {} }
-            }
-            #[cfg(not(unix))]
-            let _ = ctrl_c.await;
-            tracing::info!("shutting down after the requests in flight");
-        };
-        axum::serve(listener, holesight::api::router(state)).with_graceful_shutdown(shutdown).await?;
-        Ok::<_, anyhow::Error>(())
-    })?;
+    runtime.block_on(serve(settings, loaded))?;
     Ok(ExitCode::SUCCESS)
 }
 
-fn run_export(args: &ExportArgs) -> Result<ExitCode> {
-    use holesight::dataset::{Capture, DATASET_FORMAT, Dataset, DatasetDir, RobotRef};
-    let time =
-        |name: &str, v: &Option<String>| holesight::time::canonical(name, v.as_deref()).map_err(anyhow::Error::msg);
-    let filter = holesight::store::Filter {
-        feature: args.feature.clone(),
-        since: time("--since", &args.since)?,
-        until: time("--until", &args.until)?,
-        ..Default::default()
-    };
-    if !args.database.is_file() {
-        bail!("database {} not found", args.database.display());
+async fn serve(settings: Settings, loaded: Loaded) -> Result<()> {
+    let database = settings.database_location.sqlite_path();
+    let store = SqliteStore::open(database, OpenMode::Migrate).await?;
+    let calibration_hash = holesight::store::sha256_hex(&[
+        loaded.calibration.sensor_toml.as_bytes(),
+        &[0],
+        loaded.calibration.urdf.as_bytes(),
+    ]);
+    store.put_calibration(&calibration_hash, &loaded.calibration).await?;
+    let images = ImageStore::open(&settings.images_dir)
+        .with_context(|| format!("image folder {}", settings.images_dir.display()))?;
+    let inspector = Arc::new(Inspector::new(InspectorParts {
+        calib: loaded.calib,
+        robot: loaded.robot,
+        plan: loaded.plan,
+        calibration_hash,
+        store: Arc::new(store),
+        images,
+        limits: Limits {
+            workers: settings.workers,
+            request_timeout: settings.request_timeout,
+            max_image_pixels: settings.max_image_pixels,
+        },
+        gates: settings.gates,
+    }));
+    let listener =
+        tokio::net::TcpListener::bind(settings.bind).await.with_context(|| format!("binding {}", settings.bind))?;
+    let local = listener.local_addr()?;
+    let pruning = tokio::spawn(prune_images(Arc::clone(&inspector), settings.image_retention, settings.prune_interval));
+    let state = Arc::new(holesight::api::AppState {
+        inspector: Arc::clone(&inspector),
+        tokens: settings.tokens.clone(),
+        max_body_bytes: settings.max_body_bytes,
+        metrics: Default::default(),
+    });
+    tracing::info!(%local, workers = settings.workers.get(), "serving");
+    println!("listening on http://{local}");
+    use std::io::Write;
+    std::io::stdout().flush()?;
+    axum::serve(listener, holesight::api::router(state)).with_graceful_shutdown(shutdown_signal()).await?;
+    pruning.abort();
+    // Closing the pool checkpoints the WAL, so that a clean stop leaves one database file.
+    inspector.close().await;
+    Ok(())
+}
+
+/// Deletes images older than the retention, at start-up and then on an interval.
+async fn prune_images(inspector: Arc<Inspector>, keep: std::time::Duration, every: std::time::Duration) {
+    let mut tick = tokio::time::interval(every);
+    loop {
+        tick.tick().await;
+        match inspector.prune_images(keep).await {
+            Ok(n) => tracing::info!(removed = n, "image retention"),
+            Err(e) => tracing::error!(error = %e, "image retention"),
+        }
     }
-    let images = args
-        .images
-        .clone()
-        .unwrap_or_else(|| args.database.parent().map(|p| p.join("images")).unwrap_or_else(|| "images".into()));
-    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
-    let (rows, calibrations, store) = runtime.block_on(async {
-        let store = holesight::store::Store::open(&args.database, &images).await?;
-        let mut rows = store.list(&filter, i64::MAX).await?;
-        rows.reverse();
-        let mut calibrations = std::collections::BTreeMap::new();
-        for r in &rows {
-            if !calibrations.contains_key(&r.record.calibration_hash) {
-                if let Some(c) = store.calibration(&r.record.calibration_hash).await? {
-                    calibrations.insert(r.record.calibration_hash.clone(), c);
-                }
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut term) => tokio::select! { _ = ctrl_c => {}, _ = term.recv() => {} },
+            Err(e) => {
+                tracing::error!(error = %e, "no SIGTERM handler; stopping on Ctrl-C only");
+                let _ = ctrl_c.await;
             }
         }
-        Ok::<_, anyhow::Error>((rows, calibrations, store))
-    })?;
-    // One dataset per calibration: a dataset has one sensor file and one URDF.
-    let several = calibrations.len() > 1;
-    let mut written = 0;
-    for (hash, (sensor_toml, urdf)) in &calibrations {
-        let dir = if several { args.dir.join(&hash[..12]) } else { args.dir.clone() };
-        std::fs::create_dir_all(dir.join("images"))?;
-        std::fs::write(dir.join("sensor.toml"), sensor_toml)?;
-        std::fs::write(dir.join("robot.urdf"), urdf)?;
-        let robot = holesight::robot::UrdfModel::from_str(urdf, "stored URDF")
-            .and_then(|m| Robot::from_model(m, "base_link", "sensor_optical_frame", "tool0"))
-            .ok();
-        let mut captures = Vec::new();
-        for r in rows.iter().filter(|r| &r.record.calibration_hash == hash) {
-            let meta: serde_json::Value = serde_json::from_str(&r.record.meta_json).unwrap_or_default();
-            let (Some(laser), Some(led)) = (store.image(&r.record.laser_sha256), store.image(&r.record.led_sha256))
-            else {
-                eprintln!("warning: inspection {}: images no longer kept, left out", r.id);
-                continue;
-            };
-            let id = format!("{}-{}", r.record.feature, r.id);
-            let (laser_path, led_path) = (format!("images/{id}-laser.png"), format!("images/{id}-led.png"));
-            std::fs::write(dir.join(&laser_path), laser)?;
-            std::fs::write(dir.join(&led_path), led)?;
-            let joints = match (meta.get("joints"), meta.get("joints_deg")) {
-                (Some(j), _) => serde_json::from_value(j.clone()).ok(),
-                // Degrees as they came become radians for the dataset format (mm stay mm).
-                (None, Some(j)) => serde_json::from_value::<BTreeMap<String, f64>>(j.clone())
-                    .ok()
-                    .and_then(|m| robot.as_ref().map(|robot| robot.joints_from_deg(&m))),
-                _ => None,
-            };
-            let flange_pose = meta.get("flange_pose").and_then(|f| serde_json::from_value(f.clone()).ok());
-            captures.push(Capture {
-                id,
-                feature: r.record.feature.clone(),
-                laser_image: laser_path,
-                led_image: led_path,
-                joints,
-                flange_pose,
-                truth: None,
-            });
-        }
-        written += captures.len();
-        let dataset = Dataset {
-            format: DATASET_FORMAT.into(),
-            name: format!("holesight-export-{}", &hash[..12]),
-            sensor: "sensor.toml".into(),
-            robot: Some(RobotRef {
-                urdf: "robot.urdf".into(),
-                base_link: "base_link".into(),
-                sensor_link: "sensor_optical_frame".into(),
-            }),
-            captures,
-        };
-        DatasetDir::write_json(&dir, &dataset)?;
-        eprintln!("wrote {} captures to {}", dataset.captures.len(), dir.display());
     }
-    if written == 0 {
+    #[cfg(not(unix))]
+    let _ = ctrl_c.await;
+    tracing::info!("shutting down after the requests in flight");
+}
+
+fn run_export(args: &ExportArgs) -> Result<ExitCode> {
+    let overrides = Overrides { bind: None, database: args.database.clone() };
+    let mut settings = Settings::load(args.config.as_deref(), &overrides)?;
+    if let Some(images) = &args.images {
+        settings.images_dir = images.clone();
+    }
+    let time = |name: &str, v: &Option<String>| {
+        v.as_deref().map(|t| UtcTime::parse_rfc3339(t).map_err(|e| anyhow::anyhow!("{name}: {e}"))).transpose()
+    };
+    let filter = holesight::store::Filter {
+        feature: args.feature.clone(),
+        window: holesight::store::TimeWindow {
+            since: time("--since", &args.since)?,
+            until: time("--until", &args.until)?,
+        },
+        ..Default::default()
+    };
+    let database = settings.database_location.sqlite_path();
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let summary = runtime.block_on(async {
+        let store = SqliteStore::open(database, OpenMode::ReadOnly).await?;
+        let images = ImageStore::existing(&settings.images_dir)?;
+        let summary = holesight::app::export::export(&store, &images, &filter, &settings.links, &args.dir).await;
+        store.close().await;
+        Ok::<_, anyhow::Error>(summary?)
+    })?;
+    for id in &summary.images_gone {
+        eprintln!("warning: inspection {id}: images no longer kept, left out");
+    }
+    for (dir, n) in &summary.datasets {
+        eprintln!("wrote {n} captures to {}", dir.display());
+    }
+    if summary.datasets.is_empty() {
         eprintln!("no stored inspection matched");
     }
     Ok(ExitCode::SUCCESS)

@@ -132,3 +132,45 @@ fn help_lists_the_subcommands() {
         assert!(text.contains(sub), "{sub} missing from --help");
     }
 }
+
+#[test]
+fn bad_settings_are_refused_at_start_up_naming_the_setting() {
+    // The old service started with each of these and then panicked on every request
+    // (a negative time limit), refused every capture (an image limit below the sensor's
+    // size), or created a SQLite file under a folder named `postgres:`.
+    let dir = common::temp_dir("cli-bad-settings");
+    let db = dir.join("h.db");
+    let cases: [(&str, &str); 5] = [
+        ("request_timeout_s = -1", "request_timeout_s"),
+        ("request_timeout_s = nan", "request_timeout_s"),
+        ("image_retention_days = -3", "image_retention_days"),
+        ("max_image_pixels = 1000", "max_image_pixels"),
+        ("workers = 0", "workers"),
+    ];
+    for (line, setting) in cases {
+        let config = dir.join("bad.toml");
+        std::fs::write(&config, line).unwrap();
+        let (code, _, text) = holesight(&[
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--config",
+            config.to_str().unwrap(),
+            "--database",
+            db.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 2, "{line}: {text}");
+        assert!(text.contains(setting), "{line}: the message names the setting: {text}");
+        assert!(!db.exists(), "{line}: nothing created");
+    }
+    let here = dir.join("cwd");
+    std::fs::create_dir_all(&here).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_holesight"))
+        .args(["serve", "--bind", "127.0.0.1:0", "--database", "postgres://holesight@127.0.0.1:5432/holesight"])
+        .current_dir(&here)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("postgres"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(std::fs::read_dir(&here).unwrap().count(), 0, "a URL is never taken for a path");
+}

@@ -115,8 +115,8 @@ fn a_flange_pose_gives_the_pose_of_the_joints() {
     let all = holesight::robot::PoseConventions::of(&in_ur_base);
     for orientation in 0..4 {
         let pose = FlangePose {
-            frame_link: "base".into(),
-            flange_link: "tool0".into(),
+            frame_link: Some("base".into()),
+            flange_link: Some("tool0".into()),
             position_mm: all.position_mm,
             quaternion_wxyz: (orientation == 0).then_some(all.quaternion_wxyz),
             kuka_abc_deg: (orientation == 1).then_some(all.kuka_abc_deg),
@@ -204,4 +204,32 @@ fn the_abb_robot_loads_without_robot_specific_code() {
     let flange = frames.base_from_flange.unwrap();
     let d = (frames.base_from_sensor.translation.vector - flange.translation.vector).norm();
     assert!((d - (12.0f64.powi(2) + 8.0f64.powi(2) + 150.0f64.powi(2)).sqrt()).abs() < 1e-9, "{d}");
+}
+
+#[test]
+fn a_misspelt_flange_link_is_refused_and_flange_poses_default_to_the_configured_links() {
+    let urdf = common::root().join("calib/robot.urdf");
+    let err = Robot::load(&urdf, "base_link", "sensor_optical_frame", "tool_0").unwrap_err().to_string();
+    assert!(err.contains("tool_0"), "{err}");
+    // A cell whose controller reports the pose of UR's `flange` link (x along the tool axis):
+    // a pose that names no links is that link's pose in base_link.
+    let robot = Robot::load(&urdf, "base_link", "sensor_optical_frame", "flange").unwrap();
+    let unnamed = FlangePose {
+        frame_link: None,
+        flange_link: None,
+        position_mm: [500.0, -100.0, 400.0],
+        quaternion_wxyz: Some([0.0, 1.0, 0.0, 0.0]),
+        kuka_abc_deg: None,
+        fanuc_wpr_deg: None,
+        rotation_vector: None,
+    };
+    let named =
+        FlangePose { frame_link: Some("base_link".into()), flange_link: Some("flange".into()), ..unnamed.clone() };
+    let a = robot.frames(&RobotPose::FlangePose(unnamed)).unwrap();
+    let b = robot.frames(&RobotPose::FlangePose(named.clone())).unwrap();
+    assert_eq!(a, b);
+    let tool0 = FlangePose { flange_link: Some("tool0".into()), ..named };
+    let via_tool0 = robot.frames(&RobotPose::FlangePose(tool0)).unwrap();
+    let moved_mm = (a.base_from_sensor.translation.vector - via_tool0.base_from_sensor.translation.vector).norm();
+    assert!(moved_mm > 10.0, "the old serde default (tool0) put the sensor elsewhere: {moved_mm} mm");
 }

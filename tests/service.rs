@@ -373,12 +373,12 @@ fn the_service_end_to_end() {
     assert!((d["mean"].as_f64().unwrap() - mean).abs() < 1e-12 && (d["std"].as_f64().unwrap() - std).abs() < 1e-12);
     let cap = &stats["capability"]["diameter_dev_mm"];
     let tol = 0.05;
-    assert!((cap["cp"].as_f64().unwrap() - 2.0 * tol / (6.0 * std)).abs() < 1e-9);
-    assert!((cap["cpk"].as_f64().unwrap() - (tol - mean).min(mean + tol) / (3.0 * std)).abs() < 1e-9);
-    assert!(stats["capability"]["true_position_mm"]["cp"].is_null(), "one-sided");
+    assert!((cap["pp"].as_f64().unwrap() - 2.0 * tol / (6.0 * std)).abs() < 1e-9);
+    assert!((cap["ppk"].as_f64().unwrap() - (tol - mean).min(mean + tol) / (3.0 * std)).abs() < 1e-9);
+    assert!(stats["capability"]["true_position_mm"]["pp"].is_null(), "one-sided");
     assert_eq!(stats["values"].as_array().unwrap().len(), 5);
     let few = client.get("/v1/features/PH003/stats").json();
-    assert!(few["capability"]["diameter_dev_mm"]["cpk"].is_null(), "null below the minimum n");
+    assert!(few["capability"]["diameter_dev_mm"]["ppk"].is_null(), "null below the minimum n");
     let metrics = client.call("GET", "/metrics", None, None, &[]).text();
     assert!(metrics.contains("holesight_inspections_total{verdict=\"fail\"} 2"), "{metrics}");
     assert!(

@@ -2,48 +2,27 @@
 //! knows HTTP: routes, request and response types, and [`ApiError`], which decides every
 //! status in one `match`. Measurement runs off the async runtime in a bounded pool.
 
-pub mod config;
 pub mod handlers;
 mod metrics;
 pub mod stats;
 
-use crate::calib::SensorCalibration;
-use crate::plan::FeaturePlan;
-use crate::robot::Robot;
-use crate::store::Store;
+use crate::app::{InspectError, Inspector};
+use crate::settings::{Role, Token};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use config::{Config, Role};
-use std::collections::HashMap;
-use std::sync::{Arc, Mutex};
-
-/// The lock one (cell, request_id) holds while its request is in flight.
-pub type InflightLock = Arc<tokio::sync::Mutex<()>>;
+use std::sync::Arc;
 
 /// Everything a request needs, shared.
 pub struct AppState {
-    /// Settings.
-    pub config: Config,
-    /// The sensor calibration.
-    pub calib: SensorCalibration,
-    /// The robot.
-    pub robot: Robot,
-    /// The feature plan.
-    pub plan: FeaturePlan,
-    /// The history.
-    pub store: Store,
-    /// Hash of the calibration files (sensor and URDF), as stored.
-    pub calibration_hash: String,
-    /// Measurements running at once.
-    pub pool: Arc<tokio::sync::Semaphore>,
-    /// Requests in flight by (cell, request_id), so that a duplicate waits for the first.
-    pub inflight: Mutex<HashMap<(String, String), InflightLock>>,
+    /// The application.
+    pub inspector: Arc<Inspector>,
+    /// Bearer tokens; none: open (the server then binds only to loopback).
+    pub tokens: Vec<Token>,
+    /// Largest request body, bytes.
+    pub max_body_bytes: usize,
     /// Counters for `/metrics`.
     pub metrics: metrics::Metrics,
 }
-
-/// The software version written into every record.
-pub const SOFTWARE_VERSION: &str = concat!("holesight ", env!("CARGO_PKG_VERSION"));
 
 /// What can go wrong with a request; the status is decided here only.
 #[derive(Debug, thiserror::Error)]
@@ -54,43 +33,17 @@ pub enum ApiError {
     /// The token's role may not do this.
     #[error("{0}")]
     Forbidden(String),
-    /// The request is malformed or invalid; nothing was stored.
-    #[error("{detail}")]
-    BadRequest {
-        /// A stable kind (`missing_part`, `bad_json`, `image_decode`, `unknown_feature`, `bad_pose`, …).
-        kind: &'static str,
-        /// What was wrong.
-        detail: String,
-    },
     /// The body is larger than allowed.
     #[error("{0}")]
     TooLarge(String),
-    /// No such resource.
-    #[error("{0}")]
-    NotFound(String),
-    /// The same (cell, request_id) with other content.
-    #[error("{0}")]
-    Conflict(String),
-    /// The measurement pool is full.
-    #[error("all {0} measurement workers are busy; retry shortly")]
-    Busy(usize),
-    /// The request took too long.
-    #[error("the request took longer than {0} s")]
-    Timeout(f64),
-    /// Anything else: logged, and answered as "internal error".
-    #[error("internal error")]
-    Internal(String),
+    /// What the application refused or failed at.
+    #[error(transparent)]
+    Inspect(#[from] InspectError),
 }
 
-impl From<crate::store::StoreError> for ApiError {
-    fn from(e: crate::store::StoreError) -> Self {
-        match e {
-            crate::store::StoreError::Conflict => {
-                ApiError::Conflict("an inspection with this cell and request_id exists".into())
-            }
-            other => ApiError::Internal(other.to_string()),
-        }
-    }
+/// A bad request (nothing stored).
+pub fn bad(kind: crate::app::BadRequestKind, detail: impl Into<String>) -> ApiError {
+    ApiError::Inspect(InspectError::bad(kind, detail))
 }
 
 /// An RFC 9457 problem document.
@@ -115,22 +68,29 @@ impl IntoResponse for ApiError {
         let (status, title, kind) = match &self {
             ApiError::Unauthorized(_) => (StatusCode::UNAUTHORIZED, "unauthorized", "unauthorized"),
             ApiError::Forbidden(_) => (StatusCode::FORBIDDEN, "forbidden", "forbidden"),
-            ApiError::BadRequest { kind, .. } => (StatusCode::BAD_REQUEST, "bad request", *kind),
             ApiError::TooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "payload too large", "too_large"),
-            ApiError::NotFound(_) => (StatusCode::NOT_FOUND, "not found", "not_found"),
-            ApiError::Conflict(_) => (StatusCode::CONFLICT, "conflict", "conflict"),
-            ApiError::Busy(_) => (StatusCode::SERVICE_UNAVAILABLE, "busy", "busy"),
-            ApiError::Timeout(_) => (StatusCode::SERVICE_UNAVAILABLE, "timeout", "timeout"),
-            ApiError::Internal(message) => {
-                tracing::error!(error = %message, "internal error");
-                (StatusCode::INTERNAL_SERVER_ERROR, "internal error", "internal")
-            }
+            ApiError::Inspect(e) => match e {
+                InspectError::BadRequest { kind, .. } => (StatusCode::BAD_REQUEST, "bad request", kind.name()),
+                InspectError::NotFound(_) => (StatusCode::NOT_FOUND, "not found", "not_found"),
+                InspectError::Conflict(_) => (StatusCode::CONFLICT, "conflict", "conflict"),
+                InspectError::Busy { .. } => (StatusCode::SERVICE_UNAVAILABLE, "busy", "busy"),
+                InspectError::Timeout { .. } => (StatusCode::SERVICE_UNAVAILABLE, "timeout", "timeout"),
+                InspectError::Storage(_) | InspectError::Internal(_) => {
+                    tracing::error!(error = %e, "internal error");
+                    return problem(
+                        StatusCode::INTERNAL_SERVER_ERROR,
+                        "internal error",
+                        "internal error",
+                        serde_json::json!({"kind": "internal"}),
+                    );
+                }
+            },
         };
         let mut response = problem(status, title, &detail, serde_json::json!({ "kind": kind }));
-        if matches!(self, ApiError::Busy(_) | ApiError::Timeout(_)) {
+        if status == StatusCode::SERVICE_UNAVAILABLE {
             response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
         }
-        if matches!(self, ApiError::Unauthorized(_)) {
+        if status == StatusCode::UNAUTHORIZED {
             response.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
         }
         response
@@ -144,7 +104,7 @@ impl AppState {
     /// # Errors
     /// 401 without a known token, 403 when its role may not.
     pub fn authorize(&self, headers: &HeaderMap, need: Role) -> Result<(), ApiError> {
-        if self.config.tokens.is_empty() {
+        if self.tokens.is_empty() {
             return Ok(());
         }
         let given = headers
@@ -153,7 +113,6 @@ impl AppState {
             .and_then(|v| v.strip_prefix("Bearer "))
             .ok_or_else(|| ApiError::Unauthorized("missing bearer token (Authorization: Bearer …)".into()))?;
         let token = self
-            .config
             .tokens
             .iter()
             .find(|t| t.token == given)

@@ -23,9 +23,9 @@ pub struct MeanStd {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Capability {
     /// Pp (two-sided only), null below the minimum n.
-    pub cp: Option<f64>,
+    pub pp: Option<f64>,
     /// Ppk, null below the minimum n.
-    pub cpk: Option<f64>,
+    pub ppk: Option<f64>,
     /// Lower limit (null when one-sided).
     pub lsl: Option<f64>,
     /// Upper limit.
@@ -47,14 +47,14 @@ pub fn mean_std(v: &[f64]) -> Option<MeanStd> {
 pub fn capability(v: &[f64], lsl: Option<f64>, usl: f64) -> Capability {
     let ms = mean_std(v);
     let usable = v.len() >= MIN_N;
-    let (cp, cpk) = match (ms, usable) {
+    let (pp, ppk) = match (ms, usable) {
         (Some(MeanStd { mean, std: Some(s) }), true) if s > 0.0 => match lsl {
             Some(l) => (Some((usl - l) / (6.0 * s)), Some(((usl - mean).min(mean - l)) / (3.0 * s))),
             None => (None, Some((usl - mean) / (3.0 * s))),
         },
         _ => (None, None),
     };
-    Capability { cp, cpk, lsl, usl }
+    Capability { pp, ppk, lsl, usl }
 }
 
 #[cfg(test)]
@@ -67,10 +67,10 @@ mod tests {
         // Pp = 9 / (6 * 1.5811) = 0.94868, Ppk = min(6, 3) / (3 * 1.5811) = 0.63246.
         let v = [1.0, 2.0, 3.0, 4.0, 5.0];
         let c = capability(&v, Some(0.0), 9.0);
-        assert!((c.cp.unwrap() - 0.948_683).abs() < 1e-6);
-        assert!((c.cpk.unwrap() - 0.632_456).abs() < 1e-6);
+        assert!((c.pp.unwrap() - 0.948_683).abs() < 1e-6);
+        assert!((c.ppk.unwrap() - 0.632_456).abs() < 1e-6);
         let upper = capability(&v, None, 9.0);
-        assert!(upper.cp.is_none() && (upper.cpk.unwrap() - 6.0 / (3.0 * 2.5f64.sqrt())).abs() < 1e-12);
-        assert!(capability(&v[..4], Some(0.0), 9.0).cpk.is_none(), "null below the minimum n");
+        assert!(upper.pp.is_none() && (upper.ppk.unwrap() - 6.0 / (3.0 * 2.5f64.sqrt())).abs() < 1e-12);
+        assert!(capability(&v[..4], Some(0.0), 9.0).ppk.is_none(), "null below the minimum n");
     }
 }

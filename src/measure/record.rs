@@ -111,44 +111,57 @@ impl CaptureOutcome {
     }
 }
 
-/// A capture ready to measure: its two images as file bytes and its robot pose.
-pub struct CaptureInput<'a> {
-    /// The laser image file (PNG or TIFF).
-    pub laser: &'a [u8],
-    /// The LED image file.
-    pub led: &'a [u8],
-    /// The robot pose, when the result is wanted in the base frame.
-    pub pose: Option<&'a RobotPose>,
-}
-
 /// Decoding limits.
 pub const DEFAULT_MAX_PIXELS: u64 = 40_000_000;
 
-/// Decodes both images (refusing sizes that differ from the calibration), measures, and
-/// maps the hole into the base frame through the robot chain when a pose is given.
-/// Returns the record, the measurement (for overlays) and the decoded images.
+/// A measured capture: the record, the measurement (for overlays) and the decoded images.
+#[derive(Debug)]
+pub struct Captured {
+    /// The measurement object.
+    pub record: MeasurementRecord,
+    /// The measurement.
+    pub measurement: SensorMeasurement,
+    /// The decoded laser image.
+    pub laser: Gray,
+    /// The decoded LED image.
+    pub led: Gray,
+}
+
+/// Decodes both images (refusing more than `max_pixels` before decoding, and sizes that
+/// differ from the calibration), measures, and maps the hole into the base frame when the
+/// robot's frames are given.
 ///
 /// # Errors
 /// A [`MeasureError`] naming the image or stage.
 pub fn measure_capture(
     calib: &SensorCalibration,
-    robot: Option<&Robot>,
-    input: &CaptureInput<'_>,
+    frames: Option<&RobotFrames>,
+    laser: &[u8],
+    led: &[u8],
     options: &MeasureOptions,
-) -> Result<(MeasurementRecord, SensorMeasurement, Gray, Gray), MeasureError> {
+    max_pixels: u64,
+) -> Result<Captured, MeasureError> {
     let started = std::time::Instant::now();
-    let laser = Gray::decode(input.laser, ImageRole::Laser, DEFAULT_MAX_PIXELS)?;
-    let led = Gray::decode(input.led, ImageRole::Led, DEFAULT_MAX_PIXELS)?;
+    let laser = Gray::decode(laser, ImageRole::Laser, max_pixels)?;
+    let led = Gray::decode(led, ImageRole::Led, max_pixels)?;
     let decode_ms = started.elapsed().as_secs_f64() * 1000.0;
-    let frames = match (robot, input.pose) {
+    let measurement = measure(calib, &laser, &led, options)?;
+    let record = record_of(&measurement, frames, decode_ms);
+    Ok(Captured { record, measurement, laser, led })
+}
+
+/// The robot's frames at a pose, when both are given; a pose the robot cannot reach is a
+/// refusal of the robot stage.
+///
+/// # Errors
+/// [`ErrorKind::BadPose`] naming the joint or the flange pose's fault.
+pub fn frames_at(robot: Option<&Robot>, pose: Option<&RobotPose>) -> Result<Option<RobotFrames>, MeasureError> {
+    match (robot, pose) {
         (Some(robot), Some(pose)) => {
-            Some(robot.frames(pose).map_err(|e| MeasureError::new(Stage::Robot, ErrorKind::BadPose, e.to_string()))?)
+            robot.frames(pose).map(Some).map_err(|e| MeasureError::new(Stage::Robot, ErrorKind::BadPose, e.to_string()))
         }
-        _ => None,
-    };
-    let m = measure(calib, &laser, &led, options)?;
-    let record = record_of(&m, frames.as_ref(), decode_ms);
-    Ok((record, m, laser, led))
+        _ => Ok(None),
+    }
 }
 
 /// The measurement object of a measurement, with the hole mapped into the base frame when

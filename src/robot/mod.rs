@@ -11,6 +11,32 @@ use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
+/// The URDF links a chain runs between: the one place of their default names.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LinkNames {
+    /// The robot base (the frame of results and nominal holes).
+    pub base_link: String,
+    /// The camera's optical frame on the sensor.
+    pub sensor_link: String,
+    /// The flange (the controller's TCP set to zero), for flange poses.
+    pub flange_link: String,
+}
+
+impl LinkNames {
+    /// Default base link.
+    pub const BASE: &'static str = "base_link";
+    /// Default sensor link.
+    pub const SENSOR: &'static str = "sensor_optical_frame";
+    /// Default flange link.
+    pub const FLANGE: &'static str = "tool0";
+}
+
+impl Default for LinkNames {
+    fn default() -> Self {
+        Self { base_link: Self::BASE.into(), sensor_link: Self::SENSOR.into(), flange_link: Self::FLANGE.into() }
+    }
+}
+
 /// How a capture's robot pose was given.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -75,6 +101,9 @@ impl Robot {
         flange_link: &str,
     ) -> Result<Self, RobotError> {
         let chain = model.chain(base_link, sensor_link)?;
+        // A misspelt flange link must not pass unnoticed (the flange pose would be missing
+        // from every answer): it must be a link of the model.
+        model.chain(sensor_link, flange_link)?;
         let movable = model.movable_joint_names();
         Ok(Self {
             model,
@@ -113,8 +142,10 @@ impl Robot {
             RobotPose::JointsDeg(q) => self.frames_at_joints(&self.joints_from_deg(q)),
             RobotPose::FlangePose(f) => {
                 let frame_from_flange = f.frame_from_flange()?;
-                let base_from_frame = self.model.chain(&self.base_link, &f.frame_link)?.rigid()?;
-                let flange_from_sensor = self.model.chain(&f.flange_link, &self.sensor_link)?.rigid()?;
+                let frame_link = f.frame_link.as_deref().unwrap_or(&self.base_link);
+                let flange_link = f.flange_link.as_deref().unwrap_or(&self.flange_link);
+                let base_from_frame = self.model.chain(&self.base_link, frame_link)?.rigid()?;
+                let flange_from_sensor = self.model.chain(flange_link, &self.sensor_link)?.rigid()?;
                 let base_from_flange = base_from_frame * frame_from_flange;
                 Ok(RobotFrames {
                     base_from_sensor: base_from_flange * flange_from_sensor,
@@ -128,7 +159,8 @@ impl Robot {
         let values = self.base_from_sensor_chain.resolve(q, &self.movable, self.limits)?;
         let base_from_sensor = self.base_from_sensor_chain.forward_with(&values);
         // The flange is usually on the way to the sensor: its pose is the sensor's times
-        // the rigid mount, when that part of the chain is rigid.
+        // the rigid mount, when that part of the chain is rigid (the link itself was checked
+        // when the robot was built; a movable joint in between means no flange pose).
         let base_from_flange = self
             .model
             .chain(&self.sensor_link, &self.flange_link)

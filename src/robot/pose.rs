@@ -22,24 +22,18 @@ use super::chain::RobotError;
 use nalgebra::{Isometry3, Matrix3, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-fn default_frame_link() -> String {
-    "base_link".into()
-}
-
-fn default_flange_link() -> String {
-    "tool0".into()
-}
-
 /// A flange pose as sent by a controller (`frame_from_flange`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FlangePose {
-    /// The URDF link the pose is expressed in (the controller's base frame).
-    #[serde(default = "default_frame_link")]
-    pub frame_link: String,
-    /// The URDF link of the flange (the controller's TCP set to zero).
-    #[serde(default = "default_flange_link")]
-    pub flange_link: String,
+    /// The URDF link the pose is expressed in (the controller's base frame); the robot's
+    /// configured base link when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame_link: Option<String>,
+    /// The URDF link of the flange (the controller's TCP set to zero); the robot's configured
+    /// flange link when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub flange_link: Option<String>,
     /// Position of the flange in the frame, mm.
     pub position_mm: [f64; 3],
     /// ABB: unit quaternion `[w, x, y, z]`.
@@ -171,8 +165,8 @@ mod tests {
 
     fn pose(q: Option<[f64; 4]>, abc: Option<[f64; 3]>, wpr: Option<[f64; 3]>, rv: Option<[f64; 3]>) -> FlangePose {
         FlangePose {
-            frame_link: "base_link".into(),
-            flange_link: "tool0".into(),
+            frame_link: None,
+            flange_link: None,
             position_mm: [500.0, 0.0, 0.0],
             quaternion_wxyz: q,
             kuka_abc_deg: abc,

@@ -1,15 +1,20 @@
-//! The inspection history in SQLite (sqlx, WAL) and the content-addressed image files beside
-//! it. The only place that knows SQL: rows become domain values here, and sqlx errors become
-//! [`StoreError`]s (a unique-key violation is a [`StoreError::Conflict`]).
+//! The inspection history: an [`InspectionStore`] (rows of domain values; the SQLite
+//! implementation is [`sqlite::SqliteStore`]) and the content-addressed image files
+//! ([`images::ImageStore`]). The only place that knows SQL: rows become domain values here,
+//! and database errors become [`StoreError`]s (a unique-key violation is a
+//! [`StoreError::Conflict`]). A second backend is a second implementation of the trait.
 
+pub mod images;
+pub mod sqlite;
+
+pub use images::ImageStore;
+pub use sqlite::SqliteStore;
+
+use crate::inspect::Verdict;
+use crate::measure::Method;
+use crate::plan::Tolerances;
+use crate::time::UtcTime;
 use sha2::{Digest, Sha256};
-use sqlx::Row;
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous};
-use std::path::{Path, PathBuf};
-use std::str::FromStr;
-
-/// The migrations this build knows.
-pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
 
 /// Store failures.
 #[derive(Debug, thiserror::Error)]
@@ -26,9 +31,37 @@ pub enum StoreError {
         /// The newest this build knows.
         known: i64,
     },
+    /// A read-only open found a database whose schema is not this build's.
+    #[error(
+        "database {path} has schema version {version}, this build reads version {known}: start `holesight serve` on it once to migrate it"
+    )]
+    OlderSchema {
+        /// The file.
+        path: String,
+        /// Its version.
+        version: i64,
+        /// The version this build reads.
+        known: i64,
+    },
+    /// The database file does not exist (read-only opens never create one).
+    #[error("database {0} not found")]
+    Missing(String),
     /// The same (cell, request_id) was stored meanwhile.
     #[error("an inspection with this cell and request_id exists")]
     Conflict,
+    /// A stored row cannot be read back as a domain value.
+    #[error("inspection {id}: stored column {column} is unreadable: {message}")]
+    Corrupt {
+        /// The row id.
+        id: i64,
+        /// The column.
+        column: &'static str,
+        /// What was wrong.
+        message: String,
+    },
+    /// The response body of a new inspection could not be made.
+    #[error("response body of the new inspection: {0}")]
+    Body(String),
     /// Any other database error.
     #[error("database: {0}")]
     Database(#[from] sqlx::Error),
@@ -40,7 +73,7 @@ pub enum StoreError {
     Io(#[from] std::io::Error),
 }
 
-/// Hex sha256 of some bytes.
+/// Hex sha256 of some bytes, concatenated.
 pub fn sha256_hex(parts: &[&[u8]]) -> String {
     let mut h = Sha256::new();
     for p in parts {
@@ -49,77 +82,100 @@ pub fn sha256_hex(parts: &[&[u8]]) -> String {
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// An inspection's record: what is stored about it, besides its id and response body.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct InspectionRecord {
+/// The client's key of an inspection: one request per (cell, request_id).
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct RequestKey {
     /// Cell name.
     pub cell: String,
-    /// Client request id.
+    /// The client's request id.
     pub request_id: String,
-    /// Hash of both images and the meta JSON.
+}
+
+/// The numeric results kept in columns (for filters, statistics and CSV).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Numbers {
+    /// Centre, base frame, mm.
+    pub center_in_base_mm: [f64; 3],
+    /// Diameter, mm.
+    pub diameter_mm: f64,
+    /// Deviation along the feature's in-plane x axis, mm.
+    pub dev_x_mm: f64,
+    /// Deviation along the feature's in-plane y axis, mm.
+    pub dev_y_mm: f64,
+    /// Deviation along the nominal normal, mm.
+    pub dev_normal_mm: f64,
+    /// True position, mm.
+    pub true_position_mm: f64,
+    /// Measured minus nominal diameter, mm.
+    pub diameter_dev_mm: f64,
+    /// Angle between measured and nominal normal, deg.
+    pub normal_dev_deg: f64,
+}
+
+/// What is stored about an inspection, besides its id and response body.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InspectionRecord {
+    /// Who sent it, and its request id.
+    pub key: RequestKey,
+    /// sha256 of the hashes of both images and the meta JSON.
     pub content_hash: String,
-    /// RFC 3339 UTC.
-    pub created_at: String,
+    /// When it was received.
+    pub created_at: UtcTime,
     /// Feature id.
     pub feature: String,
     /// Part serial.
     pub part_serial: Option<String>,
-    /// `pass`, `fail`, `error`.
-    pub verdict: String,
-    /// HTTP status answered.
-    pub http_status: u16,
-    /// The meta part as it came.
+    /// Pass, fail, or error (not measured).
+    pub verdict: Verdict,
+    /// The meta part as it came (JSON text).
     pub meta_json: String,
-    /// Calibration hash.
+    /// Hash of the calibration (sensor file and URDF) it was measured with.
     pub calibration_hash: String,
-    /// Tolerances in force, JSON.
-    pub tolerances_json: Option<String>,
-    /// `robust` or `paper`.
-    pub method: String,
+    /// The tolerances in force.
+    pub tolerances: Option<Tolerances>,
+    /// The measurement method.
+    pub method: Method,
     /// Software version.
     pub software_version: String,
-    /// Laser image sha256.
+    /// sha256 of the laser image file.
     pub laser_sha256: String,
-    /// LED image sha256.
+    /// sha256 of the LED image file.
     pub led_sha256: String,
-    /// Numeric results (NULL when not measured).
+    /// Numeric results (`None` when not measured).
     pub numbers: Option<Numbers>,
-}
-
-/// The numeric results kept in columns.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Numbers {
-    /// Centre, base frame, mm.
-    pub center_base_mm: [f64; 3],
-    /// Diameter, mm.
-    pub diameter_mm: f64,
-    /// Deviation along the feature x axis, mm.
-    pub dev_x_mm: f64,
-    /// Deviation along the feature y axis, mm.
-    pub dev_y_mm: f64,
-    /// Deviation along the normal, mm.
-    pub dev_normal_mm: f64,
-    /// True position, mm.
-    pub true_position_mm: f64,
-    /// Diameter deviation, mm.
-    pub diameter_dev_mm: f64,
-    /// Normal deviation, deg.
-    pub normal_dev_deg: f64,
 }
 
 /// A stored inspection.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StoredInspection {
-    /// Id.
+    /// Id, increasing with insertion.
     pub id: i64,
-    /// Body answered (JSON), returned again on a retry.
+    /// The body answered (JSON), returned again on a retry.
     pub response_json: String,
     /// What is stored about it.
     pub record: InspectionRecord,
 }
 
+/// A calibration as stored: the files' text.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StoredCalibration {
+    /// The sensor calibration file (`sensor-calibration/1` TOML).
+    pub sensor_toml: String,
+    /// The robot URDF.
+    pub urdf: String,
+}
+
+/// A time window: `since` inclusive, `until` exclusive.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TimeWindow {
+    /// Inclusive lower bound.
+    pub since: Option<UtcTime>,
+    /// Exclusive upper bound.
+    pub until: Option<UtcTime>,
+}
+
 /// Filters of the history.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Filter {
     /// Feature id.
     pub feature: Option<String>,
@@ -128,342 +184,101 @@ pub struct Filter {
     /// Cell.
     pub cell: Option<String>,
     /// Verdict.
-    pub verdict: Option<String>,
-    /// Inclusive lower bound, RFC 3339 UTC (canonical form).
-    pub since: Option<String>,
-    /// Exclusive upper bound, RFC 3339 UTC (canonical form).
-    pub until: Option<String>,
+    pub verdict: Option<Verdict>,
+    /// Time window of `created_at`.
+    pub window: TimeWindow,
     /// Only ids below this (keyset pagination, newest first).
     pub before_id: Option<i64>,
 }
 
-/// The store: database and image folder.
-#[derive(Clone)]
-pub struct Store {
-    pool: SqlitePool,
-    images_dir: PathBuf,
+/// Counts of inspections by verdict.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct VerdictCounts {
+    /// Within every tolerance.
+    pub pass: i64,
+    /// Outside at least one.
+    pub fail: i64,
+    /// Not measured.
+    pub error: i64,
 }
 
-const COLUMNS: &str = "id, cell, request_id, content_hash, created_at, feature, part_serial, verdict, http_status, \
-    response_json, meta_json, calibration_hash, tolerances_json, method, software_version, laser_sha256, led_sha256, \
-    center_x_base_mm, center_y_base_mm, \
-    center_z_base_mm, diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, true_position_mm, diameter_dev_mm, normal_dev_deg";
+impl VerdictCounts {
+    /// All inspections.
+    pub fn total(&self) -> i64 {
+        self.pass + self.fail + self.error
+    }
 
-fn row_to_inspection(row: &sqlx::sqlite::SqliteRow) -> Result<StoredInspection, sqlx::Error> {
-    let x: Option<f64> = row.try_get("center_x_base_mm")?;
-    let numbers = match x {
-        Some(x) => Some(Numbers {
-            center_base_mm: [x, row.try_get("center_y_base_mm")?, row.try_get("center_z_base_mm")?],
-            diameter_mm: row.try_get("diameter_mm")?,
-            dev_x_mm: row.try_get("dev_x_mm")?,
-            dev_y_mm: row.try_get("dev_y_mm")?,
-            dev_normal_mm: row.try_get("dev_normal_mm")?,
-            true_position_mm: row.try_get("true_position_mm")?,
-            diameter_dev_mm: row.try_get("diameter_dev_mm")?,
-            normal_dev_deg: row.try_get("normal_dev_deg")?,
-        }),
-        None => None,
-    };
-    Ok(StoredInspection {
-        id: row.try_get("id")?,
-        response_json: row.try_get("response_json")?,
-        record: InspectionRecord {
-            cell: row.try_get("cell")?,
-            request_id: row.try_get("request_id")?,
-            content_hash: row.try_get("content_hash")?,
-            created_at: row.try_get("created_at")?,
-            feature: row.try_get("feature")?,
-            part_serial: row.try_get("part_serial")?,
-            verdict: row.try_get("verdict")?,
-            http_status: row.try_get::<i64, _>("http_status")? as u16,
-            meta_json: row.try_get("meta_json")?,
-            calibration_hash: row.try_get("calibration_hash")?,
-            tolerances_json: row.try_get("tolerances_json")?,
-            method: row.try_get("method")?,
-            software_version: row.try_get("software_version")?,
-            laser_sha256: row.try_get("laser_sha256")?,
-            led_sha256: row.try_get("led_sha256")?,
-            numbers,
-        },
-    })
+    /// Adds `n` inspections of a verdict.
+    pub fn add(&mut self, verdict: Verdict, n: i64) {
+        match verdict {
+            Verdict::Pass => self.pass += n,
+            Verdict::Fail => self.fail += n,
+            Verdict::Error => self.error += n,
+        }
+    }
 }
 
-impl Store {
-    /// Opens (creating and migrating) the database in WAL mode; refuses a database made by a
-    /// newer schema.
+/// Makes the response body of a new inspection from its id (inside the insert's
+/// transaction, so that a row never exists without its body).
+pub type RenderBody<'a> = &'a (dyn Fn(i64) -> Result<String, String> + Send + Sync);
+
+/// The inspection history, whatever the database.
+#[async_trait::async_trait]
+pub trait InspectionStore: Send + Sync {
+    /// `Ok` when the database answers.
     ///
     /// # Errors
-    /// [`StoreError::NewerSchema`], database and I/O errors.
-    pub async fn open(database: &Path, images_dir: &Path) -> Result<Self, StoreError> {
-        if let Some(parent) = database.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent)?;
-        }
-        std::fs::create_dir_all(images_dir)?;
-        let options = SqliteConnectOptions::from_str(&format!("sqlite://{}", database.display()))?
-            .create_if_missing(true)
-            .journal_mode(SqliteJournalMode::Wal)
-            .synchronous(SqliteSynchronous::Normal)
-            .foreign_keys(true)
-            .busy_timeout(std::time::Duration::from_secs(5));
-        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(options).await?;
-        let known = MIGRATOR.iter().map(|m| m.version).max().unwrap_or(0);
-        let applied: Option<i64> =
-            sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations").fetch_one(&pool).await.unwrap_or(None);
-        if let Some(version) = applied.filter(|v| *v > known) {
-            return Err(StoreError::NewerSchema { path: database.display().to_string(), version, known });
-        }
-        MIGRATOR.run(&pool).await?;
-        Ok(Self { pool, images_dir: images_dir.to_path_buf() })
-    }
+    /// The database error.
+    async fn ready(&self) -> Result<(), StoreError>;
 
-    /// True when the database answers.
-    pub async fn ready(&self) -> bool {
-        sqlx::query("SELECT 1").execute(&self.pool).await.is_ok()
-    }
-
-    /// Stores a calibration once, by hash.
+    /// Stores a calibration once, by hash (a second call with the same hash does nothing).
     ///
     /// # Errors
     /// Database errors.
-    pub async fn put_calibration(&self, hash: &str, sensor_toml: &str, urdf: &str) -> Result<(), StoreError> {
-        sqlx::query("INSERT OR IGNORE INTO calibrations (hash, sensor_toml, urdf, created_at) VALUES (?, ?, ?, ?)")
-            .bind(hash)
-            .bind(sensor_toml)
-            .bind(urdf)
-            .bind(crate::time::format_ms(crate::time::now_ms()))
-            .execute(&self.pool)
-            .await?;
-        Ok(())
-    }
+    async fn put_calibration(&self, hash: &str, calibration: &StoredCalibration) -> Result<(), StoreError>;
 
-    /// A stored calibration `(sensor_toml, urdf)`.
+    /// A stored calibration by hash.
     ///
     /// # Errors
     /// Database errors.
-    pub async fn calibration(&self, hash: &str) -> Result<Option<(String, String)>, StoreError> {
-        let row = sqlx::query("SELECT sensor_toml, urdf FROM calibrations WHERE hash = ?")
-            .bind(hash)
-            .fetch_optional(&self.pool)
-            .await?;
-        Ok(row.map(|r| (r.get("sensor_toml"), r.get("urdf"))))
-    }
+    async fn calibration(&self, hash: &str) -> Result<Option<StoredCalibration>, StoreError>;
 
-    /// The inspection stored under (cell, request_id).
+    /// The inspection stored under a request key.
     ///
     /// # Errors
-    /// Database errors.
-    pub async fn by_key(&self, cell: &str, request_id: &str) -> Result<Option<StoredInspection>, StoreError> {
-        let sql = format!("SELECT {COLUMNS} FROM inspections WHERE cell = ? AND request_id = ?");
-        let row = sqlx::query(&sql).bind(cell).bind(request_id).fetch_optional(&self.pool).await?;
-        Ok(row.map(|r| row_to_inspection(&r)).transpose()?)
-    }
+    /// Database errors; [`StoreError::Corrupt`] for an unreadable row.
+    async fn by_key(&self, key: &RequestKey) -> Result<Option<StoredInspection>, StoreError>;
 
     /// An inspection by id.
     ///
     /// # Errors
-    /// Database errors.
-    pub async fn get(&self, id: i64) -> Result<Option<StoredInspection>, StoreError> {
-        let sql = format!("SELECT {COLUMNS} FROM inspections WHERE id = ?");
-        let row = sqlx::query(&sql).bind(id).fetch_optional(&self.pool).await?;
-        Ok(row.map(|r| row_to_inspection(&r)).transpose()?)
-    }
+    /// As [`InspectionStore::by_key`].
+    async fn get(&self, id: i64) -> Result<Option<StoredInspection>, StoreError>;
 
-    /// Inserts an inspection; `respond` makes the response body from the new id. One
-    /// transaction: the row never exists without its response.
+    /// Inserts an inspection with the body `render` makes from its new id, in one transaction.
     ///
     /// # Errors
-    /// [`StoreError::Conflict`] when (cell, request_id) exists; database errors.
-    pub async fn insert(
-        &self,
-        new: &InspectionRecord,
-        respond: impl FnOnce(i64) -> String,
-    ) -> Result<(i64, String), StoreError> {
-        let mut tx = self.pool.begin().await?;
-        let n = new.numbers;
-        let result = sqlx::query(
-            "INSERT INTO inspections (cell, request_id, content_hash, created_at, feature, part_serial, verdict, http_status, \
-             response_json, meta_json, calibration_hash, tolerances_json, method, software_version, laser_sha256, led_sha256, \
-             center_x_base_mm, center_y_base_mm, center_z_base_mm, diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, \
-             true_position_mm, diameter_dev_mm, normal_dev_deg) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, '', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-        )
-        .bind(&new.cell)
-        .bind(&new.request_id)
-        .bind(&new.content_hash)
-        .bind(&new.created_at)
-        .bind(&new.feature)
-        .bind(&new.part_serial)
-        .bind(&new.verdict)
-        .bind(i64::from(new.http_status))
-        .bind(&new.meta_json)
-        .bind(&new.calibration_hash)
-        .bind(&new.tolerances_json)
-        .bind(&new.method)
-        .bind(&new.software_version)
-        .bind(&new.laser_sha256)
-        .bind(&new.led_sha256)
-        .bind(n.map(|n| n.center_base_mm[0]))
-        .bind(n.map(|n| n.center_base_mm[1]))
-        .bind(n.map(|n| n.center_base_mm[2]))
-        .bind(n.map(|n| n.diameter_mm))
-        .bind(n.map(|n| n.dev_x_mm))
-        .bind(n.map(|n| n.dev_y_mm))
-        .bind(n.map(|n| n.dev_normal_mm))
-        .bind(n.map(|n| n.true_position_mm))
-        .bind(n.map(|n| n.diameter_dev_mm))
-        .bind(n.map(|n| n.normal_dev_deg))
-        .execute(&mut *tx)
-        .await;
-        let id = match result {
-            Ok(r) => r.last_insert_rowid(),
-            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => return Err(StoreError::Conflict),
-            Err(e) => return Err(e.into()),
-        };
-        let body = respond(id);
-        sqlx::query("UPDATE inspections SET response_json = ? WHERE id = ?")
-            .bind(&body)
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
-        tx.commit().await?;
-        Ok((id, body))
-    }
+    /// [`StoreError::Conflict`] when the request key exists; [`StoreError::Body`] when
+    /// `render` fails (nothing is stored); database errors.
+    async fn insert(&self, record: &InspectionRecord, render: RenderBody<'_>) -> Result<StoredInspection, StoreError>;
 
     /// Inspections matching a filter, newest first, at most `limit`.
     ///
     /// # Errors
-    /// Database errors.
-    pub async fn list(&self, f: &Filter, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
-        let mut sql = format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1");
-        let mut binds: Vec<String> = Vec::new();
-        let mut add = |clause: &str, v: &Option<String>| {
-            if let Some(v) = v {
-                sql.push_str(clause);
-                binds.push(v.clone());
-            }
-        };
-        add(" AND feature = ?", &f.feature);
-        add(" AND part_serial = ?", &f.part_serial);
-        add(" AND cell = ?", &f.cell);
-        add(" AND verdict = ?", &f.verdict);
-        add(" AND created_at >= ?", &f.since);
-        add(" AND created_at < ?", &f.until);
-        if f.before_id.is_some() {
-            sql.push_str(" AND id < ?");
-        }
-        sql.push_str(" ORDER BY id DESC LIMIT ?");
-        let mut q = sqlx::query(&sql);
-        for b in &binds {
-            q = q.bind(b);
-        }
-        if let Some(id) = f.before_id {
-            q = q.bind(id);
-        }
-        let rows = q.bind(limit).fetch_all(&self.pool).await?;
-        Ok(rows.iter().map(row_to_inspection).collect::<Result<_, _>>()?)
-    }
+    /// As [`InspectionStore::by_key`]: an unreadable row fails the page, never drops from it.
+    async fn list(&self, filter: &Filter, limit: i64) -> Result<Vec<StoredInspection>, StoreError>;
 
-    /// For statistics: per (part_serial, feature) the last inspection that was measured
-    /// (verdict pass or fail), in time order; and the counts of all verdicts.
+    /// For statistics of a feature: per part serial the last measured inspection (pass or
+    /// fail) in the window, in time order; and the counts of every verdict in the window.
     ///
     /// # Errors
-    /// Database errors.
-    pub async fn for_stats(
+    /// As [`InspectionStore::list`].
+    async fn for_stats(
         &self,
         feature: &str,
-        since: Option<&str>,
-        until: Option<&str>,
-    ) -> Result<(Vec<StoredInspection>, [i64; 3]), StoreError> {
-        let window = " AND (? IS NULL OR created_at >= ?) AND (? IS NULL OR created_at < ?)";
-        let sql = format!(
-            "SELECT {COLUMNS} FROM inspections i WHERE feature = ? AND verdict != 'error'{window} AND id = (
-                SELECT MAX(id) FROM inspections j WHERE j.feature = i.feature AND j.verdict != 'error'
-                AND COALESCE(j.part_serial, '#' || j.id) = COALESCE(i.part_serial, '#' || i.id){window})
-             ORDER BY created_at, id"
-        );
-        let rows = sqlx::query(&sql)
-            .bind(feature)
-            .bind(since)
-            .bind(since)
-            .bind(until)
-            .bind(until)
-            .bind(since)
-            .bind(since)
-            .bind(until)
-            .bind(until)
-            .fetch_all(&self.pool)
-            .await?;
-        let counts_sql =
-            format!("SELECT verdict, COUNT(*) AS n FROM inspections WHERE feature = ?{window} GROUP BY verdict");
-        let counts = sqlx::query(&counts_sql)
-            .bind(feature)
-            .bind(since)
-            .bind(since)
-            .bind(until)
-            .bind(until)
-            .fetch_all(&self.pool)
-            .await?;
-        let mut c = [0i64; 3];
-        for r in counts {
-            let v: String = r.get("verdict");
-            let n: i64 = r.get("n");
-            match v.as_str() {
-                "pass" => c[0] = n,
-                "fail" => c[1] = n,
-                _ => c[2] = n,
-            }
-        }
-        Ok((rows.iter().map(row_to_inspection).collect::<Result<_, _>>()?, c))
-    }
+        window: &TimeWindow,
+    ) -> Result<(Vec<StoredInspection>, VerdictCounts), StoreError>;
 
-    fn image_path(&self, sha: &str) -> PathBuf {
-        self.images_dir.join(&sha[..2.min(sha.len())]).join(format!("{sha}.img"))
-    }
-
-    /// Stores image bytes under their sha256 (write to a temporary file, then rename).
-    ///
-    /// # Errors
-    /// I/O errors.
-    pub fn put_image(&self, sha: &str, bytes: &[u8]) -> Result<(), StoreError> {
-        let path = self.image_path(sha);
-        if path.exists() {
-            return Ok(());
-        }
-        std::fs::create_dir_all(path.parent().unwrap_or(&self.images_dir))?;
-        let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-        std::fs::write(&tmp, bytes)?;
-        std::fs::rename(&tmp, &path)?;
-        Ok(())
-    }
-
-    /// Image bytes by sha256; `None` when not (or no longer) kept.
-    pub fn image(&self, sha: &str) -> Option<Vec<u8>> {
-        if sha.len() < 2 || !sha.bytes().all(|b| b.is_ascii_hexdigit()) {
-            return None;
-        }
-        std::fs::read(self.image_path(sha)).ok()
-    }
-
-    /// Deletes image files older than `days`; returns how many.
-    ///
-    /// # Errors
-    /// I/O errors reading the folder.
-    pub fn prune_images(&self, days: f64) -> Result<usize, StoreError> {
-        let limit = std::time::Duration::from_secs_f64(days * 86_400.0);
-        let mut removed = 0;
-        for dir in std::fs::read_dir(&self.images_dir)? {
-            let dir = dir?.path();
-            if !dir.is_dir() {
-                continue;
-            }
-            for f in std::fs::read_dir(&dir)? {
-                let f = f?;
-                let old = f.metadata()?.modified()?.elapsed().map(|e| e > limit).unwrap_or(false);
-                if old && std::fs::remove_file(f.path()).is_ok() {
-                    removed += 1;
-                }
-            }
-        }
-        Ok(removed)
-    }
+    /// Closes the connections (a clean shutdown: SQLite then checkpoints its WAL).
+    async fn close(&self);
 }

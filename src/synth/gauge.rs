@@ -174,7 +174,7 @@ pub fn write_gauge_dataset(
         }
     }
     std::fs::create_dir_all(dir.join("images"))?;
-    std::fs::write(dir.join("sensor.toml"), calib.to_toml())?;
+    std::fs::write(dir.join("sensor.toml"), calib.to_toml().map_err(std::io::Error::other)?)?;
     std::fs::write(dir.join("robot.urdf"), urdf_text)?;
     let x_sheet = calib.laser(crate::calib::LaserId::X);
     let standoff = x_sheet.offset_mm / x_sheet.normal.z;

@@ -172,7 +172,7 @@ pub fn write_plate_dataset(
     cases: &[PlateCase],
 ) -> std::io::Result<Dataset> {
     std::fs::create_dir_all(dir.join("images"))?;
-    std::fs::write(dir.join("sensor.toml"), calib.to_toml())?;
+    std::fs::write(dir.join("sensor.toml"), calib.to_toml().map_err(std::io::Error::other)?)?;
     let captures = cases
         .par_iter()
         .map(|case| {

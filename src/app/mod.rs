@@ -1,0 +1,558 @@
+//! The application layer: what a front end (the HTTP API, the command line, a later PLC
+//! protocol or the web pages) asks of holesight, in domain terms. [`Inspector::submit`] is
+//! the one inspection path: validation, idempotency on (cell, request_id), the bounded
+//! measurement pool, decoding and measuring, the image files, judging, and the stored record
+//! with its body. Front ends keep to parsing their protocol and mapping [`InspectError`].
+
+pub mod body;
+pub mod export;
+mod inflight;
+pub mod request;
+
+pub use body::InspectionBody;
+pub use request::{InspectionRequest, Meta, ValidRequest};
+
+use crate::calib::SensorCalibration;
+use crate::inspect::{Check, Deviations, Verdict, deviations, judge};
+use crate::measure::record::{Captured, measure_capture};
+use crate::measure::{ErrorKind, MeasureError, MeasureOptions, Method, QualityGates, Stage};
+use crate::plan::{Feature, FeaturePlan};
+use crate::robot::{Robot, RobotFrames};
+use crate::store::{
+    Filter, ImageStore, InspectionRecord, InspectionStore, Numbers, StoreError, StoredInspection, TimeWindow,
+    VerdictCounts,
+};
+use crate::time::UtcTime;
+use std::num::NonZeroUsize;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// The software version written into every record.
+pub const SOFTWARE_VERSION: &str = concat!("holesight ", env!("CARGO_PKG_VERSION"));
+
+/// Why a request was refused before anything was stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BadRequestKind {
+    /// The transport's envelope (e.g. multipart) is malformed.
+    Multipart,
+    /// A part is missing.
+    MissingPart,
+    /// A part the request does not have.
+    UnknownPart,
+    /// A part is given twice.
+    DuplicatePart,
+    /// The meta JSON is malformed or invalid.
+    BadJson,
+    /// An image is not a decodable PNG or TIFF, or its size is not the sensor's.
+    ImageDecode,
+    /// An image declares more pixels than allowed.
+    ImageTooLarge,
+    /// The feature is not in the plan.
+    UnknownFeature,
+    /// The robot pose is not usable.
+    BadPose,
+    /// A query parameter is invalid.
+    BadQuery,
+}
+
+impl BadRequestKind {
+    /// The stable name (`kind` in problem documents).
+    pub fn name(self) -> &'static str {
+        match self {
+            BadRequestKind::Multipart => "multipart",
+            BadRequestKind::MissingPart => "missing_part",
+            BadRequestKind::UnknownPart => "unknown_part",
+            BadRequestKind::DuplicatePart => "duplicate_part",
+            BadRequestKind::BadJson => "bad_json",
+            BadRequestKind::ImageDecode => "image_decode",
+            BadRequestKind::ImageTooLarge => "image_too_large",
+            BadRequestKind::UnknownFeature => "unknown_feature",
+            BadRequestKind::BadPose => "bad_pose",
+            BadRequestKind::BadQuery => "bad_query",
+        }
+    }
+}
+
+/// What can go wrong with a request to the application.
+#[derive(Debug, thiserror::Error)]
+pub enum InspectError {
+    /// The request is invalid; nothing was stored.
+    #[error("{detail}")]
+    BadRequest {
+        /// What kind of problem.
+        kind: BadRequestKind,
+        /// What was wrong, naming the part and value.
+        detail: String,
+    },
+    /// No such inspection, feature or image.
+    #[error("{0}")]
+    NotFound(String),
+    /// The request key was used for other content.
+    #[error("{0}")]
+    Conflict(String),
+    /// Every measurement worker is busy.
+    #[error("all {workers} measurement workers are busy; retry shortly")]
+    Busy {
+        /// How many there are.
+        workers: usize,
+    },
+    /// The request took longer than allowed; nothing of it was stored.
+    #[error("the request took longer than {} s", .after.as_secs_f64())]
+    Timeout {
+        /// The limit.
+        after: Duration,
+    },
+    /// The history or the image files failed; details for the log.
+    #[error("storage: {0}")]
+    Storage(#[from] StoreError),
+    /// Anything else; details for the log.
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl InspectError {
+    /// A bad request.
+    pub fn bad(kind: BadRequestKind, detail: impl Into<String>) -> Self {
+        Self::BadRequest { kind, detail: detail.into() }
+    }
+}
+
+/// The outcome of a submitted inspection.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Inspection {
+    /// Its id.
+    pub id: i64,
+    /// Pass, fail, or error (stored, but not measured).
+    pub verdict: Verdict,
+    /// The body as stored (JSON of [`InspectionBody`]); a retry gets the same bytes.
+    pub body_json: String,
+    /// True when this is the answer to an earlier request with the same key and content.
+    pub replayed: bool,
+}
+
+/// A capture ready to measure, as handed to a [`CaptureMeasurer`].
+pub struct MeasureJob<'a> {
+    /// The calibration.
+    pub calib: &'a SensorCalibration,
+    /// The robot's frames at the capture.
+    pub frames: &'a RobotFrames,
+    /// The laser image file.
+    pub laser: &'a [u8],
+    /// The LED image file.
+    pub led: &'a [u8],
+    /// The measurement options.
+    pub options: &'a MeasureOptions,
+    /// Largest image, pixels (checked before decoding).
+    pub max_pixels: u64,
+}
+
+/// Decodes and measures a capture on a blocking thread. The seam between the application
+/// and the measurement, so that tests can hold a measurement in flight.
+pub trait CaptureMeasurer: Send + Sync {
+    /// Decodes both images and measures.
+    ///
+    /// # Errors
+    /// A [`MeasureError`]; `Stage::Decode` errors are the request's fault.
+    fn measure(&self, job: &MeasureJob<'_>) -> Result<Captured, MeasureError>;
+}
+
+/// The measurement pipeline of [`crate::measure`].
+pub struct Pipeline;
+
+impl CaptureMeasurer for Pipeline {
+    fn measure(&self, job: &MeasureJob<'_>) -> Result<Captured, MeasureError> {
+        measure_capture(job.calib, Some(job.frames), job.laser, job.led, job.options, job.max_pixels)
+    }
+}
+
+/// Limits of the inspector.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Measurements at once; more are refused as [`InspectError::Busy`].
+    pub workers: NonZeroUsize,
+    /// Time limit of one request.
+    pub request_timeout: Duration,
+    /// Largest image, pixels (checked before decoding).
+    pub max_image_pixels: u64,
+}
+
+/// What an inspector is made of.
+pub struct InspectorParts {
+    /// The sensor calibration.
+    pub calib: SensorCalibration,
+    /// The robot.
+    pub robot: Robot,
+    /// The feature plan.
+    pub plan: FeaturePlan,
+    /// Hash of the calibration files (sensor and URDF), stored with every inspection.
+    pub calibration_hash: String,
+    /// The history.
+    pub store: Arc<dyn InspectionStore>,
+    /// The image files.
+    pub images: ImageStore,
+    /// Limits.
+    pub limits: Limits,
+    /// Quality gates of the measurement.
+    pub gates: QualityGates,
+}
+
+/// The application: inspections, their history and their images.
+pub struct Inspector {
+    parts: InspectorParts,
+    measurer: Arc<dyn CaptureMeasurer>,
+    pool: Arc<tokio::sync::Semaphore>,
+    inflight: inflight::Inflight,
+}
+
+/// Which image of an inspection.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImageKind {
+    /// The laser image as received.
+    Laser,
+    /// The LED image as received.
+    Led,
+    /// What was measured drawn over both (PNG).
+    Overlay,
+}
+
+/// Runs blocking work (files, decoding, measuring) off the async runtime.
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> Result<T, InspectError> {
+    tokio::task::spawn_blocking(f).await.map_err(|e| InspectError::Internal(format!("blocking task: {e}")))
+}
+
+impl Inspector {
+    /// An inspector measuring with the pipeline.
+    pub fn new(parts: InspectorParts) -> Self {
+        Self::with_measurer(parts, Arc::new(Pipeline))
+    }
+
+    /// An inspector measuring with another measurer (tests).
+    pub fn with_measurer(parts: InspectorParts, measurer: Arc<dyn CaptureMeasurer>) -> Self {
+        let pool = Arc::new(tokio::sync::Semaphore::new(parts.limits.workers.get()));
+        Self { parts, measurer, pool, inflight: inflight::Inflight::default() }
+    }
+
+    /// The feature plan.
+    pub fn plan(&self) -> &FeaturePlan {
+        &self.parts.plan
+    }
+
+    /// The limits.
+    pub fn limits(&self) -> &Limits {
+        &self.parts.limits
+    }
+
+    /// Requests in flight (keys held for idempotency); 0 when idle.
+    pub fn in_flight(&self) -> usize {
+        self.inflight.len()
+    }
+
+    /// `Ok` when the history answers.
+    ///
+    /// # Errors
+    /// The store's error.
+    pub async fn ready(&self) -> Result<(), InspectError> {
+        Ok(self.parts.store.ready().await?)
+    }
+
+    /// Measures, judges and stores one inspection, within the request time limit. A retry
+    /// with the same key and content answers the stored original; a duplicate arriving while
+    /// the first is in flight waits for it.
+    ///
+    /// # Errors
+    /// [`InspectError::BadRequest`] (nothing stored), `Conflict`, `Busy`, `Timeout`, `Storage`.
+    pub async fn submit(&self, request: InspectionRequest) -> Result<Inspection, InspectError> {
+        let after = self.parts.limits.request_timeout;
+        tokio::time::timeout(after, self.submit_now(request)).await.unwrap_or(Err(InspectError::Timeout { after }))
+    }
+
+    async fn submit_now(&self, request: InspectionRequest) -> Result<Inspection, InspectError> {
+        let valid = ValidRequest::new(&request, &self.parts.plan, &self.parts.robot)?;
+        // Dropped on every way out, a timeout included: the key is then free again.
+        let _key = self.inflight.enter(valid.key.clone()).await;
+        if let Some(existing) = self.parts.store.by_key(&valid.key).await? {
+            return answer_again(existing, &valid);
+        }
+        let permit = Arc::clone(&self.pool)
+            .try_acquire_owned()
+            .map_err(|_| InspectError::Busy { workers: self.parts.limits.workers.get() })?;
+        let options = self.options_for(&valid.feature, &valid.frames);
+        let measured = self.measure(permit, &request, &valid.frames, options).await?;
+        self.put_images(&request, &valid).await?;
+        let judged = Judged::new(&valid.feature, &valid.frames, &measured);
+        let record = self.record(&valid, &request, &judged)?;
+        let body = InspectionBody::new(&record, &measured, &judged);
+        let render = |id: i64| body.to_json(id);
+        match self.parts.store.insert(&record, &render).await {
+            Ok(stored) => {
+                tracing::info!(
+                    cell = %valid.key.cell, request_id = %valid.key.request_id, feature = %valid.feature.id,
+                    verdict = record.verdict.name(), id = stored.id, "inspection stored"
+                );
+                Ok(Inspection {
+                    id: stored.id,
+                    verdict: record.verdict,
+                    body_json: stored.response_json,
+                    replayed: false,
+                })
+            }
+            // Another instance on the same database stored this key meanwhile.
+            Err(StoreError::Conflict) => match self.parts.store.by_key(&valid.key).await? {
+                Some(existing) => answer_again(existing, &valid),
+                None => Err(InspectError::Internal("conflict on a request key that is not stored".into())),
+            },
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// The measurement options for a feature seen from a pose: where the hole is expected in
+    /// the image, its nominal diameter, the gates.
+    fn options_for(&self, feature: &Feature, frames: &RobotFrames) -> MeasureOptions {
+        let center_in_sensor = frames.base_from_sensor.inverse() * feature.center_in_base();
+        MeasureOptions {
+            expected_px: self.parts.calib.camera.project(&center_in_sensor),
+            nominal_diameter_mm: Some(feature.diameter_mm),
+            gates: self.parts.gates,
+            ..MeasureOptions::default()
+        }
+    }
+
+    /// Decodes and measures on a blocking thread, holding the pool permit until done (also
+    /// when the request timed out meanwhile). A decode failure is the request's fault.
+    async fn measure(
+        &self,
+        permit: tokio::sync::OwnedSemaphorePermit,
+        request: &InspectionRequest,
+        frames: &RobotFrames,
+        options: MeasureOptions,
+    ) -> Result<Result<Captured, MeasureError>, InspectError> {
+        let (measurer, calib, frames) = (Arc::clone(&self.measurer), self.parts.calib.clone(), *frames);
+        let (laser, led, max_pixels) = (request.laser.clone(), request.led.clone(), self.parts.limits.max_image_pixels);
+        let result = blocking(move || {
+            let _permit = permit;
+            let job =
+                MeasureJob { calib: &calib, frames: &frames, laser: &laser, led: &led, options: &options, max_pixels };
+            measurer.measure(&job)
+        })
+        .await?;
+        match result {
+            Err(e) if e.stage == Stage::Decode => {
+                let kind = if e.kind == ErrorKind::ImageTooLarge {
+                    BadRequestKind::ImageTooLarge
+                } else {
+                    BadRequestKind::ImageDecode
+                };
+                Err(InspectError::bad(kind, e.message))
+            }
+            other => Ok(other),
+        }
+    }
+
+    /// Both images, durably, before their row.
+    async fn put_images(&self, request: &InspectionRequest, valid: &ValidRequest) -> Result<(), InspectError> {
+        let images = self.parts.images.clone();
+        let files =
+            [(valid.laser_sha256.clone(), request.laser.clone()), (valid.led_sha256.clone(), request.led.clone())];
+        blocking(move || files.iter().try_for_each(|(sha, bytes)| images.put(sha, bytes)))
+            .await?
+            .map_err(|e| InspectError::Storage(StoreError::Io(e)))
+    }
+
+    fn record(
+        &self,
+        valid: &ValidRequest,
+        request: &InspectionRequest,
+        judged: &Judged,
+    ) -> Result<InspectionRecord, InspectError> {
+        let meta_json = std::str::from_utf8(&request.meta_json)
+            .map_err(|e| InspectError::bad(BadRequestKind::BadJson, format!("meta: {e}")))?;
+        Ok(InspectionRecord {
+            key: valid.key.clone(),
+            content_hash: valid.content_hash.clone(),
+            created_at: UtcTime::now(),
+            feature: valid.feature.id.clone(),
+            part_serial: valid.meta.part_serial.clone(),
+            verdict: judged.verdict,
+            meta_json: meta_json.to_string(),
+            calibration_hash: self.parts.calibration_hash.clone(),
+            tolerances: valid.feature.tolerance.clone(),
+            method: Method::default(),
+            software_version: SOFTWARE_VERSION.into(),
+            laser_sha256: valid.laser_sha256.clone(),
+            led_sha256: valid.led_sha256.clone(),
+            numbers: judged.numbers,
+        })
+    }
+
+    /// One stored inspection.
+    ///
+    /// # Errors
+    /// [`InspectError::NotFound`], storage errors.
+    pub async fn inspection(&self, id: i64) -> Result<StoredInspection, InspectError> {
+        self.parts.store.get(id).await?.ok_or_else(|| InspectError::NotFound(format!("no inspection {id}")))
+    }
+
+    /// The history, newest first, at most `limit` rows.
+    ///
+    /// # Errors
+    /// Storage errors.
+    pub async fn history(&self, filter: &Filter, limit: i64) -> Result<Vec<StoredInspection>, InspectError> {
+        Ok(self.parts.store.list(filter, limit).await?)
+    }
+
+    /// The rows for the statistics of a feature (the last measured inspection per part
+    /// serial, in time order) and the verdict counts.
+    ///
+    /// # Errors
+    /// [`InspectError::NotFound`] for a feature not in the plan; storage errors.
+    pub async fn feature_rows(
+        &self,
+        feature: &str,
+        window: &TimeWindow,
+    ) -> Result<(Feature, Vec<StoredInspection>, VerdictCounts), InspectError> {
+        let f = self
+            .parts
+            .plan
+            .feature(feature)
+            .cloned()
+            .ok_or_else(|| InspectError::NotFound(format!("no feature {feature:?}")))?;
+        let (rows, counts) = self.parts.store.for_stats(feature, window).await?;
+        Ok((f, rows, counts))
+    }
+
+    /// An image of an inspection: the files as received, or the overlay of what was measured
+    /// (re-measured through the pool with the options of the original; for a refused
+    /// capture, what was seen up to the failing stage).
+    ///
+    /// # Errors
+    /// [`InspectError::NotFound`] when the inspection or its images are gone; `Busy`.
+    pub async fn image(&self, id: i64, which: ImageKind) -> Result<Vec<u8>, InspectError> {
+        let row = self.inspection(id).await?;
+        let laser = self.image_file(id, &row.record.laser_sha256).await?;
+        if which == ImageKind::Laser {
+            return Ok(laser);
+        }
+        let led = self.image_file(id, &row.record.led_sha256).await?;
+        if which == ImageKind::Led {
+            return Ok(led);
+        }
+        let meta = Meta::parse(row.record.meta_json.as_bytes())
+            .map_err(|e| InspectError::Internal(format!("inspection {id}: stored meta: {e}")))?;
+        let feature = self.parts.plan.feature(&row.record.feature).cloned().ok_or_else(|| {
+            InspectError::NotFound(format!("no overlay: feature {:?} is no longer in the plan", row.record.feature))
+        })?;
+        let frames = self
+            .parts
+            .robot
+            .frames(&meta.pose()?)
+            .map_err(|e| InspectError::NotFound(format!("no overlay: the stored pose no longer resolves: {e}")))?;
+        let permit = Arc::clone(&self.pool)
+            .try_acquire_owned()
+            .map_err(|_| InspectError::Busy { workers: self.parts.limits.workers.get() })?;
+        let options = self.options_for(&feature, &frames);
+        let request = InspectionRequest { laser: laser.into(), led: led.into(), meta_json: Default::default() };
+        let measured = self.measure(permit, &request, &frames, options).await.map_err(|e| match e {
+            InspectError::BadRequest { detail, .. } => InspectError::NotFound(format!("no overlay: {detail}")),
+            other => other,
+        })?;
+        blocking(move || overlay_png(&request, measured)).await?
+    }
+
+    async fn image_file(&self, id: i64, sha: &str) -> Result<Vec<u8>, InspectError> {
+        let (images, sha) = (self.parts.images.clone(), sha.to_string());
+        blocking(move || images.get(&sha))
+            .await?
+            .map_err(|e| InspectError::Storage(StoreError::Io(e)))?
+            .ok_or_else(|| InspectError::NotFound(format!("the images of inspection {id} are no longer kept")))
+    }
+
+    /// Deletes image files older than the retention; returns how many.
+    ///
+    /// # Errors
+    /// I/O errors.
+    pub async fn prune_images(&self, keep: Duration) -> Result<usize, InspectError> {
+        let images = self.parts.images.clone();
+        blocking(move || images.prune(keep)).await?.map_err(|e| InspectError::Storage(StoreError::Io(e)))
+    }
+
+    /// Closes the history (a clean shutdown).
+    pub async fn close(&self) {
+        self.parts.store.close().await;
+    }
+}
+
+/// A capture judged against its feature.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Judged {
+    /// The overall verdict (error when not measured).
+    pub verdict: Verdict,
+    /// Deviations from nominal (when measured).
+    pub deviations: Option<Deviations>,
+    /// The verdict per tolerance.
+    pub checks: Vec<Check>,
+    /// The numbers kept in the history's columns (when measured).
+    pub numbers: Option<Numbers>,
+}
+
+impl Judged {
+    /// Judges a measured hole (sensor frame, carried into the base frame by `frames`).
+    pub fn new(feature: &Feature, frames: &RobotFrames, measured: &Result<Captured, MeasureError>) -> Self {
+        let Ok(c) = measured else {
+            return Self { verdict: Verdict::Error, deviations: None, checks: Vec::new(), numbers: None };
+        };
+        let hole = &c.measurement.hole;
+        let center_in_base = frames.base_from_sensor * hole.center_in_sensor;
+        let normal_in_base = frames.base_from_sensor.rotation * hole.normal_in_sensor;
+        let dev = deviations(feature, &center_in_base, &normal_in_base, hole.diameter_mm);
+        let (checks, verdict) = match &feature.tolerance {
+            Some(t) => judge(&dev, t),
+            None => (Vec::new(), Verdict::Pass),
+        };
+        let numbers = Numbers {
+            center_in_base_mm: center_in_base.coords.into(),
+            diameter_mm: hole.diameter_mm,
+            dev_x_mm: dev.dx_mm,
+            dev_y_mm: dev.dy_mm,
+            dev_normal_mm: dev.dn_mm,
+            true_position_mm: dev.true_position_mm,
+            diameter_dev_mm: dev.diameter_mm,
+            normal_dev_deg: dev.normal_deg,
+        };
+        Self { verdict, deviations: Some(dev), checks, numbers: Some(numbers) }
+    }
+}
+
+/// The overlay of a measurement, or of what a refused measurement saw.
+fn overlay_png(request: &InspectionRequest, measured: Result<Captured, MeasureError>) -> Result<Vec<u8>, InspectError> {
+    match measured {
+        Ok(c) => Ok(crate::measure::overlay::draw_measurement(&c.laser, &c.led, &c.measurement).to_png()),
+        Err(e) => {
+            let seen: Option<&crate::measure::Observations> = None; // PENDING-MEASURE: e.seen
+            let seen = seen.ok_or_else(|| InspectError::NotFound(format!("no overlay: {e}")))?;
+            let decode = |bytes: &[u8], role| {
+                crate::vision::Gray::decode(bytes, role, u64::MAX).map_err(|e| InspectError::Internal(e.to_string()))
+            };
+            let laser = decode(&request.laser, crate::vision::ImageRole::Laser)?;
+            let led = decode(&request.led, crate::vision::ImageRole::Led)?;
+            let _ = (laser, led, seen);
+            Err(InspectError::NotFound("PENDING-MEASURE".into()))
+        }
+    }
+}
+
+/// The answer to a request whose key is stored: the original, when the content is the same.
+fn answer_again(existing: StoredInspection, valid: &ValidRequest) -> Result<Inspection, InspectError> {
+    if existing.record.content_hash == valid.content_hash {
+        Ok(Inspection {
+            id: existing.id,
+            verdict: existing.record.verdict,
+            body_json: existing.response_json,
+            replayed: true,
+        })
+    } else {
+        Err(InspectError::Conflict(format!(
+            "request_id {:?} of cell {:?} was used for other content (inspection {})",
+            valid.key.request_id, valid.key.cell, existing.id
+        )))
+    }
+}

@@ -1,0 +1,166 @@
+//! An inspection request as every front end hands it over (two image files and the meta
+//! JSON), and its validation into what the inspector needs. Nothing here is stored.
+
+use super::InspectError;
+use crate::plan::{Feature, FeaturePlan};
+use crate::robot::{FlangePose, Robot, RobotFrames, RobotPose};
+use crate::store::{RequestKey, sha256_hex};
+use bytes::Bytes;
+use serde::Deserialize;
+use std::collections::BTreeMap;
+
+/// One inspection request: the two image files (PNG or TIFF) and the meta part as JSON.
+#[derive(Debug, Clone)]
+pub struct InspectionRequest {
+    /// The laser image file.
+    pub laser: Bytes,
+    /// The LED image file.
+    pub led: Bytes,
+    /// The meta JSON object: `request_id`, `cell`, `part_serial`, `feature`, and exactly one
+    /// of `joints`, `joints_deg`, `flange_pose`.
+    pub meta_json: Bytes,
+}
+
+/// The meta part of an inspection request (the wire format of `openapi.yaml`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Meta {
+    /// The client's request id, unique per cell.
+    pub request_id: String,
+    /// The cell.
+    #[serde(default = "default_cell")]
+    pub cell: String,
+    /// The part serial.
+    #[serde(default)]
+    pub part_serial: Option<String>,
+    /// The feature id of the plan.
+    pub feature: String,
+    /// Joint positions, rad (mm for prismatic joints).
+    #[serde(default)]
+    pub joints: Option<BTreeMap<String, f64>>,
+    /// Joint positions, revolute joints in degrees.
+    #[serde(default)]
+    pub joints_deg: Option<BTreeMap<String, f64>>,
+    /// A flange pose from the controller.
+    #[serde(default)]
+    pub flange_pose: Option<FlangePose>,
+}
+
+fn default_cell() -> String {
+    "default".into()
+}
+
+impl Meta {
+    /// Parses the meta JSON, which must be an object (serde would also build the struct from
+    /// an array of its fields in order).
+    ///
+    /// # Errors
+    /// [`InspectError::BadRequest`] of kind `bad_json`.
+    pub fn parse(json: &[u8]) -> Result<Self, InspectError> {
+        let bad = |detail: String| InspectError::bad(super::BadRequestKind::BadJson, detail);
+        let value: serde_json::Value = serde_json::from_slice(json).map_err(|e| bad(format!("meta: {e}")))?;
+        if !value.is_object() {
+            return Err(bad("meta: expected a JSON object".into()));
+        }
+        let meta: Meta = serde_json::from_value(value).map_err(|e| bad(format!("meta: {e}")))?;
+        if meta.request_id.trim().is_empty() {
+            return Err(bad("meta: request_id must not be empty".into()));
+        }
+        if meta.cell.trim().is_empty() {
+            return Err(bad("meta: cell must not be empty".into()));
+        }
+        Ok(meta)
+    }
+
+    /// The robot pose: exactly one of `joints`, `joints_deg`, `flange_pose`.
+    ///
+    /// # Errors
+    /// [`InspectError::BadRequest`] of kind `bad_pose`.
+    pub fn pose(&self) -> Result<RobotPose, InspectError> {
+        match (&self.joints, &self.joints_deg, &self.flange_pose) {
+            (Some(j), None, None) => Ok(RobotPose::Joints(j.clone())),
+            (None, Some(j), None) => Ok(RobotPose::JointsDeg(j.clone())),
+            (None, None, Some(f)) => Ok(RobotPose::FlangePose(f.clone())),
+            _ => Err(InspectError::bad(
+                super::BadRequestKind::BadPose,
+                "meta: give exactly one of joints, joints_deg, flange_pose",
+            )),
+        }
+    }
+}
+
+/// A request that passed validation: nothing about it is unknown any more.
+#[derive(Debug, Clone)]
+pub struct ValidRequest {
+    /// The request key.
+    pub key: RequestKey,
+    /// The parsed meta.
+    pub meta: Meta,
+    /// The feature of the plan.
+    pub feature: Feature,
+    /// The robot's frames at the pose sent.
+    pub frames: RobotFrames,
+    /// sha256 of the laser image file.
+    pub laser_sha256: String,
+    /// sha256 of the LED image file.
+    pub led_sha256: String,
+    /// sha256 of both images' and the meta's hashes: a retry must carry the same.
+    pub content_hash: String,
+}
+
+impl ValidRequest {
+    /// Validates a request against the plan and the robot; each image is hashed once.
+    ///
+    /// # Errors
+    /// [`InspectError::BadRequest`] (`bad_json`, `unknown_feature`, `bad_pose`).
+    pub fn new(request: &InspectionRequest, plan: &FeaturePlan, robot: &Robot) -> Result<Self, InspectError> {
+        let meta = Meta::parse(&request.meta_json)?;
+        let feature = plan.feature(&meta.feature).cloned().ok_or_else(|| {
+            InspectError::bad(
+                super::BadRequestKind::UnknownFeature,
+                format!("meta: unknown feature {:?}", meta.feature),
+            )
+        })?;
+        let frames = robot
+            .frames(&meta.pose()?)
+            .map_err(|e| InspectError::bad(super::BadRequestKind::BadPose, format!("meta: {e}")))?;
+        let laser_sha256 = sha256_hex(&[&request.laser]);
+        let led_sha256 = sha256_hex(&[&request.led]);
+        let meta_sha256 = sha256_hex(&[&request.meta_json]);
+        let content_hash = sha256_hex(&[laser_sha256.as_bytes(), led_sha256.as_bytes(), meta_sha256.as_bytes()]);
+        Ok(Self {
+            key: RequestKey { cell: meta.cell.clone(), request_id: meta.request_id.clone() },
+            meta,
+            feature,
+            frames,
+            laser_sha256,
+            led_sha256,
+            content_hash,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn meta_must_be_an_object_with_a_request_id() {
+        let kind = |json: &str| match Meta::parse(json.as_bytes()) {
+            Err(InspectError::BadRequest { kind, .. }) => Some(kind),
+            _ => None,
+        };
+        assert_eq!(
+            kind(r#"["r1", "c1", "S1", "PH001", null, null, null]"#),
+            Some(super::super::BadRequestKind::BadJson)
+        );
+        assert_eq!(kind(r#"{"request_id": " ", "feature": "PH001"}"#), Some(super::super::BadRequestKind::BadJson));
+        assert_eq!(
+            kind(r#"{"request_id": "r", "feature": "PH001", "extra": 1}"#),
+            Some(super::super::BadRequestKind::BadJson)
+        );
+        let m = Meta::parse(br#"{"request_id": "r", "feature": "PH001", "joints": {}}"#).unwrap();
+        assert_eq!(m.cell, "default");
+        assert!(matches!(m.pose(), Ok(RobotPose::Joints(_))));
+    }
+}

@@ -1,0 +1,173 @@
+//! Content-addressed image files: `DIR/ab/abcdef….img`, named by the sha256 of their bytes.
+//!
+//! A file is written to a uniquely named temporary file in its folder, fsynced, renamed into
+//! place, and the folder fsynced, so that once [`ImageStore::put`] returns the image survives
+//! a crash or a power loss; two writers of the same bytes never share a temporary file. All
+//! calls block: async callers run them on a blocking thread.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, SystemTime};
+
+/// The image folder.
+#[derive(Debug, Clone)]
+pub struct ImageStore {
+    dir: PathBuf,
+}
+
+fn is_sha256_hex(sha: &str) -> bool {
+    sha.len() == 64 && sha.bytes().all(|b| b.is_ascii_hexdigit())
+}
+
+/// Fsyncs a folder, so that a rename or removal in it is durable.
+fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    std::fs::File::open(dir)?.sync_all()
+}
+
+impl ImageStore {
+    /// The store in a folder (created when missing).
+    ///
+    /// # Errors
+    /// The folder cannot be created.
+    pub fn open(dir: &Path) -> std::io::Result<Self> {
+        std::fs::create_dir_all(dir)?;
+        Ok(Self { dir: dir.to_path_buf() })
+    }
+
+    /// The store in a folder that must exist (readers such as export never create one).
+    ///
+    /// # Errors
+    /// The folder does not exist.
+    pub fn existing(dir: &Path) -> std::io::Result<Self> {
+        if !dir.is_dir() {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                format!("image folder {} not found", dir.display()),
+            ));
+        }
+        Ok(Self { dir: dir.to_path_buf() })
+    }
+
+    /// The folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    fn path(&self, sha: &str) -> PathBuf {
+        self.dir.join(&sha[..2]).join(format!("{sha}.img"))
+    }
+
+    /// Stores bytes under their sha256 (which the caller computed once), durably.
+    ///
+    /// # Errors
+    /// `sha` is not a sha256 in hex; I/O errors (a full disk, a folder not writable).
+    pub fn put(&self, sha: &str, bytes: &[u8]) -> std::io::Result<()> {
+        if !is_sha256_hex(sha) {
+            return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("{sha:?} is not a sha256")));
+        }
+        let path = self.path(sha);
+        if path.is_file() {
+            // Content-addressed: the same name holds the same bytes. Touch it, so that
+            // retention counts from its last use.
+            return std::fs::File::options().append(true).open(&path)?.set_modified(SystemTime::now());
+        }
+        let folder = path.parent().unwrap_or(&self.dir);
+        std::fs::create_dir_all(folder)?;
+        let mut tmp = tempfile::Builder::new().prefix(".incoming-").suffix(".tmp").tempfile_in(folder)?;
+        tmp.write_all(bytes)?;
+        tmp.as_file().sync_all()?;
+        tmp.persist(&path).map_err(|e| e.error)?;
+        sync_dir(folder)
+    }
+
+    /// Image bytes by sha256; `None` when not (or no longer) kept.
+    ///
+    /// # Errors
+    /// I/O errors other than a missing file.
+    pub fn get(&self, sha: &str) -> std::io::Result<Option<Vec<u8>>> {
+        if !is_sha256_hex(sha) {
+            return Ok(None);
+        }
+        match std::fs::read(self.path(sha)) {
+            Ok(bytes) => Ok(Some(bytes)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Deletes image files not used for longer than `keep` (and temporary files a crash left
+    /// behind, after the same time); returns how many.
+    ///
+    /// # Errors
+    /// I/O errors reading the folder.
+    pub fn prune(&self, keep: Duration) -> std::io::Result<usize> {
+        let mut removed = 0;
+        for dir in std::fs::read_dir(&self.dir)? {
+            let dir = dir?.path();
+            if !dir.is_dir() {
+                continue;
+            }
+            let mut removed_here = 0;
+            for f in std::fs::read_dir(&dir)? {
+                let f = f?;
+                let age = f.metadata()?.modified()?.elapsed().unwrap_or(Duration::ZERO);
+                if age > keep {
+                    match std::fs::remove_file(f.path()) {
+                        Ok(()) => removed_here += 1,
+                        // Another pruner (a second instance) was first.
+                        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                        Err(e) => return Err(e),
+                    }
+                }
+            }
+            if removed_here > 0 {
+                sync_dir(&dir)?;
+            }
+            removed += removed_here;
+        }
+        Ok(removed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn temp(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("holesight-images-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    #[test]
+    fn concurrent_writers_of_the_same_bytes_all_succeed() {
+        // The old store named its temporary file after the process id: two requests carrying
+        // the same image wrote the same temporary path and one failed.
+        let images = ImageStore::open(&temp("race")).unwrap();
+        let bytes = vec![42u8; 1 << 20];
+        let sha = crate::store::sha256_hex(&[&bytes]);
+        std::thread::scope(|s| {
+            let handles: Vec<_> = (0..8).map(|_| s.spawn(|| images.put(&sha, &bytes))).collect();
+            for h in handles {
+                h.join().unwrap().unwrap();
+            }
+        });
+        assert_eq!(images.get(&sha).unwrap(), Some(bytes));
+        let leftovers = std::fs::read_dir(images.dir().join(&sha[..2])).unwrap().count();
+        assert_eq!(leftovers, 1, "no temporary file left behind");
+    }
+
+    #[test]
+    fn missing_and_malformed_names_are_none_and_pruning_removes_old_files() {
+        let images = ImageStore::open(&temp("prune")).unwrap();
+        assert_eq!(images.get(&"ab".repeat(32)).unwrap(), None);
+        assert_eq!(images.get("../../etc/passwd").unwrap(), None);
+        assert!(images.put("not-a-hash", b"x").is_err());
+        let sha = crate::store::sha256_hex(&[b"old"]);
+        images.put(&sha, b"old").unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+        assert_eq!(images.prune(Duration::from_secs(3600)).unwrap(), 0);
+        assert_eq!(images.prune(Duration::ZERO).unwrap(), 1);
+        assert_eq!(images.get(&sha).unwrap(), None);
+    }
+}

@@ -1,0 +1,444 @@
+//! The [`InspectionStore`] in SQLite (sqlx, WAL, runtime-checked queries; migrations in
+//! `migrations/` embedded at build time). The SQL keeps to what SQLite and PostgreSQL both
+//! speak (`ON CONFLICT … DO NOTHING`, `RETURNING`, no untyped `? IS NULL`), so that a second
+//! backend can share its text.
+
+use super::{
+    Filter, InspectionRecord, InspectionStore, Numbers, RenderBody, RequestKey, StoreError, StoredCalibration,
+    StoredInspection, TimeWindow, VerdictCounts,
+};
+use crate::time::UtcTime;
+use sqlx::Row;
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteRow, SqliteSynchronous,
+};
+use std::path::Path;
+
+/// The migrations this build knows.
+pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
+
+/// How to open a database.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OpenMode {
+    /// Create the file when missing and migrate it to this build's schema (the service).
+    Migrate,
+    /// Never create, never migrate, never write (`PRAGMA query_only`): for export and other
+    /// readers that may run beside a live service.
+    ReadOnly,
+}
+
+/// The SQLite store.
+#[derive(Clone)]
+pub struct SqliteStore {
+    pool: SqlitePool,
+}
+
+const COLUMNS: &str = "id, cell, request_id, content_hash, created_at, feature, part_serial, verdict, \
+    response_json, meta_json, calibration_hash, tolerances_json, method, software_version, laser_sha256, led_sha256, \
+    center_x_base_mm, center_y_base_mm, center_z_base_mm, diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, \
+    true_position_mm, diameter_dev_mm, normal_dev_deg";
+
+/// Reads one column, naming the row and column when it cannot be read.
+fn column<'r, T: sqlx::Decode<'r, sqlx::Sqlite> + sqlx::Type<sqlx::Sqlite>>(
+    row: &'r SqliteRow,
+    id: i64,
+    name: &'static str,
+) -> Result<T, StoreError> {
+    row.try_get(name).map_err(|e| StoreError::Corrupt { id, column: name, message: e.to_string() })
+}
+
+/// Parses a text column into a domain value.
+fn parsed<T>(
+    id: i64,
+    name: &'static str,
+    text: &str,
+    parse: impl FnOnce(&str) -> Result<T, String>,
+) -> Result<T, StoreError> {
+    parse(text).map_err(|message| StoreError::Corrupt { id, column: name, message })
+}
+
+fn numbers_of(row: &SqliteRow, id: i64) -> Result<Option<Numbers>, StoreError> {
+    let Some(x) = column::<Option<f64>>(row, id, "center_x_base_mm")? else { return Ok(None) };
+    Ok(Some(Numbers {
+        center_in_base_mm: [x, column(row, id, "center_y_base_mm")?, column(row, id, "center_z_base_mm")?],
+        diameter_mm: column(row, id, "diameter_mm")?,
+        dev_x_mm: column(row, id, "dev_x_mm")?,
+        dev_y_mm: column(row, id, "dev_y_mm")?,
+        dev_normal_mm: column(row, id, "dev_normal_mm")?,
+        true_position_mm: column(row, id, "true_position_mm")?,
+        diameter_dev_mm: column(row, id, "diameter_dev_mm")?,
+        normal_dev_deg: column(row, id, "normal_dev_deg")?,
+    }))
+}
+
+fn inspection_of(row: &SqliteRow) -> Result<StoredInspection, StoreError> {
+    let id: i64 = column(row, 0, "id")?;
+    let text = |name: &'static str| column::<String>(row, id, name);
+    let tolerances = match column::<Option<String>>(row, id, "tolerances_json")? {
+        Some(t) => Some(parsed(id, "tolerances_json", &t, |t| serde_json::from_str(t).map_err(|e| e.to_string()))?),
+        None => None,
+    };
+    Ok(StoredInspection {
+        id,
+        response_json: text("response_json")?,
+        record: InspectionRecord {
+            key: RequestKey { cell: text("cell")?, request_id: text("request_id")? },
+            content_hash: text("content_hash")?,
+            created_at: parsed(id, "created_at", &text("created_at")?, UtcTime::from_stored)?,
+            feature: text("feature")?,
+            part_serial: column(row, id, "part_serial")?,
+            verdict: parsed(id, "verdict", &text("verdict")?, str::parse)?,
+            meta_json: text("meta_json")?,
+            calibration_hash: text("calibration_hash")?,
+            tolerances,
+            method: parsed(id, "method", &text("method")?, str::parse)?,
+            software_version: text("software_version")?,
+            laser_sha256: text("laser_sha256")?,
+            led_sha256: text("led_sha256")?,
+            numbers: numbers_of(row, id)?,
+        },
+    })
+}
+
+fn inspections_of(rows: &[SqliteRow]) -> Result<Vec<StoredInspection>, StoreError> {
+    rows.iter().map(inspection_of).collect()
+}
+
+/// A query's text with its bound text values, built clause by clause so that no clause
+/// needs an untyped `? IS NULL`.
+#[derive(Default)]
+struct Clauses {
+    sql: String,
+    binds: Vec<String>,
+}
+
+impl Clauses {
+    fn text(&mut self, clause: &str, value: Option<&str>) {
+        if let Some(v) = value {
+            self.sql.push_str(clause);
+            self.binds.push(v.to_string());
+        }
+    }
+
+    fn window(&mut self, prefix: &str, w: &TimeWindow) {
+        self.text(&format!(" AND {prefix}created_at >= ?"), w.since.map(|t| t.to_stored()).as_deref());
+        self.text(&format!(" AND {prefix}created_at < ?"), w.until.map(|t| t.to_stored()).as_deref());
+    }
+}
+
+impl SqliteStore {
+    /// Opens a database file. [`OpenMode::Migrate`] creates it (and its folder) when missing,
+    /// in WAL mode with `synchronous = FULL`, and migrates it; a database of a newer schema is
+    /// refused in either mode.
+    ///
+    /// # Errors
+    /// [`StoreError::NewerSchema`], [`StoreError::OlderSchema`] (read-only),
+    /// [`StoreError::Missing`] (read-only), database and I/O errors.
+    pub async fn open(database: &Path, mode: OpenMode) -> Result<Self, StoreError> {
+        let path = database.display().to_string();
+        if mode == OpenMode::ReadOnly && !database.is_file() {
+            return Err(StoreError::Missing(path));
+        }
+        if let Some(parent) = database.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent)?;
+        }
+        // FULL: in WAL mode a commit is then durable on power loss, not only on a crash of
+        // the process (NORMAL may lose the last transactions on power loss).
+        let mut options = SqliteConnectOptions::new()
+            .filename(database)
+            .create_if_missing(mode == OpenMode::Migrate)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Full)
+            .foreign_keys(true)
+            .busy_timeout(std::time::Duration::from_secs(5));
+        if mode == OpenMode::ReadOnly {
+            options = options.pragma("query_only", "ON");
+        }
+        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(options).await?;
+        let known = MIGRATOR.iter().map(|m| m.version).max().unwrap_or(0);
+        let has_table: i64 =
+            sqlx::query_scalar("SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name = '_sqlx_migrations'")
+                .fetch_one(&pool)
+                .await?;
+        let applied: Option<i64> = if has_table > 0 {
+            sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations").fetch_one(&pool).await?
+        } else {
+            None
+        };
+        let version = applied.unwrap_or(0);
+        if version > known {
+            pool.close().await;
+            return Err(StoreError::NewerSchema { path, version, known });
+        }
+        match mode {
+            OpenMode::Migrate => MIGRATOR.run(&pool).await?,
+            OpenMode::ReadOnly if version < known => {
+                pool.close().await;
+                return Err(StoreError::OlderSchema { path, version, known });
+            }
+            OpenMode::ReadOnly => {}
+        }
+        Ok(Self { pool })
+    }
+}
+
+#[async_trait::async_trait]
+impl InspectionStore for SqliteStore {
+    async fn ready(&self) -> Result<(), StoreError> {
+        sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
+    }
+
+    async fn put_calibration(&self, hash: &str, calibration: &StoredCalibration) -> Result<(), StoreError> {
+        sqlx::query(
+            "INSERT INTO calibrations (hash, sensor_toml, urdf, created_at) VALUES (?, ?, ?, ?) \
+             ON CONFLICT (hash) DO NOTHING",
+        )
+        .bind(hash)
+        .bind(&calibration.sensor_toml)
+        .bind(&calibration.urdf)
+        .bind(UtcTime::now().to_stored())
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    async fn calibration(&self, hash: &str) -> Result<Option<StoredCalibration>, StoreError> {
+        let row = sqlx::query("SELECT sensor_toml, urdf FROM calibrations WHERE hash = ?")
+            .bind(hash)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.map(|r| Ok(StoredCalibration { sensor_toml: r.try_get("sensor_toml")?, urdf: r.try_get("urdf")? }))
+            .transpose()
+    }
+
+    async fn by_key(&self, key: &RequestKey) -> Result<Option<StoredInspection>, StoreError> {
+        let sql = format!("SELECT {COLUMNS} FROM inspections WHERE cell = ? AND request_id = ?");
+        let row = sqlx::query(&sql).bind(&key.cell).bind(&key.request_id).fetch_optional(&self.pool).await?;
+        row.as_ref().map(inspection_of).transpose()
+    }
+
+    async fn get(&self, id: i64) -> Result<Option<StoredInspection>, StoreError> {
+        let sql = format!("SELECT {COLUMNS} FROM inspections WHERE id = ?");
+        let row = sqlx::query(&sql).bind(id).fetch_optional(&self.pool).await?;
+        row.as_ref().map(inspection_of).transpose()
+    }
+
+    async fn insert(&self, new: &InspectionRecord, render: RenderBody<'_>) -> Result<StoredInspection, StoreError> {
+        let tolerances = new
+            .tolerances
+            .as_ref()
+            .map(serde_json::to_string)
+            .transpose()
+            .map_err(|e| StoreError::Body(format!("tolerances: {e}")))?;
+        let n = new.numbers;
+        let mut tx = self.pool.begin().await?;
+        let inserted = sqlx::query(
+            "INSERT INTO inspections (cell, request_id, content_hash, created_at, feature, part_serial, verdict, \
+             response_json, meta_json, calibration_hash, tolerances_json, method, software_version, laser_sha256, \
+             led_sha256, center_x_base_mm, center_y_base_mm, center_z_base_mm, diameter_mm, dev_x_mm, dev_y_mm, \
+             dev_normal_mm, true_position_mm, diameter_dev_mm, normal_dev_deg) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, '', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(&new.key.cell)
+        .bind(&new.key.request_id)
+        .bind(&new.content_hash)
+        .bind(new.created_at.to_stored())
+        .bind(&new.feature)
+        .bind(&new.part_serial)
+        .bind(new.verdict.name())
+        .bind(&new.meta_json)
+        .bind(&new.calibration_hash)
+        .bind(&tolerances)
+        .bind(new.method.name())
+        .bind(&new.software_version)
+        .bind(&new.laser_sha256)
+        .bind(&new.led_sha256)
+        .bind(n.map(|n| n.center_in_base_mm[0]))
+        .bind(n.map(|n| n.center_in_base_mm[1]))
+        .bind(n.map(|n| n.center_in_base_mm[2]))
+        .bind(n.map(|n| n.diameter_mm))
+        .bind(n.map(|n| n.dev_x_mm))
+        .bind(n.map(|n| n.dev_y_mm))
+        .bind(n.map(|n| n.dev_normal_mm))
+        .bind(n.map(|n| n.true_position_mm))
+        .bind(n.map(|n| n.diameter_dev_mm))
+        .bind(n.map(|n| n.normal_dev_deg))
+        .fetch_one(&mut *tx)
+        .await;
+        let id: i64 = match inserted {
+            Ok(row) => row.try_get("id")?,
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => return Err(StoreError::Conflict),
+            Err(e) => return Err(e.into()),
+        };
+        // On an error here the transaction is dropped, and rolled back: no row without a body.
+        let body = render(id).map_err(StoreError::Body)?;
+        sqlx::query("UPDATE inspections SET response_json = ? WHERE id = ?")
+            .bind(&body)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(StoredInspection { id, response_json: body, record: new.clone() })
+    }
+
+    async fn list(&self, f: &Filter, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
+        let mut c = Clauses { sql: format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1"), binds: Vec::new() };
+        c.text(" AND feature = ?", f.feature.as_deref());
+        c.text(" AND part_serial = ?", f.part_serial.as_deref());
+        c.text(" AND cell = ?", f.cell.as_deref());
+        c.text(" AND verdict = ?", f.verdict.map(|v| v.name()));
+        c.window("", &f.window);
+        if f.before_id.is_some() {
+            c.sql.push_str(" AND id < ?");
+        }
+        c.sql.push_str(" ORDER BY id DESC LIMIT ?");
+        let mut q = sqlx::query(&c.sql);
+        for b in &c.binds {
+            q = q.bind(b);
+        }
+        if let Some(id) = f.before_id {
+            q = q.bind(id);
+        }
+        let rows = q.bind(limit).fetch_all(&self.pool).await?;
+        inspections_of(&rows)
+    }
+
+    async fn for_stats(
+        &self,
+        feature: &str,
+        window: &TimeWindow,
+    ) -> Result<(Vec<StoredInspection>, VerdictCounts), StoreError> {
+        // The inner query repeats the window: "the last inspection of a part within it".
+        let mut c = Clauses::default();
+        c.sql = format!("SELECT {COLUMNS} FROM inspections i WHERE feature = ? AND verdict <> 'error'");
+        c.binds.push(feature.to_string());
+        c.window("i.", window);
+        c.sql.push_str(
+            " AND id = (SELECT MAX(id) FROM inspections j WHERE j.feature = i.feature AND j.verdict <> 'error' \
+             AND COALESCE(j.part_serial, '#' || j.id) = COALESCE(i.part_serial, '#' || i.id)",
+        );
+        c.window("j.", window);
+        c.sql.push_str(") ORDER BY created_at, id");
+        let mut q = sqlx::query(&c.sql);
+        for b in &c.binds {
+            q = q.bind(b);
+        }
+        let rows = q.fetch_all(&self.pool).await?;
+
+        let mut k = Clauses::default();
+        k.sql = "SELECT verdict, COUNT(*) AS n FROM inspections WHERE feature = ?".into();
+        k.binds.push(feature.to_string());
+        k.window("", window);
+        k.sql.push_str(" GROUP BY verdict");
+        let mut q = sqlx::query(&k.sql);
+        for b in &k.binds {
+            q = q.bind(b);
+        }
+        let mut counts = VerdictCounts::default();
+        for r in q.fetch_all(&self.pool).await? {
+            let verdict: String = r.try_get("verdict")?;
+            let verdict = parsed(0, "verdict", &verdict, str::parse)?;
+            counts.add(verdict, r.try_get("n")?);
+        }
+        Ok((inspections_of(&rows)?, counts))
+    }
+
+    async fn close(&self) {
+        self.pool.close().await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::inspect::Verdict;
+    use crate::measure::Method;
+
+    fn record(request_id: &str, verdict: Verdict, at: &str) -> InspectionRecord {
+        InspectionRecord {
+            key: RequestKey { cell: "c1".into(), request_id: request_id.into() },
+            content_hash: "h".into(),
+            created_at: UtcTime::parse_rfc3339(at).unwrap(),
+            feature: "PH001".into(),
+            part_serial: Some(format!("S-{request_id}")),
+            verdict,
+            meta_json: "{}".into(),
+            calibration_hash: "cal".into(),
+            tolerances: None,
+            method: Method::Robust,
+            software_version: "test".into(),
+            laser_sha256: "aa".into(),
+            led_sha256: "bb".into(),
+            numbers: (verdict != Verdict::Error).then(Numbers::default),
+        }
+    }
+
+    async fn fresh(name: &str) -> (SqliteStore, std::path::PathBuf) {
+        let dir = std::env::temp_dir().join(format!("holesight-store-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let db = dir.join("h.db");
+        let store = SqliteStore::open(&db, OpenMode::Migrate).await.unwrap();
+        let cal = StoredCalibration { sensor_toml: "s".into(), urdf: "u".into() };
+        store.put_calibration("cal", &cal).await.unwrap();
+        store.put_calibration("cal", &cal).await.unwrap();
+        (store, db)
+    }
+
+    #[tokio::test]
+    async fn rows_round_trip_and_a_failing_body_stores_nothing() {
+        let (store, _) = fresh("round-trip").await;
+        let r = record("r1", Verdict::Pass, "2026-12-16T08:00:00.000Z");
+        let stored = store.insert(&r, &|id| Ok(format!("{{\"id\":{id}}}"))).await.unwrap();
+        assert_eq!(store.get(stored.id).await.unwrap(), Some(stored.clone()));
+        assert_eq!(store.by_key(&r.key).await.unwrap().map(|s| s.id), Some(stored.id));
+        assert!(matches!(store.insert(&r, &|_| Ok(String::new())).await, Err(StoreError::Conflict)));
+        let r2 = record("r2", Verdict::Error, "2026-12-16T09:00:00.000Z");
+        let refused = store.insert(&r2, &|_| Err("no body".into())).await;
+        assert!(matches!(refused, Err(StoreError::Body(_))), "{refused:?}");
+        assert_eq!(store.by_key(&r2.key).await.unwrap(), None, "rolled back");
+        let window = TimeWindow { since: Some(UtcTime::parse_rfc3339("2026-12-16T08:00:00Z").unwrap()), until: None };
+        let (rows, counts) = store.for_stats("PH001", &window).await.unwrap();
+        assert_eq!((rows.len(), counts), (1, VerdictCounts { pass: 1, fail: 0, error: 0 }));
+    }
+
+    #[tokio::test]
+    async fn an_unreadable_row_fails_the_page_instead_of_vanishing_from_it() {
+        let (store, _) = fresh("corrupt").await;
+        for k in 0..3 {
+            let r = record(&format!("r{k}"), Verdict::Pass, "2026-12-16T08:00:00.000Z");
+            store.insert(&r, &|id| Ok(id.to_string())).await.unwrap();
+        }
+        sqlx::query("UPDATE inspections SET created_at = 'yesterday' WHERE request_id = 'r1'")
+            .execute(&store.pool)
+            .await
+            .unwrap();
+        let page = store.list(&Filter::default(), 10).await;
+        assert!(
+            matches!(&page, Err(StoreError::Corrupt { column: "created_at", .. })),
+            "the old code dropped the row silently: {page:?}"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_read_only_open_never_creates_migrates_or_writes() {
+        let dir = std::env::temp_dir().join(format!("holesight-store-ro-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let missing = SqliteStore::open(&dir.join("none.db"), OpenMode::ReadOnly).await;
+        assert!(matches!(missing, Err(StoreError::Missing(_))));
+        assert!(!dir.join("none.db").exists());
+        let (store, db) = fresh("ro").await;
+        store.close().await;
+        let ro = SqliteStore::open(&db, OpenMode::ReadOnly).await.unwrap();
+        let r = record("r1", Verdict::Pass, "2026-12-16T08:00:00.000Z");
+        assert!(ro.insert(&r, &|id| Ok(id.to_string())).await.is_err(), "query_only");
+        // A database at an older schema is not migrated by a reader.
+        sqlx::query("DELETE FROM _sqlx_migrations WHERE version > 1").execute(&store_pool(&db).await).await.unwrap();
+        let older = SqliteStore::open(&db, OpenMode::ReadOnly).await;
+        assert!(matches!(older, Err(StoreError::OlderSchema { version: 1, .. })), "{:?}", older.err());
+    }
+
+    async fn store_pool(db: &Path) -> SqlitePool {
+        SqlitePool::connect_with(SqliteConnectOptions::new().filename(db)).await.unwrap()
+    }
+}

@@ -1,0 +1,367 @@
+//! The application layer in process: the router called with `tower::ServiceExt::oneshot`, a
+//! real SQLite file and image folder, rendered captures, and a measurement seam that holds a
+//! measurement in flight until the test lets it go. What the service promises under
+//! concurrency (the pool, the time limit, duplicates in flight, the image files) is tested
+//! here deterministically.
+
+mod common;
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use holesight::app::{CaptureMeasurer, Inspector, InspectorParts, Limits, MeasureJob, Pipeline};
+use holesight::measure::record::Captured;
+use holesight::measure::{MeasureError, QualityGates};
+use holesight::plan::FeaturePlan;
+use holesight::robot::Robot;
+use holesight::store::sqlite::{OpenMode, SqliteStore};
+use holesight::store::{ImageStore, InspectionStore, StoredCalibration};
+use holesight::synth::gauge::{GaugeOptions, write_gauge_dataset};
+use http_body_util::BodyExt;
+use serde_json::{Value, json};
+use std::num::NonZeroUsize;
+use std::path::PathBuf;
+use std::sync::{Arc, Condvar, Mutex, OnceLock};
+use std::time::Duration;
+use tower::ServiceExt;
+
+/// Two rendered captures of PH001 (two robot poses), rendered once per run.
+struct Captures {
+    laser: Vec<Vec<u8>>,
+    led: Vec<Vec<u8>>,
+    joints: Vec<Value>,
+}
+
+fn captures() -> &'static Captures {
+    static CAPTURES: OnceLock<Captures> = OnceLock::new();
+    CAPTURES.get_or_init(|| {
+        let root = common::root();
+        let dir = common::temp_dir("inspector-captures");
+        let urdf = std::fs::read_to_string(root.join("calib/robot.urdf")).unwrap();
+        let robot = Robot::load(&root.join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0").unwrap();
+        let mut plan = FeaturePlan::load(&root.join("calib/features.toml")).unwrap();
+        plan.features.retain(|f| f.id == "PH001");
+        let options = GaugeOptions { poses_per_hole: 2, ..GaugeOptions::default() };
+        let ds = write_gauge_dataset(&dir, &common::calib("sensor.toml"), &robot, &urdf, &plan, &options).unwrap();
+        let read = |p: &str| common::read(&dir.join(p));
+        Captures {
+            laser: ds.captures.iter().map(|c| read(&c.laser_image)).collect(),
+            led: ds.captures.iter().map(|c| read(&c.led_image)).collect(),
+            joints: ds.captures.iter().map(|c| json!(c.joints)).collect(),
+        }
+    })
+}
+
+/// A measurer that holds every measurement until released.
+#[derive(Default)]
+struct Held {
+    state: Mutex<(bool, usize)>,
+    changed: Condvar,
+}
+
+impl Held {
+    fn release(&self) {
+        self.state.lock().unwrap().0 = true;
+        self.changed.notify_all();
+    }
+
+    fn entered(&self) -> usize {
+        self.state.lock().unwrap().1
+    }
+
+    /// Waits (bounded) until `n` measurements have started.
+    async fn until_entered(&self, n: usize) {
+        for _ in 0..2000 {
+            if self.entered() >= n {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        panic!("{n} measurements did not start");
+    }
+}
+
+impl CaptureMeasurer for Held {
+    fn measure(&self, job: &MeasureJob<'_>) -> Result<Captured, MeasureError> {
+        let mut s = self.state.lock().unwrap();
+        s.1 += 1;
+        self.changed.notify_all();
+        while !s.0 {
+            s = self.changed.wait(s).unwrap();
+        }
+        drop(s);
+        Pipeline.measure(job)
+    }
+}
+
+struct Setup {
+    workers: usize,
+    timeout: Duration,
+    gates: QualityGates,
+    measurer: Arc<dyn CaptureMeasurer>,
+}
+
+impl Default for Setup {
+    fn default() -> Self {
+        Self {
+            workers: 2,
+            timeout: Duration::from_secs(30),
+            gates: QualityGates::default(),
+            measurer: Arc::new(Pipeline),
+        }
+    }
+}
+
+struct App {
+    router: axum::Router,
+    inspector: Arc<Inspector>,
+    store: Arc<SqliteStore>,
+    images_dir: PathBuf,
+}
+
+async fn app(name: &str, setup: Setup) -> App {
+    let root = common::root();
+    let dir = common::temp_dir(&format!("inspector-{name}"));
+    let store = Arc::new(SqliteStore::open(&dir.join("h.db"), OpenMode::Migrate).await.unwrap());
+    let calibration = StoredCalibration {
+        sensor_toml: std::fs::read_to_string(root.join("calib/sensor.toml")).unwrap(),
+        urdf: std::fs::read_to_string(root.join("calib/robot.urdf")).unwrap(),
+    };
+    store.put_calibration("cal", &calibration).await.unwrap();
+    let images_dir = dir.join("images");
+    let parts = InspectorParts {
+        calib: common::calib("sensor.toml"),
+        robot: Robot::load(&root.join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0").unwrap(),
+        plan: FeaturePlan::load(&root.join("calib/features.toml")).unwrap(),
+        calibration_hash: "cal".into(),
+        store: store.clone(),
+        images: ImageStore::open(&images_dir).unwrap(),
+        limits: Limits {
+            workers: NonZeroUsize::new(setup.workers).unwrap(),
+            request_timeout: setup.timeout,
+            max_image_pixels: 4 * 1300 * 1030,
+        },
+        gates: setup.gates,
+    };
+    let inspector = Arc::new(Inspector::with_measurer(parts, setup.measurer));
+    let state = holesight::api::AppState {
+        inspector: inspector.clone(),
+        tokens: Vec::new(),
+        max_body_bytes: 32 << 20,
+        metrics: Default::default(),
+    };
+    App { router: holesight::api::router(Arc::new(state)), inspector, store, images_dir }
+}
+
+struct Answer {
+    status: StatusCode,
+    retry_after: Option<String>,
+    body: Vec<u8>,
+}
+
+impl Answer {
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&self.body)))
+    }
+}
+
+async fn call(router: &axum::Router, request: Request<Body>) -> Answer {
+    let response = router.clone().oneshot(request).await.unwrap();
+    let status = response.status();
+    let retry_after = response.headers().get("retry-after").map(|v| v.to_str().unwrap().to_string());
+    let body = response.into_body().collect().await.unwrap().to_bytes().to_vec();
+    Answer { status, retry_after, body }
+}
+
+fn meta(request_id: &str, capture: usize) -> Vec<u8> {
+    let c = captures();
+    json!({"request_id": request_id, "cell": "c1", "part_serial": "S1", "feature": "PH001", "joints": c.joints[capture]})
+        .to_string()
+        .into_bytes()
+}
+
+fn post_parts(parts: &[(&str, &[u8])]) -> Request<Body> {
+    let (content_type, body) = common::http::multipart(parts);
+    Request::post("/v1/inspections").header("content-type", content_type).body(Body::from(body)).unwrap()
+}
+
+fn post(request_id: &str, capture: usize) -> Request<Body> {
+    let c = captures();
+    post_parts(&[("laser", &c.laser[capture]), ("led", &c.led[capture]), ("meta", &meta(request_id, capture))])
+}
+
+fn get(path: &str) -> Request<Body> {
+    Request::get(path).body(Body::empty()).unwrap()
+}
+
+async fn stored(app: &App) -> usize {
+    app.store.list(&Default::default(), 1000).await.unwrap().len()
+}
+
+/// Pixels of an overlay PNG drawn in colour (the images themselves are grey).
+fn coloured_pixels(png: &[u8]) -> usize {
+    let rgb = image::load_from_memory(png).unwrap().to_rgb8();
+    rgb.pixels().filter(|p| p[0].abs_diff(p[1]) > 40 || p[1].abs_diff(p[2]) > 40).count()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_concurrent_posts_of_the_same_images_with_different_request_ids_both_succeed() {
+    // The old image store wrote both to one temporary file named after the process id.
+    let app = app("race", Setup::default()).await;
+    let (a, b) = tokio::join!(call(&app.router, post("r1", 0)), call(&app.router, post("r2", 0)));
+    assert_eq!(
+        (a.status, b.status),
+        (StatusCode::CREATED, StatusCode::CREATED),
+        "{}",
+        String::from_utf8_lossy(&b.body)
+    );
+    assert_eq!(stored(&app).await, 2);
+    let files: usize = std::fs::read_dir(&app.images_dir)
+        .unwrap()
+        .map(|d| std::fs::read_dir(d.unwrap().path()).unwrap().count())
+        .sum();
+    assert_eq!(files, 2, "two images, stored once each, no temporary file left");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_pool_answers_503_with_retry_after_at_once_and_reads_go_on() {
+    let held = Arc::new(Held::default());
+    let app = app("busy", Setup { workers: 1, measurer: held.clone(), ..Setup::default() }).await;
+    let first = tokio::spawn({
+        let router = app.router.clone();
+        async move { call(&router, post("r1", 0)).await }
+    });
+    held.until_entered(1).await;
+    let busy = call(&app.router, post("r2", 1)).await;
+    assert_eq!(busy.status, StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(busy.retry_after.as_deref(), Some("1"));
+    assert_eq!(busy.json()["kind"], "busy");
+    assert_eq!(call(&app.router, get("/healthz")).await.status, StatusCode::OK);
+    assert_eq!(call(&app.router, get("/v1/inspections")).await.status, StatusCode::OK);
+    held.release();
+    assert_eq!(first.await.unwrap().status, StatusCode::CREATED);
+    assert_eq!(stored(&app).await, 1, "the refused request stored nothing");
+    assert_eq!(app.inspector.in_flight(), 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_request_over_its_time_limit_answers_503_timeout_and_frees_its_key() {
+    let held = Arc::new(Held::default());
+    let setup = Setup { timeout: Duration::from_millis(300), measurer: held.clone(), ..Setup::default() };
+    let app = app("timeout", setup).await;
+    let late = call(&app.router, post("r1", 0)).await;
+    assert_eq!(late.status, StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!((late.json()["kind"].as_str(), late.retry_after.as_deref()), (Some("timeout"), Some("1")));
+    assert_eq!(app.inspector.in_flight(), 0, "the old handler leaked the in-flight entry of a timed-out request");
+    assert_eq!(stored(&app).await, 0);
+    // The retry with the same request id is measured and stored once.
+    held.release();
+    let retry = call(&app.router, post("r1", 0)).await;
+    assert_eq!(retry.status, StatusCode::CREATED);
+    assert_eq!(stored(&app).await, 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_duplicate_in_flight_waits_for_the_first_and_answers_the_same() {
+    let held = Arc::new(Held::default());
+    let app = app("duplicate", Setup { measurer: held.clone(), ..Setup::default() }).await;
+    let spawn = |request_id: &'static str| {
+        let router = app.router.clone();
+        tokio::spawn(async move { call(&router, post(request_id, 0)).await })
+    };
+    let first = spawn("r1");
+    held.until_entered(1).await;
+    let second = spawn("r1");
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert!(!second.is_finished(), "the duplicate waits");
+    assert_eq!(held.entered(), 1, "and is not measured a second time");
+    held.release();
+    let (a, b) = (first.await.unwrap(), second.await.unwrap());
+    assert_eq!((a.status, b.status), (StatusCode::CREATED, StatusCode::CREATED));
+    assert_eq!(a.body, b.body, "the same stored answer");
+    assert_eq!((held.entered(), stored(&app).await), (1, 1));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn overlays_show_what_was_measured_and_what_a_refused_capture_saw() {
+    // An impossible gate refuses a good capture after everything was seen.
+    let gates = QualityGates { max_circle_rms_um: 1e-9, ..QualityGates::default() };
+    let refusing = app("overlay-refused", Setup { gates, ..Setup::default() }).await;
+    let refused = call(&refusing.router, post("r1", 0)).await;
+    assert_eq!(refused.status, StatusCode::UNPROCESSABLE_ENTITY);
+    let problem = refused.json();
+    assert_eq!(
+        (problem["stage"].as_str(), problem["kind"].as_str()),
+        (Some("quality_gate"), Some("circle_residual_high"))
+    );
+    assert!(
+        problem["inspection"]["error"]["diagnostics"]["rim_points"].as_u64().unwrap() > 100,
+        "the 422 body says what was seen"
+    );
+    let id = problem["inspection_id"].as_i64().unwrap();
+    let overlay = call(&refusing.router, get(&format!("/v1/inspections/{id}/images/overlay"))).await;
+    assert_eq!(overlay.status, StatusCode::OK, "the old service answered 404 for a refused capture");
+    let refused_marks = coloured_pixels(&overlay.body);
+    assert!(refused_marks > 500, "laser points and rim drawn: {refused_marks} coloured pixels");
+
+    let app = app("overlay", Setup::default()).await;
+    let id = call(&app.router, post("r1", 0)).await.json()["id"].as_i64().unwrap();
+    let overlay = call(&app.router, get(&format!("/v1/inspections/{id}/images/overlay"))).await;
+    assert_eq!(overlay.status, StatusCode::OK);
+    let marks = coloured_pixels(&overlay.body);
+    assert!(marks > refused_marks / 2, "fitted rim and centre drawn: {marks} coloured pixels");
+    let plain = call(&app.router, get(&format!("/v1/inspections/{id}/images/led"))).await;
+    assert_eq!(coloured_pixels(&plain.body), 0, "the images themselves are grey");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn overlays_go_through_the_measurement_pool() {
+    let held = Arc::new(Held::default());
+    let app = app("overlay-pool", Setup { workers: 1, measurer: held.clone(), ..Setup::default() }).await;
+    held.release();
+    let id = call(&app.router, post("r1", 0)).await.json()["id"].as_i64().unwrap();
+    *held.state.lock().unwrap() = (false, 0);
+    let busy_post = tokio::spawn({
+        let router = app.router.clone();
+        async move { call(&router, post("r2", 1)).await }
+    });
+    held.until_entered(1).await;
+    let overlay = call(&app.router, get(&format!("/v1/inspections/{id}/images/overlay"))).await;
+    assert_eq!(overlay.status, StatusCode::SERVICE_UNAVAILABLE, "an overlay is a measurement: it waits its turn");
+    held.release();
+    assert_eq!(busy_post.await.unwrap().status, StatusCode::CREATED);
+}
+
+#[tokio::test]
+async fn malformed_requests_are_refused_before_anything_is_stored() {
+    let app = app("malformed", Setup::default()).await;
+    let c = captures();
+    let m = meta("r1", 0);
+    let array_meta = br#"["r1", "c1", "S1", "PH001", null, null, null]"#;
+    let cases: Vec<(&str, Vec<(&str, &[u8])>, &str)> = vec![
+        ("meta twice", vec![("laser", &c.laser[0]), ("led", &c.led[0]), ("meta", &m), ("meta", &m)], "duplicate_part"),
+        (
+            "laser twice",
+            vec![("laser", &c.laser[0]), ("laser", &c.laser[0]), ("led", &c.led[0]), ("meta", &m)],
+            "duplicate_part",
+        ),
+        ("meta as an array", vec![("laser", &c.laser[0]), ("led", &c.led[0]), ("meta", array_meta)], "bad_json"),
+        (
+            "unknown part",
+            vec![("laser", &c.laser[0]), ("led", &c.led[0]), ("meta", &m), ("extra", b"x")],
+            "unknown_part",
+        ),
+    ];
+    for (what, parts, kind) in cases {
+        let r = call(&app.router, post_parts(&parts)).await;
+        assert_eq!(r.status, StatusCode::BAD_REQUEST, "{what}");
+        assert_eq!(r.json()["kind"], kind, "{what}");
+    }
+    assert_eq!(stored(&app).await, 0);
+    // Ids are canonical: `+1` is not inspection 1.
+    let id = call(&app.router, post("r1", 0)).await.json()["id"].as_i64().unwrap();
+    assert_eq!(call(&app.router, get(&format!("/v1/inspections/{id}"))).await.status, StatusCode::OK);
+    for path in [format!("/v1/inspections/+{id}"), format!("/v1/inspections/0{id}"), format!("/v1/inspections/{id}.0")]
+    {
+        assert_eq!(call(&app.router, get(&path)).await.status, StatusCode::NOT_FOUND, "{path}");
+    }
+}
