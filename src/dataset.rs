@@ -1,6 +1,8 @@
 //! Recorded inspection datasets, `gauge-dataset/1` (`shared/spec/gauge-dataset.md`):
 //! reading exactly the interchange format (unknown fields ignored) and writing it.
 
+use crate::measure::record::MeasurementRecord;
+use crate::measure::{ErrorKind, MeasureError, Stage};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -77,11 +79,11 @@ pub struct RobotRef {
 }
 
 fn default_base_link() -> String {
-    "base_link".into()
+    crate::robot::LinkNames::BASE.into()
 }
 
 fn default_sensor_link() -> String {
-    "sensor_optical_frame".into()
+    crate::robot::LinkNames::SENSOR.into()
 }
 
 /// One recorded capture.
@@ -182,5 +184,78 @@ impl DatasetDir {
     pub fn write_json(dir: &Path, dataset: &Dataset) -> std::io::Result<()> {
         let text = serde_json::to_string_pretty(dataset).map_err(std::io::Error::other)?;
         std::fs::write(dir.join("dataset.json"), text + "\n")
+    }
+}
+
+/// One capture's outcome in the replay-report shape, plus the measurement object.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CaptureOutcome {
+    /// Measured.
+    pub ok: bool,
+    /// Frame of `center_mm` and `normal`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<Frame>,
+    /// Centre, mm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub center_mm: Option<[f64; 3]>,
+    /// Unit normal.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal: Option<[f64; 3]>,
+    /// Diameter, mm.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diameter_mm: Option<f64>,
+    /// Why it was not measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// The stage that failed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stage: Option<Stage>,
+    /// What happened, for programs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kind: Option<ErrorKind>,
+    /// The measurement object.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub measurement: Option<MeasurementRecord>,
+}
+
+impl CaptureOutcome {
+    /// The outcome of a measurement, with the result in `frame` (the base frame when
+    /// asked and available, else the sensor frame).
+    pub fn from_result(result: Result<MeasurementRecord, MeasureError>, frame: Frame) -> Self {
+        match result {
+            Ok(m) => {
+                let (frame, center, normal) = match (frame, m.center_in_base_mm, m.normal_in_base) {
+                    (Frame::Base, Some(c), Some(n)) => (Frame::Base, c, n),
+                    _ => (Frame::Sensor, m.center_in_sensor_mm, m.normal_in_sensor),
+                };
+                Self {
+                    ok: true,
+                    frame: Some(frame),
+                    center_mm: Some(center),
+                    normal: Some(normal),
+                    diameter_mm: Some(m.diameter_mm),
+                    error: None,
+                    stage: None,
+                    kind: None,
+                    measurement: Some(m),
+                }
+            }
+            Err(e) => Self::failure(&e),
+        }
+    }
+
+    /// A failed capture.
+    pub fn failure(e: &MeasureError) -> Self {
+        Self {
+            ok: false,
+            frame: None,
+            center_mm: None,
+            normal: None,
+            diameter_mm: None,
+            error: Some(e.to_string()),
+            stage: Some(e.stage),
+            kind: Some(e.kind),
+            measurement: None,
+        }
     }
 }

@@ -4,10 +4,11 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use holesight::app::{Inspector, InspectorParts, Limits};
 use holesight::calib::SensorCalibration;
+use holesight::dataset::CaptureOutcome;
 use holesight::dataset::Frame;
-use holesight::measure::record::{CaptureOutcome, DEFAULT_MAX_PIXELS, frames_at, measure_capture};
+use holesight::measure::record::{DEFAULT_MAX_PIXELS, frames_at, measure_capture};
 use holesight::measure::{MeasureOptions, Method};
-use holesight::robot::{PoseConventions, Robot, RobotPose};
+use holesight::robot::{LinkNames, PoseConventions, Robot, RobotPose};
 use holesight::settings::{Overrides, Settings};
 use holesight::store::{
     ImageStore, InspectionStore, StoredCalibration,
@@ -113,13 +114,13 @@ struct RobotArgs {
     #[arg(long)]
     urdf: Option<PathBuf>,
     /// Base link of the chain.
-    #[arg(long, default_value = "base_link")]
+    #[arg(long, default_value = LinkNames::BASE)]
     base_link: String,
     /// Sensor link (the camera optical frame).
-    #[arg(long, default_value = "sensor_optical_frame")]
+    #[arg(long, default_value = LinkNames::SENSOR)]
     sensor_link: String,
     /// Flange link (for flange poses and base_from_flange).
-    #[arg(long, default_value = "tool0")]
+    #[arg(long, default_value = LinkNames::FLANGE)]
     flange_link: String,
     /// Joint positions as JSON by name: rad (mm for prismatic joints), e.g. '{"shoulder_pan_joint":0.1,...}'.
     #[arg(long, conflicts_with_all = ["joints_deg", "flange_pose"])]
@@ -213,10 +214,10 @@ struct SynthGaugeArgs {
     #[arg(long, default_value = "calib/robot.urdf")]
     urdf: PathBuf,
     /// Base link of the chain.
-    #[arg(long, default_value = "base_link")]
+    #[arg(long, default_value = LinkNames::BASE)]
     base_link: String,
     /// Sensor link.
-    #[arg(long, default_value = "sensor_optical_frame")]
+    #[arg(long, default_value = LinkNames::SENSOR)]
     sensor_link: String,
     /// Robot poses per hole.
     #[arg(long, default_value_t = 2)]
@@ -398,7 +399,7 @@ fn run_synth_gauge(args: &SynthGaugeArgs) -> Result<ExitCode> {
         holesight::robot::UrdfModel::from_str(&urdf_text, &args.urdf.display().to_string())?,
         &args.base_link,
         &args.sensor_link,
-        "tool0",
+        LinkNames::FLANGE,
     )?;
     let mut options = GaugeOptions { poses_per_hole: args.poses, seed: args.seed, ..GaugeOptions::default() };
     for (id, d) in &args.displace {
@@ -574,7 +575,7 @@ async fn serve(settings: Settings, loaded: Loaded) -> Result<()> {
     println!("listening on http://{local}");
     use std::io::Write;
     std::io::stdout().flush()?;
-    axum::serve(listener, holesight::api::router(state)).with_graceful_shutdown(shutdown_signal()).await?;
+    holesight::api::serve(listener, state, shutdown_signal()).await?;
     pruning.abort();
     // Closing the pool checkpoints the WAL, so that a clean stop leaves one database file.
     inspector.close().await;

@@ -8,8 +8,9 @@
 //! the same data give identical `captures` and `summary`; timings go in `timing`.
 
 use crate::calib::SensorCalibration;
+use crate::dataset::CaptureOutcome;
 use crate::dataset::{Capture, DatasetDir, DatasetError, Frame};
-use crate::measure::record::{CaptureOutcome, Captured, DEFAULT_MAX_PIXELS, frames_at, measure_capture};
+use crate::measure::record::{Captured, DEFAULT_MAX_PIXELS, frames_at, measure_capture};
 use crate::measure::{ErrorKind, MeasureError, MeasureOptions, Method, Stage, Timings};
 use crate::robot::{Robot, RobotPose};
 use rayon::prelude::*;
@@ -195,7 +196,12 @@ impl Replayer {
         let dataset = DatasetDir::open(dir)?;
         let calib = SensorCalibration::load(&dataset.path(&dataset.dataset.sensor))?;
         let robot = match &dataset.dataset.robot {
-            Some(r) => Some(Robot::load(&dataset.path(&r.urdf), &r.base_link, &r.sensor_link, "tool0")?),
+            Some(r) => Some(Robot::load(
+                &dataset.path(&r.urdf),
+                &r.base_link,
+                &r.sensor_link,
+                crate::robot::LinkNames::FLANGE,
+            )?),
             None => None,
         };
         Ok(Self { dataset, calib, robot })

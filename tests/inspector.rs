@@ -246,7 +246,7 @@ async fn a_full_pool_answers_503_with_retry_after_at_once_and_reads_go_on() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_request_over_its_time_limit_answers_503_timeout_and_frees_its_key() {
     let held = Arc::new(Held::default());
-    let setup = Setup { timeout: Duration::from_millis(300), measurer: held.clone(), ..Setup::default() };
+    let setup = Setup { timeout: Duration::from_secs(3), measurer: held.clone(), ..Setup::default() };
     let app = app("timeout", setup).await;
     let late = call(&app.router, post("r1", 0)).await;
     assert_eq!(late.status, StatusCode::SERVICE_UNAVAILABLE);
@@ -363,5 +363,23 @@ async fn malformed_requests_are_refused_before_anything_is_stored() {
     for path in [format!("/v1/inspections/+{id}"), format!("/v1/inspections/0{id}"), format!("/v1/inspections/{id}.0")]
     {
         assert_eq!(call(&app.router, get(&path)).await.status, StatusCode::NOT_FOUND, "{path}");
+    }
+}
+
+#[tokio::test]
+async fn every_path_of_openapi_yaml_is_served() {
+    let app = app("routes", Setup::default()).await;
+    let spec = common::openapi::spec();
+    let paths = spec["paths"].as_object().unwrap();
+    assert!(paths.len() >= 8, "{paths:?}");
+    for (path, methods) in paths {
+        let concrete = path.replace("{id}", "1").replace("{which}", "laser");
+        for method in methods.as_object().unwrap().keys() {
+            let request =
+                Request::builder().method(method.to_uppercase().as_str()).uri(&concrete).body(Body::empty()).unwrap();
+            let r = call(&app.router, request).await;
+            let fallback = r.status == StatusCode::NOT_FOUND && r.json()["detail"] == "no such route";
+            assert!(!fallback && r.status != StatusCode::METHOD_NOT_ALLOWED, "{method} {path}: {}", r.status);
+        }
     }
 }

@@ -4,7 +4,8 @@
 mod common;
 
 use common::openapi::{check_schema, spec};
-use holesight::measure::record::{CaptureOutcome, DEFAULT_MAX_PIXELS, measure_capture};
+use holesight::dataset::CaptureOutcome;
+use holesight::measure::record::{DEFAULT_MAX_PIXELS, measure_capture};
 use holesight::measure::{ErrorKind, MeasureOptions, Stage};
 use holesight::synth::plate::{RenderOptions, render};
 use holesight::synth::{PlateParams, scene_from_params};

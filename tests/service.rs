@@ -109,17 +109,30 @@ tokens = [
     Client { server: Server::start(&config, db), spec: common::openapi::spec() }
 }
 
-#[test]
-fn the_service_end_to_end() {
-    let dir = common::temp_dir("service");
-    let ds = dataset(&dir);
-    let db = dir.join("data/holesight.db");
-    let client = start(&dir, &db);
-    assert_eq!(client.call("GET", "/healthz", None, None, &[]).json()["status"], "ok");
-    let features = client.get("/v1/features").json();
-    assert_eq!(features["features"].as_array().unwrap().len(), 8);
+/// What the end-to-end sections share: one server on one database, with every capture posted
+/// (PH001 five parts, one part for each other hole), one refused capture, and a re-measurement
+/// of part S-000 of PH001. Sections only read, or send requests that store nothing, so each
+/// can assert exact counts on its own.
+struct Fixture {
+    dir: std::path::PathBuf,
+    ds: DatasetDir,
+    db: std::path::PathBuf,
+    client: Client,
+    /// Ids of the posted captures, in dataset order.
+    ids: Vec<i64>,
+    /// The 422 answer of the refused capture.
+    refused: Response,
+    /// Inspections stored in all.
+    stored: usize,
+}
 
-    // Post every capture: PH001 five parts, one part for each other hole.
+const MEASURED: usize = 12;
+
+fn post_everything(dir: &Path) -> Fixture {
+    let ds = dataset(dir);
+    let db = dir.join("data/holesight.db");
+    let client = start(dir, &db);
+    assert_eq!(ds.dataset.captures.len(), MEASURED);
     let mut ids = Vec::new();
     for (k, c) in ds.dataset.captures.iter().enumerate() {
         let (laser, led) = images(&ds, c);
@@ -127,12 +140,65 @@ fn the_service_end_to_end() {
         let r =
             client.post(&[("laser", &laser), ("led", &led), ("meta", &meta(c, &format!("req-{k}"), &serial))], CELL);
         assert_eq!(r.status, 201, "{}: {}", c.id, r.text());
-        let body = r.json();
+        ids.push(r.json()["id"].as_i64().unwrap());
+    }
+    // A valid request whose capture cannot be measured: 422, stored with verdict error.
+    let c0 = &ds.dataset.captures[0];
+    let (_, led0) = images(&ds, c0);
+    let black = holesight::vision::Gray::new(1300, 1030, 3.0, 255.0).to_png_8bit();
+    let refused = client.post(&[("laser", &black), ("led", &led0), ("meta", &meta(c0, "req-black", "S-000"))], CELL);
+    // Part S-000 of PH001 measured again (new request id, same serial): its value replaces the first.
+    let c2 = &ds.dataset.captures[2];
+    let (l2, e2) = images(&ds, c2);
+    let re = client.post(&[("laser", &l2), ("led", &e2), ("meta", &meta(c2, "req-remeasure", "S-000"))], CELL);
+    assert_eq!(re.status, 201, "{}", re.text());
+    // One request id reused for other content (409, stores nothing), for the metrics.
+    let (l1, e1) = images(&ds, &ds.dataset.captures[1]);
+    let other =
+        client.post(&[("laser", &l2), ("led", &e1), ("meta", &meta(&ds.dataset.captures[1], "req-1", "S-001"))], CELL);
+    assert_eq!(other.status, 409, "{}", other.text());
+    let _ = l1;
+    Fixture { dir: dir.to_path_buf(), ds, db, client, ids, refused, stored: MEASURED + 2 }
+}
+
+/// Runs a section, keeping its failure so that the next sections still run.
+fn section(failures: &mut Vec<String>, name: &str, f: impl FnOnce()) {
+    if let Err(e) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
+        let message = e.downcast_ref::<String>().cloned().or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string()));
+        failures.push(format!("{name}: {}", message.unwrap_or_default()));
+    }
+}
+
+#[test]
+fn the_service_end_to_end() {
+    let dir = common::temp_dir("service");
+    let fx = post_everything(&dir);
+    let mut failures = Vec::new();
+    section(&mut failures, "measured and judged", || measured_and_judged(&fx));
+    section(&mut failures, "a refused capture", || refused_capture(&fx));
+    section(&mut failures, "retries and conflicts", || retries_and_conflicts(&fx));
+    section(&mut failures, "bad requests", || bad_requests(&fx));
+    section(&mut failures, "history", || history(&fx));
+    section(&mut failures, "csv", || csv(&fx));
+    section(&mut failures, "images", || images_and_overlays(&fx));
+    section(&mut failures, "statistics", || statistics(&fx));
+    section(&mut failures, "metrics", || metrics(&fx));
+    section(&mut failures, "export beside the live service", || export_replays_the_same_numbers(&fx));
+    // Last: it stops the server.
+    section(&mut failures, "restart", || restart_keeps_everything(fx));
+    assert!(failures.is_empty(), "{} sections failed:\n{}", failures.len(), failures.join("\n"));
+}
+
+fn measured_and_judged(fx: &Fixture) {
+    assert_eq!(fx.client.call("GET", "/healthz", None, None, &[]).json()["status"], "ok");
+    assert_eq!(fx.client.get("/v1/features").json()["features"].as_array().unwrap().len(), 8);
+    for (c, id) in fx.ds.dataset.captures.iter().zip(&fx.ids) {
+        let body = fx.client.get(&format!("/v1/inspections/{id}")).json();
         let truth = c.truth.as_ref().unwrap();
         let centre: Vec<f64> =
             body["measurement"]["center_in_base_mm"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
         let err = common::dist_um([centre[0], centre[1], centre[2]], truth.center_mm);
-        assert!(err < 10.0, "{}: {err} um from the rendered truth", c.id);
+        assert!(err < 2.0, "{}: {err} um from the rendered truth", c.id);
         let expected = match c.feature.as_str() {
             "PH003" | "PH005" => "fail",
             _ => "pass",
@@ -152,38 +218,41 @@ fn the_service_end_to_end() {
         if c.feature == "PH005" {
             assert!((body["deviations"]["diameter_mm"].as_f64().unwrap() - 0.1).abs() < 0.005);
         }
-        ids.push(body["id"].as_i64().unwrap());
     }
-    let stored = client.count();
-    assert_eq!(stored, ds.dataset.captures.len());
+    assert_eq!(fx.client.count(), fx.stored);
+}
 
-    // A valid request whose capture cannot be measured: 422, stored with verdict error.
-    let c0 = &ds.dataset.captures[0];
-    let (laser0, led0) = images(&ds, c0);
-    let black = holesight::vision::Gray::new(1300, 1030, 3.0, 255.0).to_png_8bit();
-    let r = client.post(&[("laser", &black), ("led", &led0), ("meta", &meta(c0, "req-black", "S-000"))], CELL);
+fn refused_capture(fx: &Fixture) {
+    let r = &fx.refused;
     assert_eq!(r.status, 422);
     assert_eq!(r.header("content-type"), Some("application/problem+json"));
     let problem = r.json();
     assert_eq!((problem["stage"].as_str(), problem["kind"].as_str()), (Some("laser_lines"), Some("laser_image_black")));
     let error_id = problem["inspection_id"].as_i64().unwrap();
-    assert_eq!(client.get(&format!("/v1/inspections/{error_id}")).json()["verdict"], "error");
-    assert_eq!(client.count(), stored + 1);
+    assert_eq!(fx.client.get(&format!("/v1/inspections/{error_id}")).json()["verdict"], "error");
+}
 
-    // Retries: the same content returns the original status and body; other content is a 409.
-    let again = client.post(&[("laser", &black), ("led", &led0), ("meta", &meta(c0, "req-black", "S-000"))], CELL);
-    assert_eq!((again.status, again.body.clone()), (422, r.body.clone()));
-    let (l1, e1) = images(&ds, &ds.dataset.captures[1]);
-    let first =
-        client.post(&[("laser", &l1), ("led", &e1), ("meta", &meta(&ds.dataset.captures[1], "req-1", "S-001"))], CELL);
+fn retries_and_conflicts(fx: &Fixture) {
+    // The same content returns the original status and body; other content is a 409.
+    let c0 = &fx.ds.dataset.captures[0];
+    let (laser0, led0) = images(&fx.ds, c0);
+    let black = holesight::vision::Gray::new(1300, 1030, 3.0, 255.0).to_png_8bit();
+    let again = fx.client.post(&[("laser", &black), ("led", &led0), ("meta", &meta(c0, "req-black", "S-000"))], CELL);
+    assert_eq!((again.status, &again.body), (422, &fx.refused.body));
+    let c1 = &fx.ds.dataset.captures[1];
+    let (l1, e1) = images(&fx.ds, c1);
+    let first = fx.client.post(&[("laser", &l1), ("led", &e1), ("meta", &meta(c1, "req-1", "S-001"))], CELL);
     assert_eq!(first.status, 201);
-    assert_eq!(first.json()["id"].as_i64(), Some(ids[1]));
-    let other = client
-        .post(&[("laser", &laser0), ("led", &led0), ("meta", &meta(&ds.dataset.captures[1], "req-1", "S-001"))], CELL);
+    assert_eq!(first.json()["id"].as_i64(), Some(fx.ids[1]));
+    let other = fx.client.post(&[("laser", &laser0), ("led", &led0), ("meta", &meta(c1, "req-1", "S-001"))], CELL);
     assert_eq!(other.status, 409);
-    assert_eq!(client.count(), stored + 1, "retries store nothing");
+    assert_eq!(fx.client.count(), fx.stored, "retries store nothing");
+}
 
-    // Bad requests: a clear 4xx, never a 500, and nothing stored.
+fn bad_requests(fx: &Fixture) {
+    // A clear 4xx, never a 500, and nothing stored.
+    let c0 = &fx.ds.dataset.captures[0];
+    let (laser0, led0) = images(&fx.ds, c0);
     let good_meta = meta(c0, "req-bad", "S-900");
     let ihdr = png_with_size(100_000, 100_000);
     let oversize = vec![7u8; 5 * 1024 * 1024];
@@ -284,31 +353,36 @@ fn the_service_end_to_end() {
     ];
     for (what, parts, token, status, kind) in &cases {
         let parts: Vec<(&str, &[u8])> = parts.iter().map(|(n, b)| (*n, b.as_slice())).collect();
-        let r = client.post(&parts, token);
+        let r = fx.client.post(&parts, token);
         assert_eq!(r.status, *status, "{what}: {}", r.text());
         assert_eq!(r.json()["kind"], *kind, "{what}: {}", r.text());
     }
-    let r = client.call("GET", "/v1/inspections", None, None, &[]);
+    let r = fx.client.call("GET", "/v1/inspections", None, None, &[]);
     assert_eq!(r.status, 401, "reading needs a token");
-    let r = client.call("GET", "/v1/inspections", Some(CELL), None, &[]);
+    let r = fx.client.call("GET", "/v1/inspections", Some(CELL), None, &[]);
     assert_eq!(r.status, 403, "a cell token may not read");
-    assert_eq!(client.count(), stored + 1, "no bad request stored anything");
+    assert_eq!(fx.client.count(), fx.stored, "no bad request stored anything");
+}
 
-    // History: filters, paging, CSV.
-    let page = |q: &str| client.get(&format!("/v1/inspections?{q}")).json();
-    assert_eq!(page("feature=PH001")["items"].as_array().unwrap().len(), 6);
-    assert_eq!(page("verdict=fail")["items"].as_array().unwrap().len(), 2);
-    assert_eq!(page("verdict=error")["items"].as_array().unwrap().len(), 1);
-    assert_eq!(page("part_serial=S-003")["items"].as_array().unwrap().len(), 1);
-    assert_eq!(page("cell=cell-A")["items"].as_array().unwrap().len(), stored + 1);
-    assert_eq!(page("cell=cell-B")["items"].as_array().unwrap().len(), 0);
-    let all = page("limit=1000");
+fn page(fx: &Fixture, q: &str) -> Value {
+    fx.client.get(&format!("/v1/inspections?{q}")).json()
+}
+
+fn history(fx: &Fixture) {
+    let n = |q: &str| page(fx, q)["items"].as_array().unwrap().len();
+    assert_eq!(n("feature=PH001"), 7, "five parts, the refused capture and the re-measurement");
+    assert_eq!(n("verdict=fail"), 2);
+    assert_eq!(n("verdict=error"), 1);
+    assert_eq!(n("part_serial=S-003"), 1);
+    assert_eq!(n("cell=cell-A"), fx.stored);
+    assert_eq!(n("cell=cell-B"), 0);
+    let all = page(fx, "limit=1000");
     let times: Vec<&str> = all["items"].as_array().unwrap().iter().map(|i| i["created_at"].as_str().unwrap()).collect();
     assert!(times.windows(2).all(|w| w[0] >= w[1]), "newest first");
     let pivot = times[times.len() / 2];
-    let since = page(&format!("since={}", pivot.replace('Z', "%2B00:00")))["items"].as_array().unwrap().len();
-    let until = page(&format!("until={pivot}"))["items"].as_array().unwrap().len();
-    assert_eq!(since + until, stored + 1, "since is inclusive and until exclusive");
+    let since = n(&format!("since={}", pivot.replace('Z', "%2B00:00")));
+    let until = n(&format!("until={pivot}"));
+    assert_eq!(since + until, fx.stored, "since is inclusive and until exclusive");
     let mut seen = Vec::new();
     let mut cursor: Option<i64> = None;
     loop {
@@ -316,7 +390,7 @@ fn the_service_end_to_end() {
             Some(c) => format!("limit=4&cursor={c}"),
             None => "limit=4".into(),
         };
-        let p = page(&q);
+        let p = page(fx, &q);
         seen.extend(p["items"].as_array().unwrap().iter().map(|i| i["id"].as_i64().unwrap()));
         match p["next_cursor"].as_i64() {
             Some(c) => cursor = Some(c),
@@ -326,10 +400,19 @@ fn the_service_end_to_end() {
     let mut sorted = seen.clone();
     sorted.sort_unstable_by(|a, b| b.cmp(a));
     sorted.dedup();
-    assert_eq!((seen.len(), sorted), (stored + 1, seen.clone()), "pages cover everything once, newest first");
-    let csv = client.call("GET", "/v1/inspections?feature=PH003", Some(VIEWER), None, &[]);
-    assert!(csv.header("content-type").unwrap().starts_with("application/json"));
-    let csv = client.server.request(
+    assert_eq!((seen.len(), sorted), (fx.stored, seen.clone()), "pages cover everything once, newest first");
+    let r = fx.client.call("GET", "/v1/inspections", None, None, &[]);
+    assert_eq!(r.status, 401, "reading needs a token");
+    let r = fx.client.call("GET", "/v1/inspections", Some(CELL), None, &[]);
+    assert_eq!(r.status, 403, "a cell token may not read");
+    let r = fx.client.call("GET", "/v1/inspections?verdict=maybe", Some(VIEWER), None, &[]);
+    assert_eq!((r.status, r.json()["kind"].as_str()), (400, Some("bad_query")));
+}
+
+fn csv(fx: &Fixture) {
+    let json = fx.client.call("GET", "/v1/inspections?feature=PH003", Some(VIEWER), None, &[]);
+    assert!(json.header("content-type").unwrap().starts_with("application/json"));
+    let csv = fx.client.server.request(
         "GET",
         "/v1/inspections?feature=PH003",
         &[("Authorization", VIEWER), ("Accept", "text/csv")],
@@ -340,27 +423,28 @@ fn the_service_end_to_end() {
     assert_eq!(lines[0], holesight::api::CSV_COLUMNS.join(","));
     assert_eq!(lines.len(), 2);
     assert!(lines[1].contains(",PH003,fail,") && lines[1].contains('.'), "{}", lines[1]);
-    assert_eq!(client.get("/v1/inspections?format=csv").text().lines().count(), stored + 2);
+    assert_eq!(fx.client.get("/v1/inspections?format=csv").text().lines().count(), fx.stored + 1);
+}
 
-    // Images as received, and an overlay.
-    let r = client.get(&format!("/v1/inspections/{}/images/laser", ids[0]));
+fn images_and_overlays(fx: &Fixture) {
+    let (laser0, _) = images(&fx.ds, &fx.ds.dataset.captures[0]);
+    let r = fx.client.get(&format!("/v1/inspections/{}/images/laser", fx.ids[0]));
     assert_eq!(r.body, laser0);
-    let overlay = client.get(&format!("/v1/inspections/{}/images/overlay", ids[0]));
-    assert_eq!(image::load_from_memory(&overlay.body).unwrap().width(), 1300);
-    assert_eq!(client.get("/v1/inspections/99999").status, 404);
+    let overlay = fx.client.get(&format!("/v1/inspections/{}/images/overlay", fx.ids[0]));
+    let rgb = image::load_from_memory(&overlay.body).unwrap().to_rgb8();
+    assert_eq!(rgb.dimensions(), (1300, 1030));
+    let coloured = rgb.pixels().filter(|p| p[0].abs_diff(p[1]) > 40 || p[1].abs_diff(p[2]) > 40).count();
+    assert!(coloured > 500, "the overlay draws what was measured: {coloured} coloured pixels");
+    assert_eq!(fx.client.get("/v1/inspections/99999").status, 404);
+}
 
-    // Statistics of PH001: recompute by hand from the stored deviations. A re-measurement of
-    // part S-000 (new request id, same serial) replaces its first value.
-    let (l2, e2) = images(&ds, &ds.dataset.captures[2]);
-    let re = client.post(
-        &[("laser", &l2), ("led", &e2), ("meta", &meta(&ds.dataset.captures[2], "req-remeasure", "S-000"))],
-        CELL,
-    );
-    assert_eq!(re.status, 201);
-    let stats = client.get("/v1/features/PH001/stats").json();
+fn statistics(fx: &Fixture) {
+    // Recomputed by hand from the stored deviations; the re-measurement of S-000 replaced
+    // its first value.
+    let stats = fx.client.get("/v1/features/PH001/stats").json();
     assert_eq!((stats["count"].as_i64(), stats["error"].as_i64(), stats["pass"].as_i64()), (Some(7), Some(1), Some(6)));
     assert_eq!(stats["n"], 5, "one value per part serial");
-    let items = page("feature=PH001&limit=1000");
+    let items = page(fx, "feature=PH001&limit=1000");
     let mut by_serial: std::collections::BTreeMap<String, f64> = std::collections::BTreeMap::new();
     for item in items["items"].as_array().unwrap().iter().rev().filter(|i| i["verdict"] != "error") {
         by_serial
@@ -377,35 +461,35 @@ fn the_service_end_to_end() {
     assert!((cap["ppk"].as_f64().unwrap() - (tol - mean).min(mean + tol) / (3.0 * std)).abs() < 1e-9);
     assert!(stats["capability"]["true_position_mm"]["pp"].is_null(), "one-sided");
     assert_eq!(stats["values"].as_array().unwrap().len(), 5);
-    let few = client.get("/v1/features/PH003/stats").json();
+    let few = fx.client.get("/v1/features/PH003/stats").json();
     assert!(few["capability"]["diameter_dev_mm"]["ppk"].is_null(), "null below the minimum n");
-    let metrics = client.call("GET", "/metrics", None, None, &[]).text();
-    assert!(metrics.contains("holesight_inspections_total{verdict=\"fail\"} 2"), "{metrics}");
+}
+
+fn metrics(fx: &Fixture) {
+    let metrics = fx.client.call("GET", "/metrics", None, None, &[]).text();
+    for line in [
+        "holesight_inspections_total{verdict=\"fail\"} 2",
+        "holesight_inspections_total{verdict=\"error\"} 1",
+        "holesight_inspections_total{verdict=\"pass\"} 11",
+    ] {
+        assert!(metrics.contains(line), "{line}: {metrics}");
+    }
     assert!(
-        metrics.contains("holesight_http_requests_total{route=\"GET /v1/features\",status=\"200\"} 1"),
+        metrics.contains("holesight_http_requests_total{route=\"POST /v1/inspections\",status=\"409\"}"),
         "{metrics}"
     );
     assert!(
-        metrics.contains("holesight_http_requests_total{route=\"POST /v1/inspections\",status=\"409\"} 1"),
+        metrics.contains("holesight_http_request_duration_seconds_bucket{route=\"POST /v1/inspections\""),
         "{metrics}"
     );
+}
 
-    // Restart on the same file: everything is still there.
-    let before = client.get("/v1/inspections?limit=1000").body;
-    let one = client.get(&format!("/v1/inspections/{}", ids[3])).body;
-    client.server.stop();
-    let client = start(&dir, &db);
-    assert_eq!(client.get("/v1/inspections?limit=1000").body, before);
-    assert_eq!(client.get(&format!("/v1/inspections/{}", ids[3])).body, one);
-    let retry =
-        client.post(&[("laser", &l1), ("led", &e1), ("meta", &meta(&ds.dataset.captures[1], "req-1", "S-001"))], CELL);
-    assert_eq!(retry.json()["id"].as_i64(), Some(ids[1]), "idempotency survives a restart");
-
-    // Export PH001 as a dataset and replay it: the same numbers as the service stored.
-    let export = dir.join("export");
+fn export_replays_the_same_numbers(fx: &Fixture) {
+    // Export reads the live service's database read-only, beside it.
+    let export = fx.dir.join("export");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_holesight"))
         .args(["export", "--feature", "PH001", "--database"])
-        .arg(&db)
+        .arg(&fx.db)
         .arg(&export)
         .current_dir(common::root())
         .output()
@@ -413,7 +497,7 @@ fn the_service_end_to_end() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let report = holesight::replay::Replayer::open(&export).unwrap().replay(&Default::default(), &|_| {});
     assert_eq!(report.captures.len(), 7);
-    let stored = client.get("/v1/inspections?feature=PH001&limit=100").json();
+    let stored = page(fx, "feature=PH001&limit=100");
     for item in stored["items"].as_array().unwrap() {
         let id = format!("PH001-{}", item["id"]);
         let replayed = report.captures.iter().find(|c| c.id == id).unwrap();
@@ -428,6 +512,20 @@ fn the_service_end_to_end() {
             assert!(common::dist_um(c, [s[0], s[1], s[2]]) < 1e-6, "{id}: replay equals the service");
         }
     }
+}
+
+fn restart_keeps_everything(fx: Fixture) {
+    let before = fx.client.get("/v1/inspections?limit=1000").body;
+    let one = fx.client.get(&format!("/v1/inspections/{}", fx.ids[3])).body;
+    fx.client.server.stop();
+    assert!(!fx.db.with_extension("db-wal").exists(), "a clean stop closes the database (no WAL left behind)");
+    let client = start(&fx.dir, &fx.db);
+    assert_eq!(client.get("/v1/inspections?limit=1000").body, before);
+    assert_eq!(client.get(&format!("/v1/inspections/{}", fx.ids[3])).body, one);
+    let c1 = &fx.ds.dataset.captures[1];
+    let (l1, e1) = images(&fx.ds, c1);
+    let retry = client.post(&[("laser", &l1), ("led", &e1), ("meta", &meta(c1, "req-1", "S-001"))], CELL);
+    assert_eq!(retry.json()["id"].as_i64(), Some(fx.ids[1]), "idempotency survives a restart");
 }
 
 /// A PNG declaring `w` x `h` with a few bytes of pixel data (a decompression bomb's header).
@@ -486,7 +584,7 @@ fn a_database_of_a_newer_schema_is_refused_at_start_up() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("has schema version 99, newer than this build knows (1)"), "{stderr}");
+    assert!(stderr.contains("has schema version 99, newer than this build knows (2)"), "{stderr}");
 }
 
 #[test]

@@ -127,3 +127,16 @@ impl AppState {
 }
 
 pub use handlers::{CSV_COLUMNS, router};
+
+/// Serves the API on a bound listener until `shutdown` completes, then finishes the requests
+/// in flight.
+///
+/// # Errors
+/// I/O errors of the listener.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    state: Arc<AppState>,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    axum::serve(listener, router(state)).with_graceful_shutdown(shutdown).await
+}

@@ -1,12 +1,9 @@
-//! The one result shape of a measured capture, shared by the CLI, replay and the service:
-//! the fields of a replay-report capture (`ok`, `frame`, `center_mm`, `normal`,
-//! `diameter_mm`; `error`, `stage`, `kind` when not ok) and, beside them, the measurement
-//! object (the hole in the sensor frame and, with a robot pose, in the base frame, with
-//! the diagnostics).
+//! The one result shape of a measured capture, shared by the CLI, replay and the service: the
+//! measurement object (the hole in the sensor frame and, with a robot pose, in the base frame,
+//! with the diagnostics), and `measure_capture`, which decodes, measures and maps.
 
 use super::{Diagnostics, ErrorKind, MeasureError, MeasureOptions, Method, SensorMeasurement, Stage, Timings, measure};
 use crate::calib::SensorCalibration;
-use crate::dataset::Frame;
 use crate::robot::{Robot, RobotFrames, RobotPose, pose::to_matrix_rows};
 use crate::vision::{Gray, ImageRole};
 use serde::{Deserialize, Serialize};
@@ -36,79 +33,6 @@ pub struct MeasurementRecord {
     /// Time per stage, ms (left out where results must compare equal, as in replay reports).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub timings: Option<Timings>,
-}
-
-/// One capture's outcome in the replay-report shape, plus the measurement object.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CaptureOutcome {
-    /// Measured.
-    pub ok: bool,
-    /// Frame of `center_mm` and `normal`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub frame: Option<Frame>,
-    /// Centre, mm.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub center_mm: Option<[f64; 3]>,
-    /// Unit normal.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub normal: Option<[f64; 3]>,
-    /// Diameter, mm.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub diameter_mm: Option<f64>,
-    /// Why it was not measured.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub error: Option<String>,
-    /// The stage that failed.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub stage: Option<Stage>,
-    /// What happened, for programs.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub kind: Option<ErrorKind>,
-    /// The measurement object.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub measurement: Option<MeasurementRecord>,
-}
-
-impl CaptureOutcome {
-    /// The outcome of a measurement, with the result in `frame` (the base frame when
-    /// asked and available, else the sensor frame).
-    pub fn from_result(result: Result<MeasurementRecord, MeasureError>, frame: Frame) -> Self {
-        match result {
-            Ok(m) => {
-                let (frame, center, normal) = match (frame, m.center_in_base_mm, m.normal_in_base) {
-                    (Frame::Base, Some(c), Some(n)) => (Frame::Base, c, n),
-                    _ => (Frame::Sensor, m.center_in_sensor_mm, m.normal_in_sensor),
-                };
-                Self {
-                    ok: true,
-                    frame: Some(frame),
-                    center_mm: Some(center),
-                    normal: Some(normal),
-                    diameter_mm: Some(m.diameter_mm),
-                    error: None,
-                    stage: None,
-                    kind: None,
-                    measurement: Some(m),
-                }
-            }
-            Err(e) => Self::failure(&e),
-        }
-    }
-
-    /// A failed capture.
-    pub fn failure(e: &MeasureError) -> Self {
-        Self {
-            ok: false,
-            frame: None,
-            center_mm: None,
-            normal: None,
-            diameter_mm: None,
-            error: Some(e.to_string()),
-            stage: Some(e.stage),
-            kind: Some(e.kind),
-            measurement: None,
-        }
-    }
 }
 
 /// Decoding limits.
