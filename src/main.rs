@@ -144,7 +144,9 @@ impl RobotArgs {
             (Some(j), _, _) => Some(RobotPose::Joints(joints(j, "joints")?)),
             (_, Some(j), _) => Some(RobotPose::JointsDeg(joints(j, "joints-deg")?)),
             (_, _, Some(f)) => {
-                Some(RobotPose::FlangePose(serde_json::from_str(f).context("--flange-pose: not a flange pose")?))
+                let f: holesight::dataset::FlangePoseJson =
+                    serde_json::from_str(f).context("--flange-pose: not a flange pose")?;
+                Some(RobotPose::FlangePose(f.into()))
             }
             _ => None,
         })
@@ -339,6 +341,17 @@ fn run_measure(args: &MeasureArgs) -> Result<ExitCode> {
     Ok(code)
 }
 
+/// A pose in every convention, as JSON.
+fn conventions_json(p: &PoseConventions) -> serde_json::Value {
+    serde_json::json!({
+        "position_mm": p.position_mm,
+        "quaternion_wxyz": p.quaternion_wxyz,
+        "kuka_abc_deg": p.kuka_abc_deg,
+        "fanuc_wpr_deg": p.fanuc_wpr_deg,
+        "rotation_vector": p.rotation_vector,
+    })
+}
+
 fn run_fk(args: &FkArgs) -> Result<ExitCode> {
     let Some(robot) = args.robot.robot()? else { bail!("fk needs --urdf") };
     let Some(pose) = args.robot.pose()? else { bail!("fk needs --joints, --joints-deg or --flange-pose") };
@@ -347,12 +360,12 @@ fn run_fk(args: &FkArgs) -> Result<ExitCode> {
         "base_link": robot.base_link,
         "sensor_link": robot.sensor_link,
         "base_from_sensor": holesight::robot::pose::to_matrix_rows(&frames.base_from_sensor),
-        "sensor_pose": PoseConventions::of(&frames.base_from_sensor),
+        "sensor_pose": conventions_json(&PoseConventions::of(&frames.base_from_sensor)),
     });
     if let Some(flange) = frames.base_from_flange {
         out["flange_link"] = robot.flange_link.clone().into();
         out["base_from_flange"] = serde_json::to_value(holesight::robot::pose::to_matrix_rows(&flange))?;
-        out["flange_pose"] = serde_json::to_value(PoseConventions::of(&flange))?;
+        out["flange_pose"] = conventions_json(&PoseConventions::of(&flange));
     }
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(ExitCode::SUCCESS)

@@ -242,7 +242,7 @@ impl Replayer {
         };
         let pose = match (&self.robot, &capture.joints, &capture.flange_pose) {
             (Some(_), Some(j), _) => Some(RobotPose::Joints(j.clone())),
-            (Some(_), None, Some(f)) => Some(RobotPose::FlangePose(f.clone())),
+            (Some(_), None, Some(f)) => Some(RobotPose::FlangePose(f.clone().into())),
             (Some(_), None, None) => {
                 return fail(MeasureError::new(
                     Stage::Robot,

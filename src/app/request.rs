@@ -3,7 +3,8 @@
 
 use super::InspectError;
 use crate::plan::{Feature, FeaturePlan};
-use crate::robot::{FlangePose, Robot, RobotFrames, RobotPose};
+use crate::dataset::FlangePoseJson;
+use crate::robot::{Robot, RobotFrames, RobotPose};
 use crate::store::{RequestKey, sha256_hex};
 use bytes::Bytes;
 use serde::Deserialize;
@@ -43,7 +44,7 @@ pub struct Meta {
     pub joints_deg: Option<BTreeMap<String, f64>>,
     /// A flange pose from the controller.
     #[serde(default)]
-    pub flange_pose: Option<FlangePose>,
+    pub flange_pose: Option<FlangePoseJson>,
 }
 
 fn default_cell() -> String {
@@ -80,7 +81,7 @@ impl Meta {
         match (&self.joints, &self.joints_deg, &self.flange_pose) {
             (Some(j), None, None) => Ok(RobotPose::Joints(j.clone())),
             (None, Some(j), None) => Ok(RobotPose::JointsDeg(j.clone())),
-            (None, None, Some(f)) => Ok(RobotPose::FlangePose(f.clone())),
+            (None, None, Some(f)) => Ok(RobotPose::FlangePose(f.clone().into())),
             _ => Err(InspectError::bad(
                 super::BadRequestKind::BadPose,
                 "meta: give exactly one of joints, joints_deg, flange_pose",

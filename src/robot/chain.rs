@@ -129,8 +129,7 @@ pub enum RobotError {
 }
 
 /// How a joint moves.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum JointKind {
     /// Rotation about the axis, within limits (rad).
     Revolute,

@@ -8,7 +8,6 @@ pub use chain::{Chain, JointPositions, LimitTolerance, RobotError, UrdfModel};
 pub use pose::{FlangePose, PoseConventions};
 
 use nalgebra::Isometry3;
-use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 /// The URDF links a chain runs between: the one place of their default names.
@@ -38,8 +37,7 @@ impl Default for LinkNames {
 }
 
 /// How a capture's robot pose was given.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, PartialEq)]
 pub enum RobotPose {
     /// Joint positions, rad (mm for prismatic joints).
     Joints(BTreeMap<String, f64>),

@@ -20,33 +20,25 @@
 
 use super::chain::RobotError;
 use nalgebra::{Isometry3, Matrix3, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3};
-use serde::{Deserialize, Serialize};
 
 /// A flange pose as sent by a controller (`frame_from_flange`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct FlangePose {
     /// The URDF link the pose is expressed in (the controller's base frame); the robot's
     /// configured base link when absent.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub frame_link: Option<String>,
     /// The URDF link of the flange (the controller's TCP set to zero); the robot's configured
     /// flange link when absent.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub flange_link: Option<String>,
     /// Position of the flange in the frame, mm.
     pub position_mm: [f64; 3],
     /// ABB: unit quaternion `[w, x, y, z]`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub quaternion_wxyz: Option<[f64; 4]>,
     /// KUKA: `[A, B, C]` deg, `R = Rz(A) Ry(B) Rx(C)`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kuka_abc_deg: Option<[f64; 3]>,
     /// FANUC: `[W, P, R]` deg, `R = Rz(R) Ry(P) Rx(W)`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fanuc_wpr_deg: Option<[f64; 3]>,
     /// Universal Robots: rotation vector, rad.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rotation_vector: Option<[f64; 3]>,
 }
 
@@ -105,7 +97,7 @@ impl FlangePose {
 }
 
 /// A pose written in every convention (for `holesight fk` and the API).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct PoseConventions {
     /// Position, mm.
     pub position_mm: [f64; 3],
