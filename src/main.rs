@@ -402,7 +402,7 @@ fn run_synth_gauge(args: &SynthGaugeArgs) -> Result<ExitCode> {
 
 fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
     use holesight::replay::{ReplayOptions, Replayer, format_tables, render_html};
-    use std::io::{IsTerminal, Write};
+    use std::io::IsTerminal;
     use std::sync::atomic::{AtomicUsize, Ordering};
     let replayer = Replayer::open(&args.dataset)?;
     for w in replayer.warnings() {
@@ -410,7 +410,15 @@ fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
     }
     let total = replayer.dataset.dataset.captures.len();
     let done = AtomicUsize::new(0);
-    let terminal = std::io::stderr().is_terminal();
+    // A bar on a terminal; one line per capture otherwise (logs, CI and the tests read them).
+    let bar = if std::io::stderr().is_terminal() {
+        let style = indicatif::ProgressStyle::with_template("[{bar:30}] {pos}/{len} {msg}")?.progress_chars("#> ");
+        let bar = indicatif::ProgressBar::with_draw_target(Some(total as u64), indicatif::ProgressDrawTarget::stderr());
+        bar.set_style(style);
+        Some(bar)
+    } else {
+        None
+    };
     let progress = |c: &holesight::replay::ReportCapture| {
         let k = done.fetch_add(1, Ordering::SeqCst) + 1;
         let status = if c.outcome.ok {
@@ -418,20 +426,22 @@ fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
         } else {
             format!("not measured: {}", c.outcome.error.as_deref().unwrap_or(""))
         };
-        if terminal {
-            let width = 30;
-            let filled = width * k / total.max(1);
-            eprint!("\r[{}{}] {k}/{total} {:<40}", "#".repeat(filled), " ".repeat(width - filled), c.id);
-            if k == total {
-                eprintln!();
+        match &bar {
+            Some(bar) => {
+                if !c.outcome.ok {
+                    bar.println(format!("{} {status}", c.id));
+                }
+                bar.set_message(c.id.clone());
+                bar.inc(1);
             }
-            let _ = std::io::stderr().flush();
-        } else {
-            eprintln!("{k}/{total} {} {status}", c.id);
+            None => eprintln!("{k}/{total} {} {status}", c.id),
         }
     };
     let options = ReplayOptions { measure: MeasureOptions { method: args.method, ..MeasureOptions::default() } };
     let report = replayer.replay(&options, &progress);
+    if let Some(bar) = &bar {
+        bar.finish();
+    }
     print!("{}", format_tables(&report));
     println!(
         "replayed {} captures in {:.2} s on {} threads: {:.1} ms per capture (median measurement {:.2} ms, decode {:.2} ms)",
