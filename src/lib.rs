@@ -16,6 +16,7 @@ pub mod measure;
 pub mod plan;
 pub mod replay;
 pub mod robot;
+pub mod settings;
 pub mod store;
 pub mod synth;
 pub mod time;
