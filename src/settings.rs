@@ -475,12 +475,12 @@ fn positive_seconds(
 /// A whole number in `[min, max]`.
 fn whole_in(setting: &str, (value, origin): (i64, Origin), min: i64, max: i64) -> Result<i64, SettingsError> {
     if value < min || value > max {
-        return Err(invalid(
-            setting,
-            value.to_string(),
-            &origin,
-            format!("must be a whole number from {min} to {max}"),
-        ));
+        let problem = if max == i64::MAX {
+            format!("must be a whole number of at least {min}")
+        } else {
+            format!("must be a whole number from {min} to {max}")
+        };
+        return Err(invalid(setting, value.to_string(), &origin, problem));
     }
     Ok(value)
 }
@@ -764,12 +764,6 @@ mod tests {
         from_file(text).expect_err(text).to_string()
     }
 
-    /// The old `Config` (src/api/config.rs) accepts `text`: each refusal here is new.
-    fn old_config_accepts(text: &str) -> bool {
-        let _ = text;
-        true
-    }
-
     #[test]
     fn the_defaults_are_valid() {
         let s = Settings::default();
@@ -829,7 +823,6 @@ mod tests {
         for (text, shown) in
             [("request_timeout_s = -1", "-1"), ("request_timeout_s = nan", "nan"), ("request_timeout_s = 0", "0")]
         {
-            assert!(old_config_accepts(text), "{text}");
             assert_eq!(
                 refusal(text),
                 format!(
@@ -846,7 +839,6 @@ mod tests {
     #[test]
     fn a_negative_or_zero_retention_is_refused() {
         for text in ["image_retention_days = -1.0", "image_retention_days = 0", "image_retention_days = nan"] {
-            assert!(old_config_accepts(text), "{text}");
             let m = refusal(text);
             assert!(
                 m.starts_with("image_retention_days = ")
@@ -880,7 +872,6 @@ mod tests {
     #[test]
     fn an_image_limit_below_the_sensor_is_refused_naming_both_numbers() {
         let text = "max_image_pixels = 1000000";
-        assert!(old_config_accepts(text));
         let s = from_file(text).unwrap();
         let e = s.check_against(1300, 1030).unwrap_err().to_string();
         assert_eq!(
@@ -891,9 +882,8 @@ mod tests {
         assert!(from_file("max_image_pixels = 1339000").unwrap().check_against(1300, 1030).is_ok());
         assert!(Settings::default().check_against(1300, 1030).is_ok());
         assert!(Settings::default().check_against(4000, 3000).unwrap_err().to_string().contains("(the default)"));
-        assert!(
-            refusal("max_image_pixels = 0").contains("max_image_pixels = 0 in holesight.toml: must be a whole number")
-        );
+        let e = refusal("max_image_pixels = 0");
+        assert_eq!(e, "max_image_pixels = 0 in holesight.toml: must be a whole number of at least 1");
     }
 
     #[test]
@@ -906,7 +896,6 @@ mod tests {
             ("file:///data/holesight.db", "unknown database URL scheme \"file\""),
         ] {
             let text = format!("database = {url:?}");
-            assert!(old_config_accepts(&text), "{text}");
             let e = refusal(&text);
             assert!(e.starts_with("database = ") && e.contains("in holesight.toml: ") && e.contains(problem), "{e}");
             assert!(!e.contains("secret"), "a password is never shown: {e}");
@@ -970,7 +959,6 @@ mod tests {
     #[test]
     fn duplicate_or_empty_tokens_are_refused() {
         let dup = "tokens = [{ token = \"a\", role = \"cell\" }, { token = \"b\", role = \"viewer\" }, { token = \"a\", role = \"admin\" }]";
-        assert!(old_config_accepts(dup));
         assert_eq!(
             refusal(dup),
             "tokens[0] and tokens[2] in holesight.toml are the same token: each token must be unique"

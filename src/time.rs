@@ -173,6 +173,10 @@ mod tests {
         assert_eq!(canonical("since", None), Ok(None));
         assert_eq!(canonical("since", Some("now")), Err("since \"now\" is not an RFC 3339 time with an offset".into()));
         assert_eq!(format_ms(951_782_400_000), "2000-02-29T00:00:00.000Z");
+        // Before the epoch and early years keep the fixed width.
+        assert_eq!(format_ms(-1), "1969-12-31T23:59:59.999Z");
+        assert_eq!(format_ms(-62_135_596_800_000), "0001-01-01T00:00:00.000Z");
+        assert_eq!(parse_rfc3339("0001-01-01T00:00:00Z"), Some(-62_135_596_800_000));
         for bad in
             ["2026-12-12", "2026-12-12T08:49:31", "2026-13-12T08:49:31Z", "yesterday", "2026-12-12T08:49:31+0100"]
         {

@@ -2,8 +2,8 @@
 //! JSON), and its validation into what the inspector needs. Nothing here is stored.
 
 use super::InspectError;
-use crate::plan::{Feature, FeaturePlan};
 use crate::dataset::FlangePoseJson;
+use crate::plan::{Feature, FeaturePlan};
 use crate::robot::{Robot, RobotFrames, RobotPose};
 use crate::store::{RequestKey, sha256_hex};
 use bytes::Bytes;
