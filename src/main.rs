@@ -494,26 +494,33 @@ fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
             .with_context(|| format!("HTML report {}", path.display()))?;
     }
     if let Some(limit) = args.fail_over_um {
-        let truths: std::collections::HashSet<&str> =
-            replayer.dataset.dataset.captures.iter().filter(|c| c.truth.is_some()).map(|c| c.id.as_str()).collect();
-        let failed: Vec<String> = report
-            .captures
-            .iter()
-            .filter_map(|c| {
-                let e = c.center_error_um();
-                match e {
-                    Some(e) if e > limit => Some(format!("{}: 3D centre error {e:.2} um", c.id)),
-                    None if truths.contains(c.id.as_str()) => Some(format!("{}: not measured", c.id)),
-                    _ => None,
-                }
-            })
-            .collect();
+        let failed = over_limit(&replayer, &report, limit);
         if !failed.is_empty() {
             eprintln!("over {limit} um or not measured: {}", failed.join("; "));
             return Ok(ExitCode::from(1));
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The captures whose 3D centre error exceeds `limit_um`, or that have truth and were not
+/// measured.
+fn over_limit(
+    replayer: &holesight::replay::Replayer,
+    report: &holesight::replay::Report,
+    limit_um: f64,
+) -> Vec<String> {
+    let truths: std::collections::HashSet<&str> =
+        replayer.dataset.dataset.captures.iter().filter(|c| c.truth.is_some()).map(|c| c.id.as_str()).collect();
+    report
+        .captures
+        .iter()
+        .filter_map(|c| match c.center_error_um() {
+            Some(e) if e > limit_um => Some(format!("{}: 3D centre error {e:.2} um", c.id)),
+            None if truths.contains(c.id.as_str()) => Some(format!("{}: not measured", c.id)),
+            _ => None,
+        })
+        .collect()
 }
 
 /// Reads the settings (file, environment, flags) and everything they point at, and checks

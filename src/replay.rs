@@ -410,6 +410,7 @@ pub fn format_tables(report: &Report) -> String {
 /// A self-contained HTML page (no external resources) with the tables and two plots: the
 /// 3D centre error per capture, and per feature the measured centres against the truth in
 /// the surface plane (µm).
+// Long: an HTML template, written top to bottom as the page reads.
 pub fn render_html(report: &Report, truths: &BTreeMap<String, crate::dataset::Truth>) -> String {
     use std::fmt::Write;
     let esc = |s: &str| s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;");

@@ -570,6 +570,8 @@ impl Settings {
     /// # Errors
     /// [`SettingsError::Parse`] for text that is not TOML of the known keys and types, and
     /// one of the other variants for the first setting that cannot be used.
+    // Long: one short validation per setting, in the order of the settings file; split up,
+    // the layering of defaults, file, environment and flags would be scattered.
     pub fn from_sources(
         file_text: Option<(&str, &str)>,
         env: &dyn Fn(&str) -> Option<String>,
