@@ -383,3 +383,23 @@ async fn every_path_of_openapi_yaml_is_served() {
         }
     }
 }
+
+#[tokio::test]
+async fn export_refuses_an_inspection_it_cannot_read_back_instead_of_dropping_its_pose() {
+    use holesight::app::export::{ExportError, export};
+    let app = app("export", Setup::default()).await;
+    let id = call(&app.router, post("r1", 0)).await.json()["id"].as_i64().unwrap();
+    let images = ImageStore::existing(&app.images_dir).unwrap();
+    let links = holesight::robot::LinkNames::default();
+    let out = app.images_dir.parent().unwrap().join("export");
+    let summary = export(app.store.as_ref(), &images, &Default::default(), &links, &out).await.unwrap();
+    assert_eq!(summary.datasets, vec![(out.clone(), 1)]);
+    let dataset = holesight::dataset::DatasetDir::open(&out).unwrap();
+    assert!(dataset.dataset.captures[0].joints.is_some(), "the pose as sent");
+    // The old export turned a meta it could not parse into a capture without a pose.
+    let db = app.images_dir.parent().unwrap().join("h.db");
+    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display())).await.unwrap();
+    sqlx::query("UPDATE inspections SET meta_json = '{\"request_id\": 1}'").execute(&pool).await.unwrap();
+    let err = export(app.store.as_ref(), &images, &Default::default(), &links, &out).await.unwrap_err();
+    assert!(matches!(&err, ExportError::Inspection { id: i, .. } if *i == id), "{err}");
+}
