@@ -319,7 +319,7 @@ pub struct SettingsFile {
     /// `tokens`: bearer tokens.
     pub tokens: Option<Vec<Token>>,
     /// `[gates]`: quality gates; keys left out keep their defaults.
-    pub gates: Option<QualityGates>,
+    pub gates: Option<GatesFile>,
 }
 
 /// Settings given on the command line, which override the file and the environment.
@@ -502,6 +502,43 @@ fn link_given(setting: &str, (value, origin): (String, Origin)) -> Result<String
 }
 
 /// Checks each quality gate: finite and in its range.
+/// The `[gates]` table: the wire form of [`QualityGates`] (which knows no serde); keys left
+/// out keep their defaults.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GatesFile {
+    /// Largest RMS of the laser points about the surface plane, µm.
+    pub max_plane_rms_um: Option<f64>,
+    /// Largest RMS of the rim points about the fitted circle, µm.
+    pub max_circle_rms_um: Option<f64>,
+    /// Smallest fraction of 10° rim sectors with used rim points.
+    pub min_rim_coverage: Option<f64>,
+    /// Largest fraction of rim edgels whose lit side is clipped.
+    pub max_rim_clipped_fraction: Option<f64>,
+    /// Smallest rim contrast, as a fraction of full scale.
+    pub min_rim_contrast_fraction: Option<f64>,
+    /// Deepest a laser stripe on the surface may lie inside the LED rim, px.
+    pub max_gap_mismatch_px: Option<f64>,
+    /// Fewest laser points per line on the surface plane.
+    pub min_points_per_line: Option<usize>,
+}
+
+impl GatesFile {
+    /// The gates, defaults where a key is left out.
+    pub fn into_gates(self) -> QualityGates {
+        let d = QualityGates::default();
+        QualityGates {
+            max_plane_rms_um: self.max_plane_rms_um.unwrap_or(d.max_plane_rms_um),
+            max_circle_rms_um: self.max_circle_rms_um.unwrap_or(d.max_circle_rms_um),
+            min_rim_coverage: self.min_rim_coverage.unwrap_or(d.min_rim_coverage),
+            max_rim_clipped_fraction: self.max_rim_clipped_fraction.unwrap_or(d.max_rim_clipped_fraction),
+            min_rim_contrast_fraction: self.min_rim_contrast_fraction.unwrap_or(d.min_rim_contrast_fraction),
+            max_gap_mismatch_px: self.max_gap_mismatch_px.unwrap_or(d.max_gap_mismatch_px),
+            min_points_per_line: self.min_points_per_line.unwrap_or(d.min_points_per_line),
+        }
+    }
+}
+
 fn check_gates(gates: &QualityGates, origin: &Origin) -> Result<(), SettingsError> {
     let positive = [("max_plane_rms_um", gates.max_plane_rms_um), ("max_circle_rms_um", gates.max_circle_rms_um)];
     for (key, v) in positive {
@@ -673,7 +710,7 @@ impl Settings {
             return Err(SettingsError::OpenOnNonLoopback { bind, origin: bind_origin });
         }
 
-        let (gates, gates_origin) = l.file("gates", QualityGates::default(), file.gates);
+        let (gates, gates_origin) = l.file("gates", QualityGates::default(), file.gates.map(GatesFile::into_gates));
         check_gates(&gates, &gates_origin)?;
 
         Ok(Settings {
