@@ -5,16 +5,12 @@
 
 use holesight::calib::SensorCalibration;
 use holesight::measure::{MeasureOptions, measure};
+use holesight::numeric::median_of;
 use holesight::robot::{Robot, RobotPose};
 use holesight::synth::seeded_plate_set;
 use holesight::vision::{Gray, ImageRole};
 use std::path::Path;
 use std::time::Instant;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
 
 fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, f64) {
     let mut samples = Vec::with_capacity(runs);
@@ -28,7 +24,7 @@ fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, f64) {
         s.sort_by(f64::total_cmp);
         s[(s.len() * 9 / 10).min(s.len() - 1)]
     };
-    (median(samples), p90)
+    (median_of(samples), p90)
 }
 
 fn main() {
@@ -65,8 +61,8 @@ fn main() {
     }
     println!(
         "median over captures: measure {:.2} ms, decode {:.2} ms",
-        median(all_measure) * 1e3,
-        median(all_decode) * 1e3
+        median_of(all_measure) * 1e3,
+        median_of(all_decode) * 1e3
     );
 
     let robot = Robot::load(&root.join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0").unwrap();

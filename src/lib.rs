@@ -2,7 +2,8 @@
 //!
 //! The pipeline, one module per stage (see `ARCHITECTURE.md`): [`vision`] turns pixels into
 //! observations, [`geometry`] turns them into millimetres in the sensor frame, [`measure`]
-//! joins them into a hole.
+//! joins them into a hole; [`numeric`] is the bottom layer of small statistics every layer
+//! may use.
 #![warn(missing_docs)]
 // `!(x > 0.0)` is deliberate throughout: it is true for NaN, where `x <= 0.0` is not.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -13,6 +14,7 @@ pub mod dataset;
 pub mod geometry;
 pub mod inspect;
 pub mod measure;
+pub mod numeric;
 pub mod plan;
 pub mod replay;
 pub mod robot;

@@ -309,8 +309,8 @@ impl Replayer {
             }
             captures.push(c);
         }
-        timing.median_measure_ms = crate::geometry::plane::median(&mut measure_ms);
-        timing.median_decode_ms = crate::geometry::plane::median(&mut decode_ms);
+        timing.median_measure_ms = crate::numeric::median(&mut measure_ms);
+        timing.median_decode_ms = crate::numeric::median(&mut decode_ms);
         let summary = summarise(&captures);
         Report { dataset: self.dataset.dataset.name.clone(), method: options.measure.method, captures, summary, timing }
     }

@@ -100,7 +100,7 @@ pub fn fit_circle_robust(points: &[Point2<f64>], options: &CircleFitOptions) -> 
     for _ in 0..15 {
         let residuals: Vec<f64> =
             points.iter().map(|p| ((p - circle.center).norm() - circle.radius_mm).abs()).collect();
-        let sigma = 1.4826 * super::plane::median(&mut residuals.clone());
+        let sigma = 1.4826 * crate::numeric::median(&mut residuals.clone());
         let threshold = (options.reject_sigmas * sigma).max(options.min_threshold_mm);
         let next: Vec<bool> = residuals.iter().map(|r| *r <= threshold).collect();
         if next.iter().filter(|k| **k).count() < 3 {

@@ -3,6 +3,8 @@
 //! fit (eigenvector of the smallest eigenvalue of the centred scatter) with robust
 //! rejection of off-plane points (least-median-of-squares start, then iterative trimming).
 
+use crate::numeric::median;
+use crate::numeric::rng::SplitMix64;
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Unit, Vector3};
 
 /// A plane `normal . p = offset_mm`, with a unit normal.
@@ -200,7 +202,7 @@ fn least_median_start(points: &[Point3<f64>], groups: Option<&[usize]>, candidat
         *group = group.iter().step_by(stride).copied().collect();
     }
     let scored: Vec<Vec<&Point3<f64>>> = scored.into_iter().filter(|g| !g.is_empty()).collect();
-    let mut rng = crate::synth::rng::SplitMix64::new(0x5eed_0f91_a7e0);
+    let mut rng = SplitMix64::new(0x5eed_0f91_a7e0);
     let mut best: Option<(f64, Plane)> = None;
     let mut residuals = Vec::with_capacity(300);
     for _ in 0..candidates {
@@ -228,16 +230,6 @@ fn least_median_start(points: &[Point3<f64>], groups: Option<&[usize]>, candidat
         }
     }
     best.map(|(_, plane)| plane)
-}
-
-/// Median of a slice (reorders it); 0 for an empty slice.
-pub fn median(values: &mut [f64]) -> f64 {
-    if values.is_empty() {
-        return 0.0;
-    }
-    let mid = values.len() / 2;
-    let (_, m, _) = values.select_nth_unstable_by(mid, f64::total_cmp);
-    *m
 }
 
 #[cfg(test)]

@@ -21,6 +21,7 @@ use crate::geometry::Plane;
 use crate::geometry::circle::{CircleFitOptions, fit_circle_robust};
 use crate::geometry::conic::fit_ellipse_paper;
 use crate::geometry::plane::{RobustPlaneOptions, fit_plane_paper, fit_plane_robust};
+use crate::numeric::{median, median_of};
 use crate::vision::Gray;
 use crate::vision::hole::{Blob, fccsp_center, find_dark_blobs};
 use crate::vision::laser::{LineRun, StripeOptions, StripePoint, background_level, keep_continuous, scan_stripe};
@@ -324,7 +325,7 @@ pub fn measure(
         }
         let d = line_diag_mut(&mut diag, id);
         d.points_detected = points.len();
-        d.peak_level_dn = median_f64(kept.iter().map(|s| f64::from(s.peak)).collect());
+        d.peak_level_dn = median_of(kept.iter().map(|s| f64::from(s.peak)).collect());
         d.clipped_px = kept.iter().map(|s| usize::from(s.clipped)).sum();
         lines.push(LineObservation { id, points, pixels });
     }
@@ -376,7 +377,7 @@ pub fn measure(
             format!("top rim found on only {} of {} rays", edgels.len(), options.rim.rays),
         ));
     }
-    diag.rim_contrast_dn = median_f64(edgels.iter().map(|e| f64::from(e.outer_level - e.inner_level)).collect());
+    diag.rim_contrast_dn = median_of(edgels.iter().map(|e| f64::from(e.outer_level - e.inner_level)).collect());
     diag.rim_clipped_fraction = edgels.iter().filter(|e| e.outer_clipped).count() as f64 / edgels.len() as f64;
     let rim = RimShape::new(search.inside_px, &edgels);
 
@@ -544,10 +545,6 @@ fn line_diag_mut(diag: &mut Diagnostics, id: LaserId) -> &mut LineDiagnostics {
     }
 }
 
-fn median_f64(mut values: Vec<f64>) -> f64 {
-    crate::geometry::plane::median(&mut values)
-}
-
 /// Drops the stripe centres that both scans found (within 2 px of each other).
 fn drop_shared_detections(raw: Vec<Vec<StripePoint>>) -> Vec<Vec<StripePoint>> {
     const CELL: f64 = 2.0;
@@ -598,7 +595,7 @@ impl RimShape {
             bins[deg].push(d.norm());
         }
         let mut radius: Vec<f64> =
-            bins.into_iter().map(|b| if b.is_empty() { f64::NAN } else { median_f64(b) }).collect();
+            bins.into_iter().map(|b| if b.is_empty() { f64::NAN } else { median_of(b) }).collect();
         // Fill empty bins from the nearest filled ones.
         let filled: Vec<usize> = (0..360).filter(|&i| radius[i].is_finite()).collect();
         if !filled.is_empty() {
@@ -725,8 +722,7 @@ fn locate_hole(
             led.sample(inside + Vector2::new(a.cos(), a.sin()) * ring_radius).map(f64::from)
         })
         .collect();
-    let surface_level =
-        if ring.len() >= 24 { crate::geometry::plane::median(&mut ring) as f32 } else { analysis.lit_level };
+    let surface_level = if ring.len() >= 24 { median(&mut ring) as f32 } else { analysis.lit_level };
     let dark_level =
         led.sample(inside).unwrap_or(analysis.dark_level).min(analysis.dark_level.max(0.0) + 0.5 * contrast);
     if surface_level >= clip {

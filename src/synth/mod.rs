@@ -5,14 +5,13 @@
 
 pub mod gauge;
 pub mod plate;
-pub mod rng;
 
 use crate::calib::SensorCalibration;
 use crate::dataset::{Capture, DATASET_FORMAT, Dataset, DatasetDir, Frame, Truth};
+use crate::numeric::rng::SplitMix64;
 use nalgebra::{Point2, Point3, Unit, Vector3};
 use plate::{PlateScene, RenderOptions, RenderedCapture, render};
 use rayon::prelude::*;
-use rng::SplitMix64;
 use std::path::Path;
 
 /// One synthetic capture: the scene, the sensor behaviour, and a name.

@@ -18,8 +18,8 @@
 //! grows with the distance from the focus plane, per pixel), shot noise, read noise and
 //! quantisation to 8 bits with clipping.
 
-use super::rng::SplitMix64;
 use crate::calib::{LaserId, SensorCalibration};
+use crate::numeric::rng::SplitMix64;
 use crate::vision::Gray;
 use nalgebra::{Isometry3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector2, Vector3};
 use rayon::prelude::*;

@@ -343,7 +343,7 @@ mod tests {
 
     #[test]
     fn the_median_network_is_the_median() {
-        let mut rng = crate::synth::rng::SplitMix64::new(3);
+        let mut rng = crate::numeric::rng::SplitMix64::new(3);
         for _ in 0..2000 {
             let p: [f32; 9] = std::array::from_fn(|_| (rng.below(20)) as f32);
             let mut sorted = p;

@@ -11,6 +11,7 @@
 //! Isolated detections that do not continue the line are dropped.
 
 use super::image::Gray;
+use crate::numeric::median;
 use nalgebra::Point2;
 
 /// Along which image axis a laser line runs, so which way its cross-profile is scanned.
@@ -255,7 +256,7 @@ pub fn keep_continuous(points: Vec<StripePoint>, run: LineRun, tolerance_px: f64
         }
         slopes.clear();
         slopes.extend(deltas.iter().map(|(da, dc)| dc / da));
-        let slope = median_f64(&mut slopes);
+        let slope = median(&mut slopes);
         // A line running more than 50° away from the scan's run axis belongs to the other
         // scan (it is the other laser line crossing these scan lines).
         if slope.abs() > 1.2 {
@@ -263,15 +264,11 @@ pub fn keep_continuous(points: Vec<StripePoint>, run: LineRun, tolerance_px: f64
         }
         slopes.clear();
         slopes.extend(deltas.iter().map(|(da, dc)| (dc - slope * da).abs()));
-        if median_f64(&mut slopes) <= tolerance_px {
+        if median(&mut slopes) <= tolerance_px {
             kept.push(*p);
         }
     }
     kept
-}
-
-fn median_f64(values: &mut [f64]) -> f64 {
-    crate::geometry::plane::median(values)
 }
 
 #[cfg(test)]

@@ -1,0 +1,55 @@
+//! Small numeric helpers at the bottom of the crate: order statistics, the root mean
+//! square, and a seeded random number generator ([`rng`]).
+//!
+//! **Invariant:** this module depends on nothing else in the crate, so that every layer
+//! (vision, geometry, measure, synth, replay) may use it without a cycle.
+
+pub mod rng;
+
+/// Median of a slice (reorders it): the element of rank `len / 2`, so the upper of the two
+/// middle values for an even length; 0 for an empty slice.
+pub fn median(values: &mut [f64]) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let mid = values.len() / 2;
+    let (_, m, _) = values.select_nth_unstable_by(mid, f64::total_cmp);
+    *m
+}
+
+/// [`median`] of owned values (for a median of values collected on the spot).
+pub fn median_of(mut values: Vec<f64>) -> f64 {
+    median(&mut values)
+}
+
+/// Root mean square, `sqrt(sum x² / n)`, in the unit of the values; NaN for no values.
+pub fn rms(values: impl IntoIterator<Item = f64>) -> f64 {
+    let (sum_sq, n) = values.into_iter().fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
+    (sum_sq / n as f64).sqrt()
+}
+
+/// Arithmetic mean, in the unit of the values; NaN for no values.
+pub fn mean(values: impl IntoIterator<Item = f64>) -> f64 {
+    let (sum, n) = values.into_iter().fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    sum / n as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_takes_the_upper_middle_and_is_zero_when_empty() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), 3.0);
+        assert_eq!(median(&mut []), 0.0);
+        assert_eq!(median_of(vec![-1.0, f64::INFINITY, 5.0]), 5.0);
+    }
+
+    #[test]
+    fn rms_and_mean_of_hand_computed_values() {
+        assert_eq!(rms([3.0, 4.0, 0.0, 0.0]), 2.5);
+        assert_eq!(mean([1.0, 2.0, 6.0]), 3.0);
+        assert!(rms(std::iter::empty()).is_nan() && mean(Vec::new()).is_nan());
+    }
+}
