@@ -1,6 +1,7 @@
 //! Why a capture could not be measured: the stage, a stable machine-readable kind, and a
-//! message with the numbers.
+//! message with the numbers; beside them, what was seen up to the failing stage.
 
+use super::{Diagnostics, Observations};
 use serde::Serialize;
 
 /// The pipeline stage at which a measurement failed.
@@ -94,7 +95,10 @@ impl ErrorKind {
 }
 
 /// A measurement failure.
-#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, serde::Deserialize)]
+///
+/// Serialised as `{"stage", "kind", "message"}` (what was seen stays out of the wire
+/// shape), and compared by those three fields alone.
+#[derive(Debug, Clone, thiserror::Error, Serialize, serde::Deserialize)]
 #[error("{stage_name}: {message}", stage_name = stage.name())]
 pub struct MeasureError {
     /// Where it failed.
@@ -103,12 +107,41 @@ pub struct MeasureError {
     pub kind: ErrorKind,
     /// A sentence with the numbers.
     pub message: String,
+    /// What the measurement saw up to the failing stage, for overlays and diagnosis; `None`
+    /// when nothing was seen (the images were not decoded) or the error came from elsewhere
+    /// (the robot pose).
+    #[serde(skip)]
+    pub seen: Option<Box<Seen>>,
+}
+
+/// What a measurement saw up to the stage that refused it: the diagnostics filled in so far
+/// and the observations in pixels (laser stripe centres, rim edgels, the fitted rim if any).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Seen {
+    /// The diagnostics of the stages that ran.
+    pub diagnostics: Diagnostics,
+    /// The observations of the stages that ran, px.
+    pub observations: Observations,
+}
+
+impl PartialEq for MeasureError {
+    /// Equal stage, kind and message; what was seen is not compared.
+    fn eq(&self, other: &Self) -> bool {
+        self.stage == other.stage && self.kind == other.kind && self.message == other.message
+    }
 }
 
 impl MeasureError {
-    /// A new error.
+    /// A new error, with nothing seen.
     pub fn new(stage: Stage, kind: ErrorKind, message: impl Into<String>) -> Self {
-        Self { stage, kind, message: message.into() }
+        Self { stage, kind, message: message.into(), seen: None }
+    }
+
+    /// The same error, carrying what was seen up to it.
+    #[must_use]
+    pub fn with_seen(mut self, diagnostics: Diagnostics, observations: Observations) -> Self {
+        self.seen = Some(Box::new(Seen { diagnostics, observations }));
+        self
     }
 }
 

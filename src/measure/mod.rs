@@ -26,7 +26,7 @@ use crate::vision::Gray;
 use crate::vision::hole::{Blob, fccsp_center, find_dark_blobs};
 use crate::vision::laser::{LineRun, StripeOptions, StripePoint, background_level, keep_continuous, scan_stripe};
 use crate::vision::rim::{RimEdgel, RimOptions, RimSearch, refine_along_normals, trace_rim};
-pub use error::{ErrorKind, MeasureError, Stage};
+pub use error::{ErrorKind, MeasureError, Seen, Stage};
 use nalgebra::{Point2, Point3, Unit, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;

@@ -1,8 +1,11 @@
 //! An overlay image for people: the LED image in grey with the laser image in red, the
 //! stripe centres (green: used for the plane, yellow: not used), the rim edgels (cyan:
 //! used, red: rejected), the fitted rim (magenta) and the centre (a white cross).
+//!
+//! It draws from the observations alone, so that a refusal, which carries what was seen up
+//! to its stage, has an overlay too ([`draw_refusal`]).
 
-use super::{Observations, SensorMeasurement};
+use super::{MeasureError, Observations, SensorMeasurement};
 use crate::vision::Gray;
 use nalgebra::Point2;
 
@@ -35,8 +38,9 @@ impl Rgb {
     }
 }
 
-/// Draws the observations of a measurement over its two images.
-pub fn draw_overlay(laser: &Gray, led: &Gray, observations: &Observations) -> Rgb {
+/// Draws observations (px) over the two images of their capture; the result has the LED
+/// image's size. Any part of the observations may be empty.
+pub fn draw_observations(laser: &Gray, led: &Gray, observations: &Observations) -> Rgb {
     let (w, h) = (led.width, led.height);
     let scale = 255.0 / led.full_scale;
     let mut rgb = Rgb { width: w, height: h, data: vec![0; 3 * w * h] };
@@ -71,7 +75,19 @@ pub fn draw_overlay(laser: &Gray, led: &Gray, observations: &Observations) -> Rg
     rgb
 }
 
+/// The earlier name of [`draw_observations`].
+#[deprecated(note = "use draw_observations")]
+pub fn draw_overlay(laser: &Gray, led: &Gray, observations: &Observations) -> Rgb {
+    draw_observations(laser, led, observations)
+}
+
 /// Draws a successful measurement.
 pub fn draw_measurement(laser: &Gray, led: &Gray, m: &SensorMeasurement) -> Rgb {
-    draw_overlay(laser, led, &m.observations)
+    draw_observations(laser, led, &m.observations)
+}
+
+/// Draws what a refused measurement saw up to its failing stage; `None` when it carries
+/// nothing seen (a decoding or pose error).
+pub fn draw_refusal(laser: &Gray, led: &Gray, e: &MeasureError) -> Option<Rgb> {
+    e.seen.as_ref().map(|seen| draw_observations(laser, led, &seen.observations))
 }
