@@ -1,0 +1,166 @@
+//! Stage 1: the laser stripes of the laser image → sub-pixel centres → rays → points on the
+//! calibrated laser sheets, per line.
+//!
+//! Both scans run first: a steep piece of one line (its arc on a hole's wall) also shows in
+//! the other line's scan, and what both scans found belongs to neither line. Each line's
+//! centres are then filtered for continuity and triangulated through the camera model.
+
+use super::{ErrorKind, MeasureError, Stage};
+use crate::calib::{LaserId, SensorCalibration};
+use crate::numeric::median_of;
+use crate::vision::Gray;
+use crate::vision::laser::{LineRun, StripeOptions, StripePoint, background_level, keep_continuous, scan_stripe};
+use nalgebra::{Point2, Point3, Vector3};
+use std::collections::HashSet;
+
+/// One laser line as seen: its stripe centres that triangulate onto its sheet.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LaserLine {
+    /// Which line.
+    pub id: LaserId,
+    /// Along which image axis it runs (so which way it was scanned).
+    pub run: LineRun,
+    /// The points on the laser sheet, mm, sensor frame; one per entry of `pixels`.
+    pub points_in_sensor: Vec<Point3<f64>>,
+    /// The stripe centres, px.
+    pub pixels: Vec<Point2<f64>>,
+    /// Median peak level of the stripe, grey levels (0 without centres).
+    pub peak_level_dn: f64,
+    /// Clipped pixels in the stripe runs.
+    pub clipped_px: usize,
+}
+
+/// Both laser lines of a laser image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LaserLines {
+    /// Lines x and y, in the order of [`LaserId::BOTH`] (position = [`LaserId::index`]).
+    pub lines: [LaserLine; 2],
+    /// Clipped pixels in the whole laser image.
+    pub image_clipped_px: usize,
+    /// The level a stripe peak must reach to be detected, grey levels.
+    pub detect_level_dn: f32,
+}
+
+impl LaserLines {
+    /// One line.
+    pub fn line(&self, id: LaserId) -> &LaserLine {
+        &self.lines[id.index()]
+    }
+
+    /// Every point of both lines, mm, sensor frame, with its line's index as its group
+    /// (line x first).
+    pub fn points_with_groups(&self) -> (Vec<Point3<f64>>, Vec<usize>) {
+        let points = self.lines.iter().flat_map(|l| l.points_in_sensor.iter().copied()).collect();
+        let groups =
+            self.lines.iter().flat_map(|l| std::iter::repeat_n(l.id.index(), l.points_in_sensor.len())).collect();
+        (points, groups)
+    }
+
+    /// Refuses a line (x first) with fewer than `min_points_per_line` points.
+    ///
+    /// # Errors
+    /// [`ErrorKind::LaserLineMissing`] at [`Stage::LaserLines`], naming the line.
+    pub fn check_points_per_line(&self, min_points_per_line: usize) -> Result<(), MeasureError> {
+        for line in &self.lines {
+            let found = line.points_in_sensor.len();
+            if found < min_points_per_line {
+                let (axis, along) = match line.run {
+                    LineRun::AlongU => ("columns", "rows"),
+                    LineRun::AlongV => ("rows", "columns"),
+                };
+                return Err(MeasureError::new(
+                    Stage::LaserLines,
+                    ErrorKind::LaserLineMissing,
+                    format!(
+                        "laser line {} not found in the laser image: {found} stripe centres in the {axis} scanned across {along} (at least {min_points_per_line} needed above {:.0} DN)",
+                        line.id, self.detect_level_dn
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Finds both laser lines in the laser image (grey levels, the calibration's size) and
+/// triangulates their stripe centres onto the calibrated laser sheets.
+///
+/// # Errors
+/// [`ErrorKind::LaserImageBlack`] at [`Stage::LaserLines`] when no pixel reaches the
+/// detection level.
+pub fn find_laser_lines(
+    calib: &SensorCalibration,
+    laser: &Gray,
+    options: &StripeOptions,
+) -> Result<LaserLines, MeasureError> {
+    let bg = background_level(laser);
+    let detect_level =
+        bg.median + (options.min_peak_fraction * laser.full_scale).max(options.min_peak_sigmas * bg.sigma);
+    if bg.max < detect_level {
+        return Err(MeasureError::new(
+            Stage::LaserLines,
+            ErrorKind::LaserImageBlack,
+            format!(
+                "laser image is black: brightest pixel {:.0} DN, background {:.1} DN, a stripe needs {:.0} DN",
+                bg.max, bg.median, detect_level
+            ),
+        ));
+    }
+    let raw = LaserId::BOTH.map(|id| scan_stripe(laser, line_run(calib, id), &bg, options));
+    let [raw_x, raw_y] = drop_shared_detections(raw);
+    let triangulate = |id: LaserId, raw: Vec<StripePoint>| {
+        let run = line_run(calib, id);
+        triangulate_line(calib, id, run, &keep_continuous(raw, run, options.continuity_px))
+    };
+    Ok(LaserLines {
+        lines: [triangulate(LaserId::X, raw_x), triangulate(LaserId::Y, raw_y)],
+        image_clipped_px: bg.clipped_pixels,
+        detect_level_dn: detect_level,
+    })
+}
+
+/// The stripe centres of one line whose rays meet its laser sheet, with those points.
+fn triangulate_line(calib: &SensorCalibration, id: LaserId, run: LineRun, stripe: &[StripePoint]) -> LaserLine {
+    let mut points = Vec::with_capacity(stripe.len());
+    let mut pixels = Vec::with_capacity(stripe.len());
+    let mut kept = Vec::with_capacity(stripe.len());
+    for s in stripe {
+        if let Some(p) = calib.camera.ray_in_sensor(s.pixel).and_then(|ray| calib.laser(id).intersect_ray(&ray)) {
+            points.push(p);
+            pixels.push(s.pixel);
+            kept.push(*s);
+        }
+    }
+    LaserLine {
+        id,
+        run,
+        points_in_sensor: points,
+        pixels,
+        peak_level_dn: median_of(kept.iter().map(|s| f64::from(s.peak)).collect()),
+        clipped_px: kept.iter().map(|s| usize::from(s.clipped)).sum(),
+    }
+}
+
+/// Drops the stripe centres that both scans found (within 2 px of each other, by 2 px cells).
+fn drop_shared_detections(raw: [Vec<StripePoint>; 2]) -> [Vec<StripePoint>; 2] {
+    const CELL: f64 = 2.0;
+    let key = |p: &Point2<f64>| ((p.x / CELL).floor() as i64, (p.y / CELL).floor() as i64);
+    let cells: [HashSet<(i64, i64)>; 2] = raw.each_ref().map(|l| l.iter().map(|s| key(&s.pixel)).collect());
+    let not_in = |line: Vec<StripePoint>, other: &HashSet<(i64, i64)>| -> Vec<StripePoint> {
+        line.into_iter()
+            .filter(|s| {
+                let (cx, cy) = key(&s.pixel);
+                !(-1..=1).any(|dx| (-1..=1).any(|dy| other.contains(&(cx + dx, cy + dy))))
+            })
+            .collect()
+    };
+    let [x, y] = raw;
+    [not_in(x, &cells[1]), not_in(y, &cells[0])]
+}
+
+/// Along which image axis a laser line runs: the direction of the sheet's intersection
+/// with a frontal plane, seen in the image.
+pub fn line_run(calib: &SensorCalibration, id: LaserId) -> LineRun {
+    let dir = calib.laser(id).normal.cross(&Vector3::z());
+    if (dir.x * calib.camera.fx).abs() >= (dir.y * calib.camera.fy).abs() { LineRun::AlongU } else { LineRun::AlongV }
+}
