@@ -4,7 +4,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use holesight::calib::SensorCalibration;
 use holesight::dataset::Frame;
-use holesight::measure::record::{CaptureInput, CaptureOutcome, measure_capture};
+use holesight::measure::record::{CaptureOutcome, DEFAULT_MAX_PIXELS, measure_capture};
 use holesight::measure::{MeasureOptions, Method};
 use holesight::robot::{PoseConventions, Robot, RobotPose};
 use nalgebra::Point2;
@@ -308,20 +308,51 @@ fn run_measure(args: &MeasureArgs) -> Result<ExitCode> {
         nominal_diameter_mm: args.diameter_mm,
         ..MeasureOptions::default()
     };
-    let input = CaptureInput { laser: &laser, led: &led, pose: pose.as_ref() };
-    let result = measure_capture(&calib, robot.as_ref(), &input, &options);
+    let frames = match (&robot, &pose) {
+        (Some(robot), Some(pose)) => Some(robot.frames(pose).map_err(|e| {
+            holesight::measure::MeasureError::new(
+                holesight::measure::Stage::Robot,
+                holesight::measure::ErrorKind::BadPose,
+                e.to_string(),
+            )
+        })),
+        _ => None,
+    };
+    let result = frames
+        .transpose()
+        .and_then(|frames| measure_capture(&calib, frames.as_ref(), &laser, &led, &options, DEFAULT_MAX_PIXELS));
     let frame = if pose.is_some() { Frame::Base } else { Frame::Sensor };
     let code = match &result {
-        Ok((_, m, laser_img, led_img)) => {
+        Ok(captured) => {
             if let Some(path) = &args.overlay {
-                let png = holesight::measure::overlay::draw_measurement(laser_img, led_img, m).to_png();
+                let png = holesight::measure::overlay::draw_measurement(
+                    &captured.laser,
+                    &captured.led,
+                    &captured.measurement,
+                )
+                .to_png();
                 std::fs::write(path, png).with_context(|| format!("overlay {}", path.display()))?;
             }
             ExitCode::SUCCESS
         }
-        Err(_) => ExitCode::from(1),
+        Err(e) => {
+            // A refusal has an overlay too: what was seen up to the failing stage.
+            if let (Some(path), Some(_)) = (&args.overlay, &e.seen) {
+                use holesight::vision::{Gray, ImageRole};
+                let decoded = (
+                    Gray::decode(&laser, ImageRole::Laser, DEFAULT_MAX_PIXELS),
+                    Gray::decode(&led, ImageRole::Led, DEFAULT_MAX_PIXELS),
+                );
+                if let (Ok(l), Ok(d)) = decoded {
+                    if let Some(rgb) = holesight::measure::overlay::draw_refusal(&l, &d, e) {
+                        std::fs::write(path, rgb.to_png()).with_context(|| format!("overlay {}", path.display()))?;
+                    }
+                }
+            }
+            ExitCode::from(1)
+        }
     };
-    let outcome = CaptureOutcome::from_result(result.map(|r| r.0), frame);
+    let outcome = CaptureOutcome::from_result(result.map(|c| c.record), frame);
     println!("{}", serde_json::to_string_pretty(&outcome)?);
     Ok(code)
 }

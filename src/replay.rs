@@ -9,7 +9,7 @@
 
 use crate::calib::SensorCalibration;
 use crate::dataset::{Capture, DatasetDir, DatasetError, Frame};
-use crate::measure::record::{CaptureInput, CaptureOutcome, measure_capture};
+use crate::measure::record::{CaptureOutcome, Captured, DEFAULT_MAX_PIXELS, measure_capture};
 use crate::measure::{ErrorKind, MeasureError, MeasureOptions, Method, Stage, Timings};
 use crate::robot::{Robot, RobotPose};
 use rayon::prelude::*;
@@ -253,10 +253,16 @@ impl Replayer {
                 "the truth is in the base frame but the dataset has no robot",
             ));
         }
-        let input = CaptureInput { laser: &laser, led: &led, pose: pose.as_ref() };
-        match measure_capture(&self.calib, self.robot.as_ref(), &input, options) {
+        let frames = match (&self.robot, &pose) {
+            (Some(robot), Some(pose)) => match robot.frames(pose) {
+                Ok(frames) => Some(frames),
+                Err(e) => return fail(MeasureError::new(Stage::Robot, ErrorKind::BadPose, e.to_string())),
+            },
+            _ => None,
+        };
+        match measure_capture(&self.calib, frames.as_ref(), &laser, &led, options, DEFAULT_MAX_PIXELS) {
             Err(e) => fail(e),
-            Ok((mut record, ..)) => {
+            Ok(Captured { mut record, .. }) => {
                 let timings = record.timings.take();
                 let outcome = CaptureOutcome::from_result(Ok(record), frame);
                 let (error_mm, diameter_error_mm) = match (&capture.truth, outcome.center_mm, outcome.diameter_mm) {

@@ -6,7 +6,7 @@ mod common;
 
 use holesight::calib::SensorCalibration;
 use holesight::dataset::DatasetDir;
-use holesight::measure::record::{CaptureInput, measure_capture};
+use holesight::measure::record::{DEFAULT_MAX_PIXELS, measure_capture};
 use holesight::measure::{MeasureOptions, Method, measure};
 use holesight::synth::{PlateCase, SetSpec, seeded_plate_set, seeded_plate_set_with};
 use holesight::vision::Gray;
@@ -141,9 +141,9 @@ fn mitsuba_sensor_renders_are_measured_within_10_um() {
     for capture in &ds.dataset.captures {
         let laser = common::read(&ds.path(&capture.laser_image));
         let led = common::read(&ds.path(&capture.led_image));
-        let input = CaptureInput { laser: &laser, led: &led, pose: None };
-        let (record, ..) = measure_capture(&calib, None, &input, &MeasureOptions::default())
-            .unwrap_or_else(|e| panic!("{}: {e}", capture.id));
+        let record = measure_capture(&calib, None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS)
+            .unwrap_or_else(|e| panic!("{}: {e}", capture.id))
+            .record;
         let truth = capture.truth.as_ref().unwrap();
         let centre = common::dist_um(record.center_in_sensor_mm, truth.center_mm);
         let diameter = 1000.0 * (record.diameter_mm - truth.diameter_mm).abs();

@@ -4,7 +4,7 @@
 mod common;
 
 use holesight::calib::SensorCalibration;
-use holesight::measure::record::{CaptureInput, measure_capture};
+use holesight::measure::record::{DEFAULT_MAX_PIXELS, measure_capture};
 use holesight::measure::{ErrorKind, MeasureError, MeasureOptions, Stage};
 use holesight::synth::plate::{PlateHole, PlateScene, RenderOptions, RenderedCapture, render};
 use holesight::synth::{PlateParams, scene_from_params};
@@ -29,8 +29,7 @@ fn taught() -> PlateScene {
 
 fn measure_rendered(r: &RenderedCapture) -> Result<holesight::measure::record::MeasurementRecord, MeasureError> {
     let (laser, led) = (r.laser.to_png_8bit(), r.led.to_png_8bit());
-    let input = CaptureInput { laser: &laser, led: &led, pose: None };
-    measure_capture(&calib(), None, &input, &MeasureOptions::default()).map(|r| r.0)
+    measure_capture(&calib(), None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS).map(|c| c.record)
 }
 
 fn expect_error(r: &RenderedCapture, stage: Stage, kind: ErrorKind, words: &str) -> MeasureError {
@@ -123,12 +122,13 @@ fn a_truncated_png_and_a_file_that_is_no_image() {
     let r = render(&calib(), &taught(), &RenderOptions::default());
     let (laser, led) = (r.laser.to_png_8bit(), r.led.to_png_8bit());
     let truncated = &laser[..laser.len() / 2];
-    let input = CaptureInput { laser: truncated, led: &led, pose: None };
-    let err = measure_capture(&calib(), None, &input, &MeasureOptions::default()).unwrap_err();
+    let err =
+        measure_capture(&calib(), None, truncated, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS).unwrap_err();
     assert_eq!((err.stage, err.kind), (Stage::Decode, ErrorKind::ImageDecode));
     assert!(err.to_string().starts_with("decode: laser image: cannot decode"), "{err}");
-    let input = CaptureInput { laser: &laser, led: b"{\"not\": \"an image\"}", pose: None };
-    let err = measure_capture(&calib(), None, &input, &MeasureOptions::default()).unwrap_err();
+    let not_an_image = b"{\"not\": \"an image\"}";
+    let err = measure_capture(&calib(), None, &laser, not_an_image, &MeasureOptions::default(), DEFAULT_MAX_PIXELS)
+        .unwrap_err();
     assert_eq!(err.to_string(), "decode: LED image: cannot decode: not a PNG or TIFF file");
 }
 
@@ -137,8 +137,8 @@ fn an_image_whose_size_differs_from_the_calibration() {
     let small = Gray::new(640, 480, 20.0, 255.0).to_png_8bit();
     let r = render(&calib(), &taught(), &RenderOptions::default());
     let led = r.led.to_png_8bit();
-    let input = CaptureInput { laser: &small, led: &led, pose: None };
-    let err = measure_capture(&calib(), None, &input, &MeasureOptions::default()).unwrap_err();
+    let err =
+        measure_capture(&calib(), None, &small, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS).unwrap_err();
     assert_eq!(err.kind, ErrorKind::SizeMismatch);
     assert_eq!(err.to_string(), "decode: laser image: size 640 x 480 px differs from the calibration's 1300 x 1030 px");
 }
@@ -185,8 +185,9 @@ fn sixteen_bit_and_tiff_images_measure_the_same() {
     };
     for format in [image::ImageFormat::Png, image::ImageFormat::Tiff] {
         let (laser, led) = (encode(&r.laser, format), encode(&r.led, format));
-        let input = CaptureInput { laser: &laser, led: &led, pose: None };
-        let (m, ..) = measure_capture(&calib(), None, &input, &MeasureOptions::default()).unwrap();
+        let m = measure_capture(&calib(), None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS)
+            .unwrap()
+            .record;
         assert!(common::dist_um(m.center_in_sensor_mm, eight.center_in_sensor_mm) < 0.05, "{format:?}");
         assert_eq!(m.diagnostics.full_scale_dn, 65535.0);
     }

@@ -4,7 +4,7 @@
 mod common;
 
 use common::openapi::{check_schema, spec};
-use holesight::measure::record::{CaptureInput, CaptureOutcome, measure_capture};
+use holesight::measure::record::{CaptureOutcome, DEFAULT_MAX_PIXELS, measure_capture};
 use holesight::measure::{ErrorKind, MeasureOptions, Stage};
 use holesight::synth::plate::{RenderOptions, render};
 use holesight::synth::{PlateParams, scene_from_params};
@@ -28,9 +28,8 @@ fn measured_and_refused_outcomes_match_the_spec() {
     };
     let r = render(&calib, &scene_from_params(&calib, &params), &RenderOptions::default());
     let (laser, led) = (r.laser.to_png_8bit(), r.led.to_png_8bit());
-    let input = CaptureInput { laser: &laser, led: &led, pose: None };
     let outcome = CaptureOutcome::from_result(
-        measure_capture(&calib, None, &input, &MeasureOptions::default()).map(|r| r.0),
+        measure_capture(&calib, None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS).map(|c| c.record),
         holesight::dataset::Frame::Sensor,
     );
     assert!(outcome.ok);

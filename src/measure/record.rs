@@ -7,7 +7,7 @@
 use super::{Diagnostics, ErrorKind, MeasureError, MeasureOptions, Method, SensorMeasurement, Stage, Timings, measure};
 use crate::calib::SensorCalibration;
 use crate::dataset::Frame;
-use crate::robot::{Robot, RobotFrames, RobotPose, pose::to_matrix_rows};
+use crate::robot::{RobotFrames, RobotPose, pose::to_matrix_rows};
 use crate::vision::{Gray, ImageRole};
 use serde::{Deserialize, Serialize};
 
@@ -124,31 +124,40 @@ pub struct CaptureInput<'a> {
 /// Decoding limits.
 pub const DEFAULT_MAX_PIXELS: u64 = 40_000_000;
 
-/// Decodes both images (refusing sizes that differ from the calibration), measures, and
-/// maps the hole into the base frame through the robot chain when a pose is given.
-/// Returns the record, the measurement (for overlays) and the decoded images.
+/// A measured capture.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Captured {
+    /// The measurement object (in the base frame too when the robot's frames were given).
+    pub record: MeasurementRecord,
+    /// The measurement in the sensor frame, with its observations (for overlays).
+    pub measurement: SensorMeasurement,
+    /// The decoded laser image.
+    pub laser: Gray,
+    /// The decoded LED image.
+    pub led: Gray,
+}
+
+/// Decodes both image files (PNG or TIFF, at most `max_pixels` pixels each; sizes that
+/// differ from the calibration are refused), measures, and maps the hole into the base frame
+/// through `frames` when given (`base_from_sensor` of the capture's robot pose).
 ///
 /// # Errors
 /// A [`MeasureError`] naming the image or stage.
 pub fn measure_capture(
     calib: &SensorCalibration,
-    robot: Option<&Robot>,
-    input: &CaptureInput<'_>,
+    frames: Option<&RobotFrames>,
+    laser: &[u8],
+    led: &[u8],
     options: &MeasureOptions,
-) -> Result<(MeasurementRecord, SensorMeasurement, Gray, Gray), MeasureError> {
+    max_pixels: u64,
+) -> Result<Captured, MeasureError> {
     let started = std::time::Instant::now();
-    let laser = Gray::decode(input.laser, ImageRole::Laser, DEFAULT_MAX_PIXELS)?;
-    let led = Gray::decode(input.led, ImageRole::Led, DEFAULT_MAX_PIXELS)?;
+    let laser = Gray::decode(laser, ImageRole::Laser, max_pixels)?;
+    let led = Gray::decode(led, ImageRole::Led, max_pixels)?;
     let decode_ms = started.elapsed().as_secs_f64() * 1000.0;
-    let frames = match (robot, input.pose) {
-        (Some(robot), Some(pose)) => {
-            Some(robot.frames(pose).map_err(|e| MeasureError::new(Stage::Robot, ErrorKind::BadPose, e.to_string()))?)
-        }
-        _ => None,
-    };
-    let m = measure(calib, &laser, &led, options)?;
-    let record = record_of(&m, frames.as_ref(), decode_ms);
-    Ok((record, m, laser, led))
+    let measurement = measure(calib, &laser, &led, options)?;
+    let record = record_of(&measurement, frames, decode_ms);
+    Ok(Captured { record, measurement, laser, led })
 }
 
 /// The measurement object of a measurement, with the hole mapped into the base frame when
