@@ -145,3 +145,69 @@ fn gap_mismatch(on_plane: &[(f64, f64)], line: &ImageLine, other: Option<&ImageL
             .fold(0.0, f64::max),
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A round rim of radius 50 px about (200, 200) px.
+    fn rim() -> RimShape {
+        let ring: Vec<Point2<f64>> = (0..360)
+            .map(|k| (k as f64 + 0.5).to_radians())
+            .map(|a| Point2::new(200.0 + 50.0 * a.cos(), 200.0 + 50.0 * a.sin()))
+            .collect();
+        RimShape::from_polyline(Point2::new(200.0, 200.0), &ring)
+    }
+
+    /// (along, across) of a line along u at row `v`, every 1 px, outside the rim.
+    fn stripe(v: f64, extra_u: &[f64]) -> Vec<(f64, f64)> {
+        (60..=140).chain(260..=340).map(f64::from).chain(extra_u.iter().copied()).map(|u| (u, v)).collect()
+    }
+
+    #[test]
+    fn a_line_is_fitted_through_its_points_near_the_centre() {
+        let points: Vec<(f64, f64)> = (0..100).map(|a| (f64::from(a), 3.0 + 0.5 * f64::from(a))).collect();
+        let line = ImageLine::fit(LineRun::AlongV, &points, &Point2::new(30.0, 50.0), 60.0).unwrap();
+        assert!((line.slope - 0.5).abs() < 1e-12);
+        // Along v: the pixel (across, along); (23, 40) is on it, (23 + 5, 40) is 5 / sqrt(1.25) off.
+        assert!(line.distance(&Point2::new(23.0, 40.0)) < 1e-12);
+        assert!((line.distance(&Point2::new(28.0, 40.0)) - 5.0 / 1.25f64.sqrt()).abs() < 1e-12);
+        assert!((line.point_at(40.0) - Point2::new(23.0, 40.0)).norm() < 1e-12);
+        assert!(ImageLine::fit(LineRun::AlongV, &points[..9], &Point2::new(0.0, 0.0), 60.0).is_none());
+    }
+
+    #[test]
+    fn the_gap_mismatch_is_the_depth_of_the_deepest_surface_point_inside_the_rim() {
+        let rim = rim();
+        let on_plane = stripe(200.0, &[]);
+        let line = ImageLine::fit(LineRun::AlongU, &on_plane, &rim.center_px, 150.0).unwrap();
+        assert_eq!(gap_mismatch(&on_plane, &line, None, &rim), Some(0.0));
+        // A surface point 5 px inside the rim, then one near the other line: not judged.
+        let shifted = stripe(200.0, &[155.0]);
+        let m = gap_mismatch(&shifted, &line, None, &rim).unwrap();
+        assert!((m - 5.0).abs() < 1e-9, "{m}");
+        let other = ImageLine::fit(LineRun::AlongV, &stripe(150.0, &[]), &rim.center_px, 150.0).unwrap();
+        assert!(other.distance(&Point2::new(155.0, 200.0)) < 12.0);
+        assert_eq!(gap_mismatch(&shifted, &line, Some(&other), &rim), Some(0.0));
+        // A line 60 px from the centre does not cross the hole.
+        let away = stripe(260.0, &[]);
+        let line = ImageLine::fit(LineRun::AlongU, &away, &rim.center_px, 150.0).unwrap();
+        assert_eq!(gap_mismatch(&away, &line, None, &rim), None);
+    }
+
+    #[test]
+    fn a_line_on_the_surface_inside_the_rim_means_the_robot_moved() {
+        let gates = QualityGates::default();
+        let mut diag = Diagnostics::default();
+        diag.laser_x.gap_mismatch_px = Some(4.0);
+        diag.laser_y.gap_mismatch_px = None;
+        check_gap_mismatches(&diag, &gates).unwrap();
+        diag.laser_y.gap_mismatch_px = Some(4.3);
+        let err = check_gap_mismatches(&diag, &gates).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::Consistency, ErrorKind::RobotMoved));
+        assert_eq!(
+            err.message,
+            "laser line y lies on the surface 4.3 px inside the hole's rim seen in the LED image (at most 4.0 px): the robot moved between the shots"
+        );
+    }
+}

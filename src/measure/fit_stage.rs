@@ -172,3 +172,88 @@ fn project_circle(calib: &SensorCalibration, plane: &Plane, hole: &SensorHole, p
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::measure::test_support::calib;
+    use crate::vision::rim::RimOptions;
+    use nalgebra::Unit;
+
+    /// A plane through (1, -2, 100) mm tilted 20° about an axis in x-y, normal towards the sensor.
+    fn tilted() -> Plane {
+        let normal =
+            Unit::new_normalize(Vector3::new(20f64.to_radians().tan() * 0.6, 20f64.to_radians().tan() * 0.8, -1.0));
+        Plane::through(&Point3::new(1.0, -2.0, 100.0), normal)
+    }
+
+    /// The edgels of a 6 mm circle about (1, -2, 100) mm in `plane`: exact projections, px.
+    fn exact_edgels(plane: &Plane, count: usize) -> Vec<RimEdgel> {
+        let (e1, e2) = plane.basis(&Vector3::y());
+        (0..count)
+            .map(|k| {
+                let a = std::f64::consts::TAU * k as f64 / count as f64;
+                let p = Point3::new(1.0, -2.0, 100.0) + (e1 * a.cos() + e2 * a.sin()) * 3.0;
+                let pixel = calib().camera.project(&p).unwrap();
+                RimEdgel { pixel, angle_rad: a, outer_level: 200.0, inner_level: 20.0, outer_clipped: false }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn both_methods_recover_an_exact_circle_in_a_tilted_plane() {
+        let plane = tilted();
+        // No second pass (it would trace the rim in the LED image, which has none here).
+        let led = Gray::new(1300, 1030, 100.0, 255.0);
+        let rim = RimOptions { refine_points: 0, ..RimOptions::default() };
+        for method in [Method::Robust, Method::Paper] {
+            let options = MeasureOptions { method, rim, ..MeasureOptions::default() };
+            let fitted = fit_hole(calib(), &led, &plane, &exact_edgels(&plane, 360), &options).unwrap();
+            let c = fitted.hole.center_in_sensor;
+            assert!((c - Point3::new(1.0, -2.0, 100.0)).norm() < 1e-7, "{method:?}: {c}");
+            assert!((fitted.hole.diameter_mm - 6.0).abs() < 1e-7, "{method:?}: {}", fitted.hole.diameter_mm);
+            assert_eq!(fitted.hole.normal_in_sensor, plane.normal);
+            assert!(fitted.rms_mm < 1e-7);
+            assert_eq!((fitted.rim_px.len(), fitted.inliers.iter().filter(|k| **k).count()), (360, 360));
+            assert_eq!(fitted.rim_coverage, 1.0);
+            // Seen from the origin, the line of sight to (1, -2, 100) is 20.0° off the normal
+            // to within the 1.3° of the offset.
+            assert!((fitted.view_angle_deg - 20.0).abs() < 1.5, "{}", fitted.view_angle_deg);
+            assert_eq!(fitted.fitted_rim_px.len(), 180);
+            assert!((fitted.center_px.unwrap() - calib().camera.project(&c).unwrap()).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn two_rim_points_are_no_circle() {
+        let plane = tilted();
+        let led = Gray::new(1300, 1030, 100.0, 255.0);
+        let edgels = exact_edgels(&plane, 2);
+        let err = fit_hole(calib(), &led, &plane, &edgels, &MeasureOptions::default()).unwrap_err();
+        assert_eq!(
+            (err.stage, err.kind, err.message.as_str()),
+            (Stage::Fit, ErrorKind::FitFailed, "the rim circle fit did not converge")
+        );
+        let paper = MeasureOptions { method: Method::Paper, ..MeasureOptions::default() };
+        let err = fit_hole(calib(), &led, &plane, &edgels, &paper).unwrap_err();
+        assert_eq!(
+            (err.stage, err.kind, err.message.as_str()),
+            (Stage::Fit, ErrorKind::FitFailed, "the rim conic is not an ellipse")
+        );
+    }
+
+    #[test]
+    fn coverage_counts_the_10_degree_sectors_holding_used_points() {
+        let plane = Plane::through(&Point3::new(0.0, 0.0, 100.0), -Vector3::z_axis());
+        let (e1, e2) = plane.basis(&Vector3::x());
+        let center = Point3::new(0.0, 0.0, 100.0);
+        // One point in the middle of each sector; the second half not used.
+        let rim: Vec<Point3<f64>> = (0..36)
+            .map(|k| (10.0 * k as f64 + 5.0).to_radians())
+            .map(|a| center + (e1 * a.cos() + e2 * a.sin()) * 4.0)
+            .collect();
+        let used: Vec<bool> = (0..36).map(|k| k < 18).collect();
+        assert_eq!(sector_coverage(&plane, &center, &rim, &used), 0.5);
+        assert_eq!(sector_coverage(&plane, &center, &rim, &[true; 36]), 1.0);
+    }
+}

@@ -59,3 +59,65 @@ pub fn check_quality_gates(diag: &Diagnostics, gates: &QualityGates) -> Result<(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Diagnostics of a good 8-bit capture.
+    fn good() -> Diagnostics {
+        Diagnostics {
+            full_scale_dn: 255.0,
+            plane_rms_um: 1.2,
+            rim_clipped_fraction: 0.0,
+            rim_contrast_dn: 120.0,
+            rim_coverage: 1.0,
+            fit_rms_um: 0.8,
+            ..Diagnostics::default()
+        }
+    }
+
+    #[test]
+    fn a_good_capture_passes_and_each_gate_refuses_with_its_kind() {
+        let gates = QualityGates::default();
+        check_quality_gates(&good(), &gates).unwrap();
+        let cases: [(Diagnostics, ErrorKind, &str); 5] = [
+            (
+                Diagnostics { plane_rms_um: 25.5, ..good() },
+                ErrorKind::PlaneResidualHigh,
+                "laser points scatter 25.5 µm RMS about the surface plane (at most 25.0 µm)",
+            ),
+            (
+                Diagnostics { rim_clipped_fraction: 0.3, ..good() },
+                ErrorKind::RimClipped,
+                "LED image: 30 % of the rim is clipped on its lit side (at most 25 %)",
+            ),
+            (
+                Diagnostics { rim_contrast_dn: 15.0, ..good() },
+                ErrorKind::RimContrastLow,
+                "LED image: rim contrast 15.0 DN is below 15.3 DN",
+            ),
+            (
+                Diagnostics { rim_coverage: 0.5, ..good() },
+                ErrorKind::RimCoverageLow,
+                "the rim points used cover 50 % of the rim (at least 60 %)",
+            ),
+            (
+                Diagnostics { fit_rms_um: 30.0, ..good() },
+                ErrorKind::CircleResidualHigh,
+                "rim points scatter 30.0 µm RMS about the fitted circle (at most 25.0 µm)",
+            ),
+        ];
+        for (diag, kind, message) in cases {
+            let err = check_quality_gates(&diag, &gates).unwrap_err();
+            assert_eq!((err.stage, err.kind, err.message.as_str()), (Stage::QualityGate, kind, message));
+        }
+    }
+
+    #[test]
+    fn the_first_failing_gate_in_order_is_reported() {
+        let diag = Diagnostics { rim_coverage: 0.1, fit_rms_um: 99.0, rim_clipped_fraction: 0.9, ..good() };
+        let err = check_quality_gates(&diag, &QualityGates::default()).unwrap_err();
+        assert_eq!(err.kind, ErrorKind::RimClipped);
+    }
+}

@@ -206,3 +206,78 @@ fn rim_search(
         dark_level,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::measure::laser_stage::find_laser_lines;
+    use crate::measure::plane_stage::fit_first_plane;
+    use crate::measure::test_support::{calib, disc_led, taught, taught_center_in_sensor};
+    use crate::vision::laser::StripeOptions;
+    use nalgebra::Point3;
+
+    /// A frontal plane at z = 100 mm, its normal towards the sensor.
+    fn frontal() -> Plane {
+        Plane::through(&Point3::new(0.0, 0.0, 100.0), -Vector3::z_axis())
+    }
+
+    fn principal_point() -> Point2<f64> {
+        Point2::new(calib().camera.cx, calib().camera.cy)
+    }
+
+    #[test]
+    fn a_dark_disc_is_the_hole_with_its_centre_and_levels() {
+        let led = disc_led(640.25, 530.75, 120.0);
+        let hole = locate_hole(calib(), &led, &frontal(), principal_point(), &MeasureOptions::default()).unwrap();
+        assert!((hole.blob.centroid() - Point2::new(640.25, 530.75)).norm() < 0.5, "{:?}", hole.blob.centroid_px);
+        assert!((hole.search.inside_px - Point2::new(640.25, 530.75)).norm() < 0.5, "{}", hole.search.inside_px);
+        assert_eq!((hole.search.surface_level, hole.search.dark_level), (200.0, 20.0));
+        assert!(hole.search.min_radius_px < 120.0 && hole.search.max_radius_px > 120.0);
+        assert!(hole.other_holes.is_empty());
+    }
+
+    #[test]
+    fn the_nominal_diameter_narrows_the_blob_filter() {
+        // The disc is 240 px across: 4.6 mm at 100 mm (5209 px focal length), and a 20 mm
+        // hole shows at least 12 mm.
+        let led = disc_led(640.0, 530.0, 120.0);
+        let options = MeasureOptions { nominal_diameter_mm: Some(20.0), ..MeasureOptions::default() };
+        let err = locate_hole(calib(), &led, &frontal(), principal_point(), &options).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::HoleLocation, ErrorKind::NoHole));
+        assert!(err.message.contains("(diameter 12.0 to 28.0 mm at 100.0 mm)"), "{err}");
+    }
+
+    #[test]
+    fn a_uniform_and_a_saturated_led_image_are_refused() {
+        let options = MeasureOptions::default();
+        let uniform = Gray::new(1300, 1030, 120.0, 255.0);
+        let err = locate_hole(calib(), &uniform, &frontal(), principal_point(), &options).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::HoleLocation, ErrorKind::NoHole));
+        let saturated = Gray::new(1300, 1030, 255.0, 255.0);
+        let err = locate_hole(calib(), &saturated, &frontal(), principal_point(), &options).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::HoleLocation, ErrorKind::LedSaturated));
+    }
+
+    #[test]
+    fn too_little_rim_contrast_is_refused_before_the_rim_is_traced() {
+        let led = disc_led(640.0, 530.0, 120.0);
+        let gates = crate::measure::QualityGates { min_rim_contrast_fraction: 0.8, ..Default::default() };
+        let options = MeasureOptions { gates, ..MeasureOptions::default() };
+        let err = locate_hole(calib(), &led, &frontal(), principal_point(), &options).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::HoleLocation, ErrorKind::RimContrastLow));
+        assert_eq!(err.message, "LED image: rim contrast 180.0 DN (surface 200.0, hole 20.0) is below 204.0 DN");
+    }
+
+    #[test]
+    fn the_rendered_hole_is_found_where_its_centre_projects() {
+        let calib = calib();
+        let lines = find_laser_lines(calib, &taught().laser, &StripeOptions::default()).unwrap();
+        let first = fit_first_plane(&lines).unwrap();
+        let hole =
+            locate_hole(calib, &taught().led, &first.plane, principal_point(), &MeasureOptions::default()).unwrap();
+        let center_px = calib.camera.project(&taught_center_in_sensor()).unwrap();
+        // The blob of a tilted hole is the see-through part: its centre lies off the rim's.
+        assert!((hole.search.inside_px - center_px).norm() < 15.0, "{} vs {center_px}", hole.search.inside_px);
+        assert!(hole.search.surface_level - hole.search.dark_level > 0.06 * 255.0);
+    }
+}

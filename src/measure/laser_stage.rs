@@ -164,3 +164,77 @@ pub fn line_run(calib: &SensorCalibration, id: LaserId) -> LineRun {
     let dir = calib.laser(id).normal.cross(&Vector3::z());
     if (dir.x * calib.camera.fx).abs() >= (dir.y * calib.camera.fy).abs() { LineRun::AlongU } else { LineRun::AlongV }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::measure::test_support::{calib, taught};
+
+    /// A laser image with one stripe along u: a symmetric profile about row `v0` in every column.
+    fn stripe_along_u(v0: usize) -> Gray {
+        let mut img = Gray::new(1300, 1030, 10.0, 255.0);
+        for (dv, level) in [(0usize, 200.0f32), (1, 150.0), (2, 60.0)] {
+            for u in 0..img.width {
+                img.data[(v0 + dv) * img.width + u] = level;
+                img.data[(v0 - dv) * img.width + u] = level;
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn a_hand_drawn_stripe_is_found_at_its_centre_and_triangulated_onto_its_sheet() {
+        let calib = calib();
+        // The spec's sheets: line x has the normal (0, 2, 1)/sqrt 5, so it runs along u.
+        assert_eq!(line_run(calib, LaserId::X), LineRun::AlongU);
+        assert_eq!(line_run(calib, LaserId::Y), LineRun::AlongV);
+        let lines = find_laser_lines(calib, &stripe_along_u(600), &StripeOptions::default()).unwrap();
+        let x = lines.line(LaserId::X);
+        assert!(x.pixels.len() > 1200, "{} centres", x.pixels.len());
+        for (px, p) in x.pixels.iter().zip(&x.points_in_sensor) {
+            assert!((px.y - 600.0).abs() < 1e-9, "{px}");
+            assert!(calib.laser(LaserId::X).signed_distance(p).abs() < 1e-9);
+            assert!((calib.camera.project(p).unwrap() - px).norm() < 1e-6);
+        }
+        assert_eq!((x.peak_level_dn, x.clipped_px), (200.0, 0));
+        // The stripe is one wide run in every row scanned for line y: no centre there.
+        assert!(lines.line(LaserId::Y).pixels.is_empty());
+        let err = lines.check_points_per_line(30).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::LaserLines, ErrorKind::LaserLineMissing));
+        assert!(err.message.starts_with("laser line y not found in the laser image: 0 stripe centres in the rows"));
+    }
+
+    #[test]
+    fn a_black_laser_image_is_refused() {
+        let err =
+            find_laser_lines(calib(), &Gray::new(1300, 1030, 12.0, 255.0), &StripeOptions::default()).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::LaserLines, ErrorKind::LaserImageBlack));
+        assert!(err.message.starts_with("laser image is black: brightest pixel 12 DN"), "{err}");
+    }
+
+    #[test]
+    fn both_lines_of_a_rendered_capture_lie_on_their_sheets() {
+        let calib = calib();
+        let lines = find_laser_lines(calib, &taught().laser, &StripeOptions::default()).unwrap();
+        lines.check_points_per_line(30).unwrap();
+        for id in LaserId::BOTH {
+            let line = lines.line(id);
+            assert_eq!((line.id, line.run), (id, line_run(calib, id)));
+            assert_eq!(line.points_in_sensor.len(), line.pixels.len());
+            assert!(line.pixels.len() > 300, "line {id}: {} centres", line.pixels.len());
+            assert!(line.points_in_sensor.iter().all(|p| calib.laser(id).signed_distance(p).abs() < 1e-9));
+            assert!(line.peak_level_dn > f64::from(lines.detect_level_dn));
+        }
+        let (points, groups) = lines.points_with_groups();
+        assert_eq!(points.len(), lines.lines[0].pixels.len() + lines.lines[1].pixels.len());
+        assert_eq!(groups.iter().filter(|g| **g == 1).count(), lines.lines[1].pixels.len());
+    }
+
+    #[test]
+    fn centres_found_by_both_scans_are_dropped_from_both() {
+        let at = |u: f64, v: f64| StripePoint { pixel: Point2::new(u, v), peak: 100.0, clipped: 0 };
+        // (10.5, 20.5) and (11.9, 21.0) share a 2 px cell neighbourhood; (30, 20) and (10, 40) do not.
+        let kept = drop_shared_detections([vec![at(10.5, 20.5), at(30.0, 20.0)], vec![at(11.9, 21.0), at(10.0, 40.0)]]);
+        assert_eq!(kept, [vec![at(30.0, 20.0)], vec![at(10.0, 40.0)]]);
+    }
+}

@@ -433,3 +433,95 @@ impl Seen {
         }
     }
 }
+
+#[cfg(test)]
+mod test_support;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use test_support::{calib, moved, taught, taught_center_in_sensor};
+
+    #[test]
+    fn the_taught_case_measures_through_every_stage() {
+        let m = measure(calib(), &taught().laser, &taught().led, &MeasureOptions::default()).unwrap();
+        assert!((m.hole.center_in_sensor - taught_center_in_sensor()).norm() < 0.002);
+        assert!((m.hole.diameter_mm - 8.0).abs() < 0.002);
+        let t = &m.timings;
+        assert!(t.laser_ms > 0.0 && t.hole_ms > 0.0 && t.rim_ms > 0.0 && t.plane_ms > 0.0 && t.fit_ms > 0.0);
+        assert!(t.total_ms >= t.laser_ms + t.hole_ms + t.rim_ms + t.plane_ms + t.fit_ms);
+        let o = &m.observations;
+        assert!(o.laser_px.iter().all(|l| l.iter().any(|(_, used)| *used)));
+        assert_eq!(m.diagnostics.laser_x.points_used, o.laser_px[0].iter().filter(|(_, used)| *used).count());
+        assert_eq!(m.diagnostics.rim_points_used, o.rim_px.iter().filter(|(_, used)| *used).count());
+    }
+
+    #[test]
+    fn a_late_refusal_carries_what_was_seen_and_can_be_drawn() {
+        // The robot moved between the shots: refused by the last check, after the fit.
+        let (laser, led) = (&moved().laser, &moved().led);
+        let err = measure(calib(), laser, led, &MeasureOptions::default()).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::Consistency, ErrorKind::RobotMoved));
+        let seen = err.seen.as_deref().expect("a refusal after decoding carries what was seen");
+        let o = &seen.observations;
+        assert!(o.laser_px.iter().all(|l| l.len() > 100 && l.iter().any(|(_, used)| *used)));
+        assert!(o.rim_px.len() > 300 && o.fitted_rim_px.len() == 180 && o.center_px.is_some());
+        let d = &seen.diagnostics;
+        assert!(d.plane_rms_um > 0.0 && d.fit_rms_um > 0.0 && d.rim_coverage > 0.9);
+        let max_gap_px = QualityGates::default().max_gap_mismatch_px;
+        assert!([d.laser_x.gap_mismatch_px, d.laser_y.gap_mismatch_px].iter().flatten().any(|m| *m > max_gap_px));
+        let rgb = overlay::draw_refusal(laser, led, &err).expect("an overlay of the refusal");
+        assert_eq!((rgb.width, rgb.height, rgb.data.len()), (1300, 1030, 3 * 1300 * 1030));
+        let (p, _) = o.laser_px[0].iter().find(|(_, used)| *used).unwrap();
+        let i = 3 * (p.y.round() as usize * rgb.width + p.x.round() as usize);
+        assert_eq!(&rgb.data[i..i + 3], &[0, 255, 0], "a used stripe centre is drawn green");
+    }
+
+    #[test]
+    fn a_gate_refusal_carries_exactly_what_the_measurement_would_return() {
+        let (laser, led) = (&taught().laser, &taught().led);
+        let m = measure(calib(), laser, led, &MeasureOptions::default()).unwrap();
+        let gates = QualityGates { max_circle_rms_um: 0.0, ..QualityGates::default() };
+        let err = measure(calib(), laser, led, &MeasureOptions { gates, ..MeasureOptions::default() }).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::QualityGate, ErrorKind::CircleResidualHigh));
+        assert_eq!(err.seen.as_deref(), Some(&Seen { diagnostics: m.diagnostics, observations: m.observations }));
+    }
+
+    #[test]
+    fn an_early_refusal_carries_the_stages_before_it() {
+        let (laser, led) = (&taught().laser, &taught().led);
+        let gates = QualityGates { min_rim_contrast_fraction: 1.01, ..QualityGates::default() };
+        let err = measure(calib(), laser, led, &MeasureOptions { gates, ..MeasureOptions::default() }).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::HoleLocation, ErrorKind::RimContrastLow));
+        let seen = err.seen.as_deref().unwrap();
+        assert!(seen.diagnostics.laser_x.points_detected > 100 && seen.diagnostics.laser_y.points_detected > 100);
+        assert_eq!(seen.observations.laser_px[1].len(), seen.diagnostics.laser_y.points_detected);
+        assert!(seen.observations.laser_px.iter().flatten().all(|(_, used)| !used), "no plane fitted yet");
+        assert!(seen.observations.rim_px.is_empty() && seen.observations.fitted_rim_px.is_empty());
+        assert_eq!(seen.diagnostics.full_scale_dn, 255.0);
+        assert!(overlay::draw_refusal(laser, led, &err).is_some());
+    }
+
+    #[test]
+    fn a_size_refusal_has_nothing_seen() {
+        let small = Gray::new(640, 480, 0.0, 255.0);
+        let err = measure(calib(), &small, &taught().led, &MeasureOptions::default()).unwrap_err();
+        assert_eq!((err.stage, err.kind, err.seen.is_none()), (Stage::Decode, ErrorKind::SizeMismatch, true));
+        assert!(overlay::draw_refusal(&small, &taught().led, &err).is_none());
+    }
+
+    #[test]
+    fn the_wire_shape_and_equality_of_a_refusal_ignore_what_was_seen() {
+        let plain = MeasureError::new(Stage::Rim, ErrorKind::RimCoverageLow, "top rim found on only 3 of 360 rays");
+        let with_seen =
+            plain.clone().with_seen(Diagnostics { rim_points: 3, ..Diagnostics::default() }, Observations::default());
+        assert_eq!(plain, with_seen);
+        let json = serde_json::to_value(&with_seen).unwrap();
+        assert_eq!(
+            json,
+            serde_json::json!({"stage": "rim", "kind": "rim_coverage_low", "message": "top rim found on only 3 of 360 rays"})
+        );
+        let back: MeasureError = serde_json::from_value(json).unwrap();
+        assert_eq!((back.clone(), back.seen), (plain, None));
+    }
+}

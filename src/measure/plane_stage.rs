@@ -164,3 +164,116 @@ impl SurfacePlane {
 fn undetermined(why: String) -> MeasureError {
     MeasureError::new(Stage::SurfacePlane, ErrorKind::PlaneUndetermined, why)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::measure::laser_stage::LaserLine;
+    use crate::vision::laser::LineRun;
+    use nalgebra::{Point2, Point3, Unit, Vector3};
+
+    /// Line x along u through (650, 515) px, line y along v, every 2 px; each pixel's point on
+    /// the plane z = 100 + 0.1 x (mm; 0.02 mm per px in x and y).
+    fn cross_on_tilted_plane() -> LaserLines {
+        let z = |x: f64| 100.0 + 0.1 * x;
+        let line = |id: LaserId, run: LineRun| {
+            let pixels: Vec<Point2<f64>> = (0..650)
+                .map(|k| 2.0 * k as f64)
+                .map(|s| {
+                    if run == LineRun::AlongU { Point2::new(s, 515.0) } else { Point2::new(650.0, s * 1030.0 / 1300.0) }
+                })
+                .collect();
+            let points_in_sensor = pixels
+                .iter()
+                .map(|p| {
+                    let (x, y) = ((p.x - 650.0) * 0.02, (p.y - 515.0) * 0.02);
+                    Point3::new(x, y, z(x))
+                })
+                .collect();
+            LaserLine { id, run, points_in_sensor, pixels, peak_level_dn: 200.0, clipped_px: 0 }
+        };
+        LaserLines {
+            lines: [line(LaserId::X, LineRun::AlongU), line(LaserId::Y, LineRun::AlongV)],
+            image_clipped_px: 0,
+            detect_level_dn: 30.0,
+        }
+    }
+
+    fn truth() -> Plane {
+        Plane::through(&Point3::new(0.0, 0.0, 100.0), Unit::new_normalize(Vector3::new(0.1, 0.0, -1.0)))
+    }
+
+    /// A round rim of radius 50.3 px about (650, 515) px.
+    fn rim() -> RimShape {
+        let ring: Vec<Point2<f64>> = (0..360)
+            .map(|k| (k as f64 + 0.5).to_radians())
+            .map(|a| Point2::new(650.0 + 50.3 * a.cos(), 515.0 + 50.3 * a.sin()))
+            .collect();
+        RimShape::from_polyline(Point2::new(650.0, 515.0), &ring)
+    }
+
+    #[test]
+    fn the_first_plane_is_the_plane_of_both_lines_facing_the_sensor() {
+        let first = fit_first_plane(&cross_on_tilted_plane()).unwrap();
+        assert!(first.plane.angle_to(&truth()) < 1e-9);
+        assert!(first.plane.offset_mm < 0.0, "the normal points towards the sensor");
+        assert!((first.plane.signed_distance(&Point3::new(0.0, 0.0, 100.0))).abs() < 1e-9);
+    }
+
+    #[test]
+    fn collinear_laser_points_determine_no_first_plane() {
+        let mut lines = cross_on_tilted_plane();
+        lines.lines[1] = LaserLine { id: LaserId::Y, ..lines.lines[0].clone() };
+        let err = fit_first_plane(&lines).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::SurfacePlane, ErrorKind::PlaneUndetermined));
+    }
+
+    #[test]
+    fn the_surface_plane_uses_the_points_between_the_rim_margin_and_the_plane_radius() {
+        let lines = cross_on_tilted_plane();
+        for method in [Method::Robust, Method::Paper] {
+            let options = MeasureOptions { method, ..MeasureOptions::default() };
+            let surface = fit_surface_plane(&lines, &rim(), &options).unwrap();
+            assert!(surface.plane.angle_to(&truth()) < 1e-9, "{method:?}");
+            assert!(surface.rms_um < 1e-6);
+            // Line x: 50.3 + 6 < |u - 650| < 3.5 x 50.3 px on even u, so u = 474..=592 and
+            // 708..=826: 2 x 60 points.
+            assert_eq!(surface.near_hole[0].iter().filter(|n| **n).count(), 120);
+            assert!(surface.near_hole[0][237] && !surface.near_hole[0][236] && !surface.near_hole[0][297]);
+            assert_eq!(surface.used, surface.near_hole, "{method:?}: every point near the hole is on the plane");
+            assert_eq!(surface.points_used[0], 120);
+            surface.check_on_surface(&lines, &rim(), 30).unwrap();
+        }
+    }
+
+    #[test]
+    fn a_line_with_too_few_points_on_the_surface_plane_is_refused_naming_the_other() {
+        let lines = cross_on_tilted_plane();
+        let surface = fit_surface_plane(&lines, &rim(), &MeasureOptions::default()).unwrap();
+        let err = surface.check_on_surface(&lines, &rim(), 121).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::SurfacePlane, ErrorKind::PlaneUndetermined));
+        assert_eq!(
+            err.message,
+            "only laser line y lies on the surface around the hole: line x has 120 points on it (at least 121 needed)"
+        );
+    }
+
+    #[test]
+    fn a_plane_away_from_the_points_nearest_the_rim_is_refused() {
+        // Both lines 0.5 mm behind the plane within 80 px of the hole's centre (a counterbore
+        // seen as the surface): the 20 points nearest the rim are off the fitted plane.
+        let mut lines = cross_on_tilted_plane();
+        for line in &mut lines.lines {
+            for (p, px) in line.points_in_sensor.iter_mut().zip(&line.pixels) {
+                if (px - Point2::new(650.0, 515.0)).norm() < 80.0 {
+                    p.z += 0.5;
+                }
+            }
+        }
+        let surface = fit_surface_plane(&lines, &rim(), &MeasureOptions::default()).unwrap();
+        let err = surface.check_on_surface(&lines, &rim(), 30).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::SurfacePlane, ErrorKind::PlaneUndetermined));
+        assert!(err.message.starts_with("only laser line "), "{err}");
+        assert!(err.message.ends_with(" µm off the plane of both lines"), "{err}");
+    }
+}

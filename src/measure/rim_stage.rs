@@ -129,3 +129,112 @@ impl RimShape {
         self.radius_by_degree_px.iter().copied().fold(0.0, f64::max)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::measure::test_support::disc_led;
+    use crate::vision::hole::Blob;
+    use crate::vision::rim::RimSearch;
+
+    fn candidate(inside_px: Point2<f64>, radius_px: f64) -> HoleCandidate {
+        HoleCandidate {
+            blob: Blob {
+                centroid_px: [inside_px.x, inside_px.y],
+                area_px2: std::f64::consts::PI * radius_px * radius_px,
+                semi_axes_px: [radius_px, radius_px],
+                angle_rad: 0.0,
+                bbox_px: [
+                    inside_px.x - radius_px,
+                    inside_px.y - radius_px,
+                    inside_px.x + radius_px,
+                    inside_px.y + radius_px,
+                ],
+                touches_border: false,
+            },
+            search: RimSearch {
+                inside_px,
+                min_radius_px: 0.3 * radius_px,
+                max_radius_px: 1.8 * radius_px + 6.0,
+                surface_level: 200.0,
+                dark_level: 20.0,
+            },
+            other_holes: Vec::new(),
+        }
+    }
+
+    fn edgel(u: f64, v: f64, outer_level: f32, outer_clipped: bool) -> RimEdgel {
+        RimEdgel { pixel: Point2::new(u, v), angle_rad: 0.0, outer_level, inner_level: 20.0, outer_clipped }
+    }
+
+    #[test]
+    fn a_round_rim_is_a_constant_radius_and_polar_reads_it() {
+        let ring: Vec<Point2<f64>> = (0..360)
+            .map(|k| (k as f64 + 0.5).to_radians())
+            .map(|a| Point2::new(100.0 + 40.0 * a.cos(), 100.0 + 40.0 * a.sin()))
+            .collect();
+        let shape = RimShape::from_polyline(Point2::new(100.0, 100.0), &ring);
+        assert!(shape.radius_by_degree_px.iter().all(|r| (r - 40.0).abs() < 1e-12));
+        let (d, r) = shape.polar(&Point2::new(100.0, 150.0));
+        assert!((d - 50.0).abs() < 1e-12 && (r - 40.0).abs() < 1e-12);
+        assert!((shape.max_radius_px() - 40.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn empty_bins_take_the_nearest_filled_one_and_no_points_give_zero() {
+        // Points at 45° (radius 10) and 225° (radius 30) only.
+        let shape = RimShape::from_polyline(Point2::origin(), &[Point2::new(7.0, 7.1), Point2::new(-21.0, -21.2)]);
+        assert!((shape.radius_by_degree_px[90] - 7.0f64.hypot(7.1)).abs() < 1e-12);
+        assert!((shape.radius_by_degree_px[200] - 21.0f64.hypot(21.2)).abs() < 1e-12);
+        let empty = RimShape::from_polyline(Point2::origin(), &[]);
+        assert!(empty.radius_by_degree_px.iter().all(|r| *r == 0.0));
+    }
+
+    #[test]
+    fn the_rim_of_a_dark_disc_is_traced_on_every_ray_at_its_radius() {
+        let (cu, cv, r) = (640.25, 530.75, 120.0);
+        let hole = candidate(Point2::new(641.0, 530.0), r);
+        let rim = trace_top_rim(&disc_led(cu, cv, r), &hole, &RimOptions::default());
+        rim.check(&hole).unwrap();
+        assert_eq!((rim.rays, rim.rays_leaving_image, rim.edgels.len()), (360, 0, 360));
+        let worst = rim.edgels.iter().map(|e| ((e.pixel - Point2::new(cu, cv)).norm() - r).abs()).fold(0.0, f64::max);
+        assert!(worst < 0.1, "edgels within {worst} px of the circle");
+        assert_eq!(rim.clipped_fraction(), 0.0);
+        assert!((rim.contrast_dn() - 180.0).abs() < 1.0, "{}", rim.contrast_dn());
+        let shape = rim.shape(&hole);
+        assert!((shape.polar(&Point2::new(cu + 200.0, cv)).1 - r).abs() < 1.5);
+    }
+
+    #[test]
+    fn a_rim_found_on_few_rays_or_leaving_the_image_is_refused() {
+        let hole = candidate(Point2::new(300.0, 200.0), 50.0);
+        let few = TopRim { edgels: vec![edgel(350.0, 200.0, 200.0, false); 179], rays: 360, rays_leaving_image: 18 };
+        let err = few.check(&hole).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::Rim, ErrorKind::RimCoverageLow));
+        assert_eq!(err.message, "top rim found on only 179 of 360 rays");
+        let cut = TopRim { rays_leaving_image: 19, ..few };
+        let err = cut.check(&hole).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::HoleLocation, ErrorKind::HoleCutByBorder));
+        assert_eq!(
+            err.message,
+            "the hole near (300, 200) px is cut by the LED image border: 19 of 360 rim rays leave the image"
+        );
+    }
+
+    #[test]
+    fn contrast_is_the_median_and_clipping_the_fraction_of_the_edgels() {
+        let rim = TopRim {
+            edgels: vec![
+                edgel(0.0, 0.0, 100.0, false),
+                edgel(0.0, 0.0, 255.0, true),
+                edgel(0.0, 0.0, 150.0, false),
+                edgel(0.0, 0.0, 120.0, false),
+            ],
+            rays: 4,
+            rays_leaving_image: 0,
+        };
+        // Outer minus inner: 80, 235, 130, 100; the element of rank 2 is 130.
+        assert_eq!(rim.contrast_dn(), 130.0);
+        assert_eq!(rim.clipped_fraction(), 0.25);
+    }
+}
