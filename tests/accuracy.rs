@@ -8,16 +8,33 @@ use holesight::calib::SensorCalibration;
 use holesight::dataset::DatasetDir;
 use holesight::measure::record::{DEFAULT_MAX_PIXELS, measure_capture};
 use holesight::measure::{MeasureOptions, Method, measure};
+use holesight::numeric::{mean, rms};
 use holesight::synth::{PlateCase, SetSpec, seeded_plate_set, seeded_plate_set_with};
 use holesight::vision::Gray;
 use rayon::prelude::*;
 use std::sync::OnceLock;
 
-const CENTER_RMS_UM: f64 = 5.0;
-const CENTER_TOL_UM: f64 = 10.0;
-const CENTER_MAX_UM: f64 = 25.0;
-const DIAMETER_TOL_UM: f64 = 15.0;
-const NORMAL_TOL_DEG: f64 = 0.02;
+// Bounds a few times the figures measured on these sets (README, "Accuracy"; printed with
+// `cargo test --test accuracy -- --nocapture`), so that a change that loses accuracy fails.
+/// Seeded set, default method: RMS of the 3D centre error (measured 0.16 µm).
+const CENTER_RMS_UM: f64 = 0.5;
+/// ... its worst capture (measured 0.50 µm).
+const CENTER_MAX_UM: f64 = 1.5;
+/// ... worst diameter error (measured 0.91 µm).
+const DIAMETER_MAX_UM: f64 = 2.5;
+/// ... worst normal error (measured 0.002°).
+const NORMAL_MAX_DEG: f64 = 0.006;
+/// ... mean signed error of each centre coordinate and of the diameter: a bias, small
+/// against the RMS (measured x -0.001, y -0.005, z -0.067 µm, diameter +0.031 µm).
+const BIAS_UM: f64 = 0.2;
+/// Seeded set, the paper's method: RMS of the 3D centre error (measured 0.22 µm).
+const PAPER_CENTER_RMS_UM: f64 = 0.7;
+/// Mitsuba renders: worst 3D centre error (measured 0.06-0.43 µm).
+const MITSUBA_CENTER_MAX_UM: f64 = 1.3;
+/// ... worst diameter error (measured at most 0.19 µm).
+const MITSUBA_DIAMETER_MAX_UM: f64 = 0.6;
+/// ... worst normal error (measured at most 0.004°).
+const MITSUBA_NORMAL_MAX_DEG: f64 = 0.012;
 
 struct Rendered {
     calib: SensorCalibration,
@@ -51,7 +68,10 @@ fn seeded() -> &'static [Rendered] {
 
 struct Errors {
     id: String,
+    /// Measured minus true centre, sensor frame, µm.
+    center_signed_um: [f64; 3],
     center_um: f64,
+    /// Measured minus true diameter, µm.
     diameter_um: f64,
     normal_deg: f64,
 }
@@ -70,6 +90,7 @@ fn errors(method: Method) -> Vec<Result<Errors, String>> {
                     let n = m.hole.normal_in_sensor;
                     Ok(Errors {
                         id: case.id.clone(),
+                        center_signed_um: std::array::from_fn(|k| 1000.0 * (c[k] - truth.center_mm[k])),
                         center_um: common::dist_um([c.x, c.y, c.z], truth.center_mm),
                         diameter_um: 1000.0 * (m.hole.diameter_mm - truth.diameter_mm),
                         normal_deg: common::angle_deg([n.x, n.y, n.z], truth.normal),
@@ -78,11 +99,6 @@ fn errors(method: Method) -> Vec<Result<Errors, String>> {
                 .collect::<Vec<_>>()
         })
         .collect()
-}
-
-fn rms(values: impl Iterator<Item = f64>) -> f64 {
-    let v: Vec<f64> = values.collect();
-    (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
 }
 
 #[test]
@@ -107,7 +123,8 @@ fn seeded_set_meets_the_accuracy_bounds_and_beats_the_paper() {
     let robust: Vec<&Errors> =
         robust.iter().map(|r| r.as_ref().expect("the default method measures every capture")).collect();
     let centre_rms = rms(robust.iter().map(|e| e.center_um));
-    let over_tol = robust.iter().filter(|e| e.center_um > CENTER_TOL_UM).count();
+    let bias_um: [f64; 3] = std::array::from_fn(|k| mean(robust.iter().map(|e| e.center_signed_um[k])));
+    let bias_d_um = mean(robust.iter().map(|e| e.diameter_um));
     let worst = robust.iter().map(|e| e.center_um).fold(0.0, f64::max);
     let worst_d = robust.iter().map(|e| e.diameter_um.abs()).fold(0.0, f64::max);
     let worst_n = robust.iter().map(|e| e.normal_deg).fold(0.0, f64::max);
@@ -115,23 +132,32 @@ fn seeded_set_meets_the_accuracy_bounds_and_beats_the_paper() {
     let paper_rms = rms(paper_ok.iter().map(|e| e.center_um));
     let robust_on_same = rms(robust.iter().filter(|r| paper_ok.iter().any(|p| p.id == r.id)).map(|e| e.center_um));
     println!(
-        "robust: centre RMS {centre_rms:.2} um, worst {worst:.2} um, {over_tol} over {CENTER_TOL_UM} um, diameter worst {worst_d:.2} um, normal worst {worst_n:.4} deg"
+        "robust: centre RMS {centre_rms:.3} um, worst {worst:.3} um, diameter worst {worst_d:.3} um, normal worst {worst_n:.5} deg"
     );
     println!(
-        "paper: {} of {} measured, centre RMS {paper_rms:.2} um (robust on the same captures {robust_on_same:.2} um)",
+        "robust: mean signed error x {:.3} y {:.3} z {:.3} um, diameter {bias_d_um:.3} um",
+        bias_um[0], bias_um[1], bias_um[2]
+    );
+    println!(
+        "paper: {} of {} measured, centre RMS {paper_rms:.3} um (robust on the same captures {robust_on_same:.3} um)",
         paper_ok.len(),
         paper.len()
     );
     assert!(centre_rms <= CENTER_RMS_UM, "centre RMS {centre_rms} um");
-    assert!(over_tol <= 2, "{over_tol} captures over {CENTER_TOL_UM} um");
     assert!(worst <= CENTER_MAX_UM, "worst centre error {worst} um");
-    assert!(worst_d <= DIAMETER_TOL_UM, "worst diameter error {worst_d} um");
-    assert!(worst_n <= NORMAL_TOL_DEG, "worst normal error {worst_n} deg");
+    assert!(worst_d <= DIAMETER_MAX_UM, "worst diameter error {worst_d} um");
+    assert!(worst_n <= NORMAL_MAX_DEG, "worst normal error {worst_n} deg");
+    for (axis, b) in ["x", "y", "z"].iter().zip(bias_um) {
+        assert!(b.abs() <= BIAS_UM, "mean signed centre error in {axis}: {b} um");
+    }
+    assert!(bias_d_um.abs() <= BIAS_UM, "mean signed diameter error {bias_d_um} um");
+    assert_eq!(paper_ok.len(), paper.len(), "the paper's method measures every capture");
+    assert!(paper_rms <= PAPER_CENTER_RMS_UM, "paper's method: centre RMS {paper_rms} um");
     assert!(robust_on_same <= paper_rms, "the default must be at least as accurate as the paper's method");
 }
 
 #[test]
-fn mitsuba_sensor_renders_are_measured_within_10_um() {
+fn mitsuba_sensor_renders_are_measured_within_a_micrometre() {
     let Some(dir) = common::shared("datasets/sample-mitsuba/sensor") else {
         return;
     };
@@ -148,9 +174,9 @@ fn mitsuba_sensor_renders_are_measured_within_10_um() {
         let centre = common::dist_um(record.center_in_sensor_mm, truth.center_mm);
         let diameter = 1000.0 * (record.diameter_mm - truth.diameter_mm).abs();
         let normal = common::angle_deg(record.normal_in_sensor, truth.normal);
-        println!("{}: centre {centre:.2} um, diameter {diameter:.2} um, normal {normal:.4} deg", capture.id);
-        assert!(centre <= CENTER_TOL_UM, "{}: centre error {centre} um", capture.id);
-        assert!(diameter <= DIAMETER_TOL_UM, "{}: diameter error {diameter} um", capture.id);
-        assert!(normal <= NORMAL_TOL_DEG, "{}: normal error {normal} deg", capture.id);
+        println!("{}: centre {centre:.3} um, diameter {diameter:.3} um, normal {normal:.5} deg", capture.id);
+        assert!(centre <= MITSUBA_CENTER_MAX_UM, "{}: centre error {centre} um", capture.id);
+        assert!(diameter <= MITSUBA_DIAMETER_MAX_UM, "{}: diameter error {diameter} um", capture.id);
+        assert!(normal <= MITSUBA_NORMAL_MAX_DEG, "{}: normal error {normal} deg", capture.id);
     }
 }
