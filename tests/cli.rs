@@ -90,6 +90,43 @@ fn a_black_laser_image_exits_non_zero_with_the_reason_in_json() {
 }
 
 #[test]
+fn a_refused_capture_still_writes_the_overlay_of_what_was_seen() {
+    use holesight::synth::plate::{RenderOptions, render};
+    use holesight::synth::{PlateParams, scene_from_params};
+    let dir = common::temp_dir("cli-refused");
+    let calib = common::calib("sensor.toml");
+    let params = PlateParams {
+        diameter_mm: 8.0,
+        thickness_mm: 2.0,
+        tilt_deg: 10.0,
+        tilt_azimuth_deg: 30.0,
+        distance_mm: 100.0,
+        offset_px: [0.0, 0.0],
+    };
+    // The robot moved 0.25 mm between the laser and the LED shot: refused by the last check.
+    let options = RenderOptions { led_shift_mm: [0.25, 0.1, 0.0], ..RenderOptions::default() };
+    let r = render(&calib, &scene_from_params(&calib, &params), &options);
+    let (laser, led, overlay) = (dir.join("laser.png"), dir.join("led.png"), dir.join("overlay.png"));
+    std::fs::write(&laser, r.laser.to_png_8bit()).unwrap();
+    std::fs::write(&led, r.led.to_png_8bit()).unwrap();
+    let (code, json, text) = holesight(&[
+        "measure",
+        "--laser",
+        laser.to_str().unwrap(),
+        "--led",
+        led.to_str().unwrap(),
+        "--overlay",
+        overlay.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "{text}");
+    assert_eq!((json["stage"].as_str(), json["kind"].as_str()), (Some("consistency"), Some("robot_moved")));
+    let png = image::open(&overlay).unwrap().to_rgb8();
+    assert_eq!(png.dimensions(), (1300, 1030));
+    assert!(png.pixels().any(|p| p.0 == [0, 255, 0]), "the stripe centres used for the plane are drawn");
+    assert!(png.pixels().any(|p| p.0 == [255, 0, 255]), "the fitted rim is drawn");
+}
+
+#[test]
 fn a_missing_file_or_bad_joints_is_a_clear_error() {
     let (code, _, text) = holesight(&["measure", "--laser", "nowhere.png", "--led", "nowhere.png"]);
     assert_eq!(code, 2);
