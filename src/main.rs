@@ -334,7 +334,22 @@ fn run_measure(args: &MeasureArgs) -> Result<ExitCode> {
             }
             ExitCode::SUCCESS
         }
-        Err(_) => ExitCode::from(1),
+        Err(e) => {
+            // A refusal has an overlay too: what was seen up to the failing stage.
+            if let (Some(path), Some(_)) = (&args.overlay, &e.seen) {
+                use holesight::vision::{Gray, ImageRole};
+                let decoded = (
+                    Gray::decode(&laser, ImageRole::Laser, DEFAULT_MAX_PIXELS),
+                    Gray::decode(&led, ImageRole::Led, DEFAULT_MAX_PIXELS),
+                );
+                if let (Ok(l), Ok(d)) = decoded {
+                    if let Some(rgb) = holesight::measure::overlay::draw_refusal(&l, &d, e) {
+                        std::fs::write(path, rgb.to_png()).with_context(|| format!("overlay {}", path.display()))?;
+                    }
+                }
+            }
+            ExitCode::from(1)
+        }
     };
     let outcome = CaptureOutcome::from_result(result.map(|c| c.record), frame);
     println!("{}", serde_json::to_string_pretty(&outcome)?);

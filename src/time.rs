@@ -262,7 +262,7 @@ mod tests {
     fn thousands_of_random_instants_round_trip_through_the_text() {
         // 1970-01-01 to 2200-01-01 in ms.
         const END_MS: u64 = 7_258_118_400_000;
-        let mut rng = crate::synth::rng::SplitMix64::new(20261212);
+        let mut rng = crate::numeric::rng::SplitMix64::new(20261212);
         let mut previous: Option<(i64, String)> = None;
         for _ in 0..5000 {
             let ms = (rng.next_u64() % END_MS) as i64;

@@ -29,10 +29,8 @@ fn measured_and_refused_outcomes_match_the_spec() {
     };
     let r = render(&calib, &scene_from_params(&calib, &params), &RenderOptions::default());
     let (laser, led) = (r.laser.to_png_8bit(), r.led.to_png_8bit());
-    let input = (&laser, &led);
     let outcome = CaptureOutcome::from_result(
-        measure_capture(&calib, None, input.0, input.1, &MeasureOptions::default(), DEFAULT_MAX_PIXELS)
-            .map(|c| c.record),
+        measure_capture(&calib, None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS).map(|c| c.record),
         holesight::dataset::Frame::Sensor,
     );
     assert!(outcome.ok);

@@ -28,7 +28,7 @@ impl From<&MeasureError> for Refusal {
             stage: e.stage,
             kind: e.kind,
             message: e.message.clone(),
-            diagnostics: None, // PENDING-MEASURE: e.seen
+            diagnostics: e.seen.as_ref().map(|s| s.diagnostics.clone()),
         }
     }
 }

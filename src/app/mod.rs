@@ -524,18 +524,20 @@ impl Judged {
 
 /// The overlay of a measurement, or of what a refused measurement saw.
 fn overlay_png(request: &InspectionRequest, measured: Result<Captured, MeasureError>) -> Result<Vec<u8>, InspectError> {
+    use crate::measure::overlay::{draw_measurement, draw_refusal};
+    use crate::vision::{Gray, ImageRole};
     match measured {
-        Ok(c) => Ok(crate::measure::overlay::draw_measurement(&c.laser, &c.led, &c.measurement).to_png()),
+        Ok(c) => Ok(draw_measurement(&c.laser, &c.led, &c.measurement).to_png()),
         Err(e) => {
-            let seen: Option<&crate::measure::Observations> = None; // PENDING-MEASURE: e.seen
-            let seen = seen.ok_or_else(|| InspectError::NotFound(format!("no overlay: {e}")))?;
+            // The images decoded once already (a decode failure is no refusal), without a limit
+            // beyond the one they passed.
             let decode = |bytes: &[u8], role| {
-                crate::vision::Gray::decode(bytes, role, u64::MAX).map_err(|e| InspectError::Internal(e.to_string()))
+                Gray::decode(bytes, role, u64::MAX).map_err(|e| InspectError::Internal(e.to_string()))
             };
-            let laser = decode(&request.laser, crate::vision::ImageRole::Laser)?;
-            let led = decode(&request.led, crate::vision::ImageRole::Led)?;
-            let _ = (laser, led, seen);
-            Err(InspectError::NotFound("PENDING-MEASURE".into()))
+            let (laser, led) = (decode(&request.laser, ImageRole::Laser)?, decode(&request.led, ImageRole::Led)?);
+            let rgb =
+                draw_refusal(&laser, &led, &e).ok_or_else(|| InspectError::NotFound(format!("no overlay: {e}")))?;
+            Ok(rgb.to_png())
         }
     }
 }

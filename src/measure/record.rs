@@ -38,12 +38,12 @@ pub struct MeasurementRecord {
 /// Decoding limits.
 pub const DEFAULT_MAX_PIXELS: u64 = 40_000_000;
 
-/// A measured capture: the record, the measurement (for overlays) and the decoded images.
-#[derive(Debug)]
+/// A measured capture.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Captured {
-    /// The measurement object.
+    /// The measurement object (in the base frame too when the robot's frames were given).
     pub record: MeasurementRecord,
-    /// The measurement.
+    /// The measurement in the sensor frame, with its observations (for overlays).
     pub measurement: SensorMeasurement,
     /// The decoded laser image.
     pub laser: Gray,
@@ -51,9 +51,9 @@ pub struct Captured {
     pub led: Gray,
 }
 
-/// Decodes both images (refusing more than `max_pixels` before decoding, and sizes that
-/// differ from the calibration), measures, and maps the hole into the base frame when the
-/// robot's frames are given.
+/// Decodes both image files (PNG or TIFF, at most `max_pixels` pixels each; sizes that
+/// differ from the calibration are refused), measures, and maps the hole into the base frame
+/// through `frames` when given (`base_from_sensor` of the capture's robot pose).
 ///
 /// # Errors
 /// A [`MeasureError`] naming the image or stage.
