@@ -111,6 +111,9 @@ fn modules_depend_only_in_the_stated_directions() {
     let mut violations = Vec::new();
     for file in &files {
         let module = module_of(&src, file);
+        if file.file_name().is_some_and(|n| n == "test_support.rs") {
+            continue; // helpers of unit tests, declared under #[cfg(test)]
+        }
         let text = std::fs::read_to_string(file).unwrap();
         let code = production_code(&text);
         if module != "main" && module != "lib" {

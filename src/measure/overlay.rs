@@ -6,37 +6,7 @@
 //! to its stage, has an overlay too ([`draw_refusal`]).
 
 use super::{MeasureError, Observations, SensorMeasurement};
-use crate::vision::Gray;
-use nalgebra::Point2;
-
-/// An 8-bit RGB image, row-major.
-pub struct Rgb {
-    /// Width, px.
-    pub width: usize,
-    /// Height, px.
-    pub height: usize,
-    /// `3 * width * height` bytes.
-    pub data: Vec<u8>,
-}
-
-impl Rgb {
-    fn put(&mut self, p: Point2<f64>, colour: [u8; 3]) {
-        let (u, v) = (p.x.round(), p.y.round());
-        if u >= 0.0 && v >= 0.0 && (u as usize) < self.width && (v as usize) < self.height {
-            let i = 3 * (v as usize * self.width + u as usize);
-            self.data[i..i + 3].copy_from_slice(&colour);
-        }
-    }
-
-    /// PNG bytes.
-    pub fn to_png(&self) -> Vec<u8> {
-        let img =
-            image::RgbImage::from_raw(self.width as u32, self.height as u32, self.data.clone()).expect("buffer size");
-        let mut out = Vec::new();
-        img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).expect("PNG encoding to memory");
-        out
-    }
-}
+use crate::vision::{Gray, Rgb};
 
 /// Draws observations (px) over the two images of their capture; the result has the LED
 /// image's size. Any part of the observations may be empty.
@@ -53,23 +23,23 @@ pub fn draw_observations(laser: &Gray, led: &Gray, observations: &Observations) 
     }
     for line in &observations.laser_px {
         for (p, used) in line {
-            rgb.put(*p, if *used { [0, 255, 0] } else { [255, 255, 0] });
+            rgb.set(*p, if *used { [0, 255, 0] } else { [255, 255, 0] });
         }
     }
     for (p, used) in &observations.rim_px {
-        rgb.put(*p, if *used { [0, 255, 255] } else { [255, 0, 0] });
+        rgb.set(*p, if *used { [0, 255, 255] } else { [255, 0, 0] });
     }
     let ring = &observations.fitted_rim_px;
     for (k, a) in ring.iter().enumerate() {
         let b = ring[(k + 1) % ring.len()];
         for s in 0..=20 {
-            rgb.put(a + (b - a) * (s as f64 / 20.0), [255, 0, 255]);
+            rgb.set(a + (b - a) * (s as f64 / 20.0), [255, 0, 255]);
         }
     }
     if let Some(c) = observations.center_px {
         for d in -12..=12 {
-            rgb.put(c + nalgebra::Vector2::new(d as f64, 0.0), [255, 255, 255]);
-            rgb.put(c + nalgebra::Vector2::new(0.0, d as f64), [255, 255, 255]);
+            rgb.set(c + nalgebra::Vector2::new(d as f64, 0.0), [255, 255, 255]);
+            rgb.set(c + nalgebra::Vector2::new(0.0, d as f64), [255, 255, 255]);
         }
     }
     rgb

@@ -155,6 +155,87 @@ fn desired_pose(center: &Point3<f64>, normal: &Unit<Vector3<f64>>, standoff_mm: 
     Isometry3::from_parts(Translation3::from(origin.coords), rotation)
 }
 
+/// One capture to render: its robot pose and what the sensor sees from it.
+struct GaugeJob {
+    id: String,
+    feature: String,
+    joints: JointPositions,
+    scene: PlateScene,
+    seed: u64,
+    fits: bool,
+    truth: Truth,
+}
+
+/// The robot poses of every hole (inverse kinematics, sequential and cheap) and the scenes
+/// seen from exactly the stored joints.
+fn gauge_jobs(
+    calib: &SensorCalibration,
+    robot: &Robot,
+    plan: &FeaturePlan,
+    options: &GaugeOptions,
+) -> Result<Vec<GaugeJob>, GaugeError> {
+    let x_sheet = calib.laser(crate::calib::LaserId::X);
+    let standoff = x_sheet.offset_mm / x_sheet.normal.z;
+    let mut jobs = Vec::new();
+    for feature in &plan.features {
+        let change = options.changes.get(&feature.id).cloned().unwrap_or_default();
+        let center = feature.center_in_base() + Vector3::from(change.displace_mm);
+        let normal = feature.normal_in_base();
+        let diameter = feature.diameter_mm + change.resize_mm;
+        for k in 0..options.poses_per_hole {
+            let target = desired_pose(&center, &normal, standoff, k);
+            let (q, residual_mm, residual_rad) = inverse_kinematics(robot, &target, &options.seed_joints);
+            if residual_mm > 1e-6 || residual_rad > 1e-9 {
+                return Err(GaugeError::NoSolution { feature: feature.id.clone(), pose: k, residual_mm, residual_rad });
+            }
+            let joints: JointPositions =
+                robot.base_from_sensor_chain.joints.iter().zip(&q).map(|(j, v)| (j.name.clone(), *v)).collect();
+            let base_from_sensor = robot.frames(&crate::robot::RobotPose::Joints(joints.clone()))?.base_from_sensor;
+            let sensor_from_base = base_from_sensor.inverse();
+            let center_in_sensor = sensor_from_base * center;
+            let normal_in_sensor = Unit::new_normalize(sensor_from_base.rotation * normal.into_inner());
+            let scene = PlateScene::new(center_in_sensor, normal_in_sensor, diameter, feature.thickness_mm);
+            let truth = Truth {
+                frame: Frame::Base,
+                center_mm: center.coords.into(),
+                normal: normal.into_inner().into(),
+                diameter_mm: diameter,
+            };
+            jobs.push(GaugeJob {
+                id: format!("{}-{:02}", feature.id, k + 1),
+                feature: feature.id.clone(),
+                joints,
+                fits: rim_fits(calib, &scene, 10.0),
+                scene,
+                seed: options.seed.wrapping_mul(7919).wrapping_add(jobs.len() as u64),
+                truth,
+            });
+        }
+    }
+    Ok(jobs)
+}
+
+/// Renders one capture and writes its images.
+fn render_job(dir: &Path, calib: &SensorCalibration, job: GaugeJob) -> std::io::Result<Capture> {
+    if !job.fits {
+        eprintln!("warning: {}: the rim does not fit in the image", job.id);
+    }
+    let rendered = render(calib, &job.scene, &RenderOptions { seed: job.seed, ..RenderOptions::default() });
+    let laser = format!("images/{}-laser.png", job.id);
+    let led = format!("images/{}-led.png", job.id);
+    std::fs::write(dir.join(&laser), rendered.laser.to_png_8bit())?;
+    std::fs::write(dir.join(&led), rendered.led.to_png_8bit())?;
+    Ok(Capture {
+        id: job.id,
+        feature: job.feature,
+        laser_image: laser,
+        led_image: led,
+        joints: Some(job.joints),
+        flange_pose: None,
+        truth: Some(job.truth),
+    })
+}
+
 /// Renders a gauge-block dataset into `dir`: the plan's holes from `poses_per_hole` robot poses
 /// each, truth in the base frame, the URDF and calibration copied beside.
 ///
@@ -176,63 +257,8 @@ pub fn write_gauge_dataset(
     std::fs::create_dir_all(dir.join("images"))?;
     std::fs::write(dir.join("sensor.toml"), calib.to_toml().map_err(std::io::Error::other)?)?;
     std::fs::write(dir.join("robot.urdf"), urdf_text)?;
-    let x_sheet = calib.laser(crate::calib::LaserId::X);
-    let standoff = x_sheet.offset_mm / x_sheet.normal.z;
-    // Poses first (sequential, cheap), then renders in parallel.
-    let mut jobs = Vec::new();
-    for feature in &plan.features {
-        let change = options.changes.get(&feature.id).cloned().unwrap_or_default();
-        let center = feature.center_in_base() + Vector3::from(change.displace_mm);
-        let normal = feature.normal_in_base();
-        let diameter = feature.diameter_mm + change.resize_mm;
-        for k in 0..options.poses_per_hole {
-            let target = desired_pose(&center, &normal, standoff, k);
-            let (q, residual_mm, residual_rad) = inverse_kinematics(robot, &target, &options.seed_joints);
-            if residual_mm > 1e-6 || residual_rad > 1e-9 {
-                return Err(GaugeError::NoSolution { feature: feature.id.clone(), pose: k, residual_mm, residual_rad });
-            }
-            let joints: JointPositions =
-                robot.base_from_sensor_chain.joints.iter().zip(&q).map(|(j, v)| (j.name.clone(), *v)).collect();
-            // The view from exactly the stored joints.
-            let base_from_sensor = robot.frames(&crate::robot::RobotPose::Joints(joints.clone()))?.base_from_sensor;
-            let sensor_from_base = base_from_sensor.inverse();
-            let center_in_sensor = sensor_from_base * center;
-            let normal_in_sensor = Unit::new_normalize(sensor_from_base.rotation * normal.into_inner());
-            let scene = PlateScene::new(center_in_sensor, normal_in_sensor, diameter, feature.thickness_mm);
-            let id = format!("{}-{:02}", feature.id, k + 1);
-            let seed = options.seed.wrapping_mul(7919).wrapping_add(jobs.len() as u64);
-            let fits = rim_fits(calib, &scene, 10.0);
-            let truth = Truth {
-                frame: Frame::Base,
-                center_mm: center.coords.into(),
-                normal: normal.into_inner().into(),
-                diameter_mm: diameter,
-            };
-            jobs.push((id, feature.id.clone(), joints, scene, seed, fits, truth));
-        }
-    }
-    let captures = jobs
-        .into_par_iter()
-        .map(|(id, feature, joints, scene, seed, fits, truth)| {
-            if !fits {
-                eprintln!("warning: {id}: the rim does not fit in the image");
-            }
-            let rendered = render(calib, &scene, &RenderOptions { seed, ..RenderOptions::default() });
-            let laser = format!("images/{id}-laser.png");
-            let led = format!("images/{id}-led.png");
-            std::fs::write(dir.join(&laser), rendered.laser.to_png_8bit())?;
-            std::fs::write(dir.join(&led), rendered.led.to_png_8bit())?;
-            Ok(Capture {
-                id,
-                feature,
-                laser_image: laser,
-                led_image: led,
-                joints: Some(joints),
-                flange_pose: None,
-                truth: Some(truth),
-            })
-        })
-        .collect::<std::io::Result<Vec<_>>>()?;
+    let jobs = gauge_jobs(calib, robot, plan, options)?;
+    let captures = jobs.into_par_iter().map(|job| render_job(dir, calib, job)).collect::<std::io::Result<Vec<_>>>()?;
     let dataset = Dataset {
         format: DATASET_FORMAT.into(),
         name: plan.name.clone(),

@@ -470,27 +470,48 @@ fn render_one(
             if !edge {
                 return value;
             }
-            // Stratified, jittered samples over the pixel square (8 x 8), so that the area
-            // integral is unbiased whatever the edge's phase; rays from the local Jacobian of
-            // the ray field (central differences).
-            let ray = rays[i];
-            let du_ray = 0.5 * (rays[(i + 1).min(w * h - 1)] - rays[i.saturating_sub(1)]);
-            let dv_ray = 0.5 * (rays[(i + w).min(w * h - 1)] - rays[i.saturating_sub(w)]);
-            let mut jitter = SplitMix64::new(i as u64 ^ 0x9e37_79b9);
-            let mut sum = 0.0;
-            for sy in 0..SUB {
-                for sx in 0..SUB {
-                    let ox = (sx as f64 + jitter.uniform()) / SUB as f64 - 0.5;
-                    let oy = (sy as f64 + jitter.uniform()) / SUB as f64 - 0.5;
-                    let r = ray + du_ray * ox + dv_ray * oy;
-                    let hit = trace(scene, &plate_from_sensor, &r);
-                    sum += pick(shade(scene, options, &lights, &hit));
-                }
-            }
-            sum / (SUB * SUB) as f64
+            area_sample(
+                &Pixel { scene, options, lights: &lights, plate_from_sensor: &plate_from_sensor, rays, w, laser_image },
+                i,
+            )
         })
         .collect();
     (values, centre.into_iter().map(|c| c.2).collect())
+}
+
+/// What sampling one pixel's area needs.
+struct Pixel<'a> {
+    scene: &'a PlateScene,
+    options: &'a RenderOptions,
+    lights: &'a Lights,
+    plate_from_sensor: &'a Isometry3<f64>,
+    rays: &'a [Vector3<f64>],
+    w: usize,
+    laser_image: bool,
+}
+
+/// Stratified, jittered samples over the pixel square (8 x 8), so that the area integral is
+/// unbiased whatever the edge's phase; rays from the local Jacobian of the ray field (central
+/// differences).
+fn area_sample(p: &Pixel<'_>, i: usize) -> f64 {
+    let (rays, w) = (p.rays, p.w);
+    let n = rays.len();
+    let ray = rays[i];
+    let du_ray = 0.5 * (rays[(i + 1).min(n - 1)] - rays[i.saturating_sub(1)]);
+    let dv_ray = 0.5 * (rays[(i + w).min(n - 1)] - rays[i.saturating_sub(w)]);
+    let mut jitter = SplitMix64::new(i as u64 ^ 0x9e37_79b9);
+    let mut sum = 0.0;
+    for sy in 0..SUB {
+        for sx in 0..SUB {
+            let ox = (sx as f64 + jitter.uniform()) / SUB as f64 - 0.5;
+            let oy = (sy as f64 + jitter.uniform()) / SUB as f64 - 0.5;
+            let r = ray + du_ray * ox + dv_ray * oy;
+            let hit = trace(p.scene, p.plate_from_sensor, &r);
+            let (laser, led) = shade(p.scene, p.options, p.lights, &hit);
+            sum += if p.laser_image { laser } else { led };
+        }
+    }
+    sum / (SUB * SUB) as f64
 }
 
 /// Defocus, noise and quantisation.

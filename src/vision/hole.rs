@@ -13,7 +13,7 @@ use nalgebra::{Matrix3, Point2, Vector3};
 const REDUCE: usize = 8;
 
 /// A dark blob of the LED image, in full-resolution pixels.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Blob {
     /// Area centroid, px.
     pub centroid_px: [f64; 2],
@@ -181,31 +181,13 @@ pub fn otsu_threshold(values: &[f32], full_scale: f32) -> f32 {
 /// Blobs smaller than `min_area_px2` (full-resolution px²) are dropped.
 pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
     let (small, w, h) = reduced_median(img);
-    // A hole is dark against the lit surface. Where Otsu splits two lit surfaces (the plate
-    // and a surface behind its edge, or the shading of one), the dark class is not dark:
-    // split the darker class again, at most twice; with no dark class, there is no hole.
-    let hist = histogram(&small, img.full_scale);
-    let bin_of = |t: f32| ((t * 255.0 / img.full_scale).round() as usize).min(256);
-    let levels = |t: f32| {
-        let b = bin_of(t);
-        (histogram_median(&hist, b, 256, img.full_scale), histogram_median(&hist, 0, b, img.full_scale))
-    };
-    let mut threshold = otsu_bins(&hist, 256, img.full_scale);
-    let (mut lit_level, mut dark_level) = levels(threshold);
-    for _ in 0..2 {
-        if dark_level < 0.5 * lit_level || bin_of(threshold) < 2 {
-            break;
-        }
-        threshold = otsu_bins(&hist, bin_of(threshold), img.full_scale);
-        (lit_level, dark_level) = levels(threshold);
-    }
+    let (threshold, lit_level, dark_level) = dark_class(&small, img.full_scale);
     if !(dark_level < 0.5 * lit_level) {
         return BlobAnalysis { threshold, lit_level, dark_level, blobs: Vec::new() };
     }
     let mut labels = vec![u32::MAX; w * h];
     let mut blobs = Vec::new();
     let mut stack = Vec::new();
-    let cell = (REDUCE * REDUCE) as f64;
     for start in 0..w * h {
         if labels[start] != u32::MAX || small[start] >= threshold {
             continue;
@@ -213,22 +195,10 @@ pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
         let label = blobs.len() as u32;
         labels[start] = label;
         stack.push(start);
-        let (mut n, mut su, mut sv, mut suu, mut svv, mut suv) = (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
-        let (mut umin, mut vmin, mut umax, mut vmax) = (usize::MAX, usize::MAX, 0, 0);
+        let mut m = Moments::default();
         while let Some(i) = stack.pop() {
             let (x, y) = (i % w, i / w);
-            // Full-resolution centre of this reduced cell.
-            let (u, v) = ((x * REDUCE) as f64 + (REDUCE - 1) as f64 / 2.0, (y * REDUCE + REDUCE / 2) as f64);
-            n += 1.0;
-            su += u;
-            sv += v;
-            suu += u * u;
-            svv += v * v;
-            suv += u * v;
-            umin = umin.min(x);
-            vmin = vmin.min(y);
-            umax = umax.max(x);
-            vmax = vmax.max(y);
+            m.add(x, y);
             for dy in -1i64..=1 {
                 for dx in -1i64..=1 {
                     let (nx, ny) = (x as i64 + dx, y as i64 + dy);
@@ -243,16 +213,91 @@ pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
                 }
             }
         }
-        let area = n * cell;
-        let (mu, mv) = (su / n, sv / n);
+        blobs.push(m.blob(w, h));
+    }
+    let mut blobs: Vec<Blob> = blobs.into_iter().filter(|b| b.area_px2 >= min_area_px2).collect();
+    blobs.sort_by(|a, b| b.area_px2.total_cmp(&a.area_px2));
+    BlobAnalysis { threshold, lit_level, dark_level, blobs }
+}
+
+/// The threshold of the dark class and the lit and dark levels. A hole is dark against the
+/// lit surface. Where Otsu splits two lit surfaces (the plate and a surface behind its edge,
+/// or the shading of one), the dark class is not dark: split the darker class again, at most
+/// twice; with no dark class, there is no hole (the caller sees `dark >= lit / 2`).
+fn dark_class(small: &[f32], full_scale: f32) -> (f32, f32, f32) {
+    let hist = histogram(small, full_scale);
+    let bin_of = |t: f32| ((t * 255.0 / full_scale).round() as usize).min(256);
+    let levels = |t: f32| {
+        let b = bin_of(t);
+        (histogram_median(&hist, b, 256, full_scale), histogram_median(&hist, 0, b, full_scale))
+    };
+    let mut threshold = otsu_bins(&hist, 256, full_scale);
+    let (mut lit_level, mut dark_level) = levels(threshold);
+    for _ in 0..2 {
+        if dark_level < 0.5 * lit_level || bin_of(threshold) < 2 {
+            break;
+        }
+        threshold = otsu_bins(&hist, bin_of(threshold), full_scale);
+        (lit_level, dark_level) = levels(threshold);
+    }
+    (threshold, lit_level, dark_level)
+}
+
+/// Sums of one component's cells in the reduced grid, for its moments and bounding box.
+struct Moments {
+    n: f64,
+    su: f64,
+    sv: f64,
+    suu: f64,
+    svv: f64,
+    suv: f64,
+    cells_min: (usize, usize),
+    cells_max: (usize, usize),
+}
+
+impl Default for Moments {
+    fn default() -> Self {
+        Self {
+            n: 0.0,
+            su: 0.0,
+            sv: 0.0,
+            suu: 0.0,
+            svv: 0.0,
+            suv: 0.0,
+            cells_min: (usize::MAX, usize::MAX),
+            cells_max: (0, 0),
+        }
+    }
+}
+
+impl Moments {
+    /// Adds the reduced cell `(x, y)`, at the full-resolution centre of the cell.
+    fn add(&mut self, x: usize, y: usize) {
+        let (u, v) = ((x * REDUCE) as f64 + (REDUCE - 1) as f64 / 2.0, (y * REDUCE + REDUCE / 2) as f64);
+        self.n += 1.0;
+        self.su += u;
+        self.sv += v;
+        self.suu += u * u;
+        self.svv += v * v;
+        self.suv += u * v;
+        self.cells_min = (self.cells_min.0.min(x), self.cells_min.1.min(y));
+        self.cells_max = (self.cells_max.0.max(x), self.cells_max.1.max(y));
+    }
+
+    /// The blob of these moments in a reduced grid of `w` x `h` cells.
+    fn blob(&self, w: usize, h: usize) -> Blob {
+        let n = self.n;
+        let area = n * (REDUCE * REDUCE) as f64;
+        let (mu, mv) = (self.su / n, self.sv / n);
         // Cell variance (REDUCE^2 / 12) added back for the quantisation of the reduced grid.
         let q = (REDUCE * REDUCE) as f64 / 12.0;
-        let (cuu, cvv, cuv) = (suu / n - mu * mu + q, svv / n - mv * mv + q, suv / n - mu * mv);
+        let (cuu, cvv, cuv) = (self.suu / n - mu * mu + q, self.svv / n - mv * mv + q, self.suv / n - mu * mv);
         let tr = cuu + cvv;
         let disc = ((cuu - cvv).powi(2) / 4.0 + cuv * cuv).sqrt();
         let (l0, l1) = (tr / 2.0 + disc, (tr / 2.0 - disc).max(0.0));
         let angle = 0.5 * (2.0 * cuv).atan2(cuu - cvv);
-        blobs.push(Blob {
+        let ((umin, vmin), (umax, vmax)) = (self.cells_min, self.cells_max);
+        Blob {
             centroid_px: [mu, mv],
             area_px2: area,
             semi_axes_px: [2.0 * l0.sqrt(), 2.0 * l1.sqrt()],
@@ -264,11 +309,8 @@ pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
                 ((vmax + 1) * REDUCE) as f64 - 0.5,
             ],
             touches_border: umin == 0 || vmin == 0 || umax + 1 >= w || vmax + 1 >= h,
-        });
+        }
     }
-    let mut blobs: Vec<Blob> = blobs.into_iter().filter(|b| b.area_px2 >= min_area_px2).collect();
-    blobs.sort_by(|a, b| b.area_px2.total_cmp(&a.area_px2));
-    BlobAnalysis { threshold, lit_level, dark_level, blobs }
 }
 
 /// FCCSP centre of a dark region: in the window, the count `m_j` of pixels darker than

@@ -7,8 +7,7 @@
 use nalgebra::Point2;
 
 /// Which of the two images of a capture; used to name the image in errors.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ImageRole {
     /// The laser image (both laser lines on, LED off).
     Laser,
@@ -182,6 +181,36 @@ impl Gray {
     pub fn to_png_8bit(&self) -> Vec<u8> {
         let raw: Vec<u8> = self.data.iter().map(|&v| v.round().clamp(0.0, 255.0) as u8).collect();
         let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, raw).expect("buffer size");
+        let mut out = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).expect("PNG encoding to memory");
+        out
+    }
+}
+
+/// An 8-bit RGB image, row-major.
+pub struct Rgb {
+    /// Width, px.
+    pub width: usize,
+    /// Height, px.
+    pub height: usize,
+    /// `3 * width * height` bytes.
+    pub data: Vec<u8>,
+}
+
+impl Rgb {
+    /// Sets the pixel nearest to `p` (px), when inside the image.
+    pub fn set(&mut self, p: nalgebra::Point2<f64>, colour: [u8; 3]) {
+        let (u, v) = (p.x.round(), p.y.round());
+        if u >= 0.0 && v >= 0.0 && (u as usize) < self.width && (v as usize) < self.height {
+            let i = 3 * (v as usize * self.width + u as usize);
+            self.data[i..i + 3].copy_from_slice(&colour);
+        }
+    }
+
+    /// PNG bytes.
+    pub fn to_png(&self) -> Vec<u8> {
+        let img =
+            image::RgbImage::from_raw(self.width as u32, self.height as u32, self.data.clone()).expect("buffer size");
         let mut out = Vec::new();
         img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).expect("PNG encoding to memory");
         out

@@ -6,4 +6,4 @@ pub mod image;
 pub mod laser;
 pub mod rim;
 
-pub use image::{Gray, ImageError, ImageRole};
+pub use image::{Gray, ImageError, ImageRole, Rgb};
