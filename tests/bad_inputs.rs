@@ -16,14 +16,7 @@ fn calib() -> SensorCalibration {
 
 /// The taught case: an 8 mm hole at 100 mm, tilted 10°, both laser lines across it.
 fn taught() -> PlateScene {
-    let params = PlateParams {
-        diameter_mm: 8.0,
-        thickness_mm: 2.0,
-        tilt_deg: 10.0,
-        tilt_azimuth_deg: 30.0,
-        distance_mm: 100.0,
-        offset_px: [0.0, 0.0],
-    };
+    let params = PlateParams::taught();
     scene_from_params(&calib(), &params)
 }
 

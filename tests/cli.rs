@@ -95,14 +95,7 @@ fn a_refused_capture_still_writes_the_overlay_of_what_was_seen() {
     use holesight::synth::{PlateParams, scene_from_params};
     let dir = common::temp_dir("cli-refused");
     let calib = common::calib("sensor.toml");
-    let params = PlateParams {
-        diameter_mm: 8.0,
-        thickness_mm: 2.0,
-        tilt_deg: 10.0,
-        tilt_azimuth_deg: 30.0,
-        distance_mm: 100.0,
-        offset_px: [0.0, 0.0],
-    };
+    let params = PlateParams::taught();
     // The robot moved 0.25 mm between the laser and the LED shot: refused by the last check.
     let options = RenderOptions { led_shift_mm: [0.25, 0.1, 0.0], ..RenderOptions::default() };
     let r = render(&calib, &scene_from_params(&calib, &params), &options);

@@ -18,14 +18,7 @@ fn calib() -> &'static SensorCalibration {
 fn capture() -> &'static RenderedCapture {
     static CAPTURE: OnceLock<RenderedCapture> = OnceLock::new();
     CAPTURE.get_or_init(|| {
-        let params = PlateParams {
-            diameter_mm: 8.0,
-            thickness_mm: 2.0,
-            tilt_deg: 10.0,
-            tilt_azimuth_deg: 30.0,
-            distance_mm: 100.0,
-            offset_px: [0.0, 0.0],
-        };
+        let params = PlateParams::taught();
         render(calib(), &scene_from_params(calib(), &params), &RenderOptions::default())
     })
 }

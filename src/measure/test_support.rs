@@ -19,14 +19,7 @@ pub fn calib() -> &'static SensorCalibration {
 
 /// The taught case: an 8 mm hole at 100 mm, tilted 10°, both laser lines across it.
 pub fn taught_params() -> PlateParams {
-    PlateParams {
-        diameter_mm: 8.0,
-        thickness_mm: 2.0,
-        tilt_deg: 10.0,
-        tilt_azimuth_deg: 30.0,
-        distance_mm: 100.0,
-        offset_px: [0.0, 0.0],
-    }
+    PlateParams::taught()
 }
 
 /// The centre of the taught hole, mm, sensor frame.

@@ -61,6 +61,21 @@ pub struct PlateParams {
     pub offset_px: [f64; 2],
 }
 
+impl PlateParams {
+    /// The taught case of the tests and examples: an 8 mm hole in a 2 mm plate at 100 mm,
+    /// tilted 10° towards 30° in the image, on the optical axis, both laser lines across it.
+    pub fn taught() -> Self {
+        Self {
+            diameter_mm: 8.0,
+            thickness_mm: 2.0,
+            tilt_deg: 10.0,
+            tilt_azimuth_deg: 30.0,
+            distance_mm: 100.0,
+            offset_px: [0.0, 0.0],
+        }
+    }
+}
+
 /// A scene from plate parameters: the hole centre lies on the ray of the pixel at
 /// `offset_px` from the principal point, at depth `distance_mm`.
 pub fn scene_from_params(calib: &SensorCalibration, p: &PlateParams) -> PlateScene {
