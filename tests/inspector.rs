@@ -337,7 +337,8 @@ async fn malformed_requests_are_refused_before_anything_is_stored() {
     let c = captures();
     let m = meta("r1", 0);
     let array_meta = br#"["r1", "c1", "S1", "PH001", null, null, null]"#;
-    let cases: Vec<(&str, Vec<(&str, &[u8])>, &str)> = vec![
+    type Case<'a> = (&'a str, Vec<(&'a str, &'a [u8])>, &'a str);
+    let cases: Vec<Case> = vec![
         ("meta twice", vec![("laser", &c.laser[0]), ("led", &c.led[0]), ("meta", &m), ("meta", &m)], "duplicate_part"),
         (
             "laser twice",

@@ -106,7 +106,6 @@ fn inspections_of(rows: &[SqliteRow]) -> Result<Vec<StoredInspection>, StoreErro
 
 /// A query's text with its bound text values, built clause by clause so that no clause
 /// needs an untyped `? IS NULL`.
-#[derive(Default)]
 struct Clauses {
     sql: String,
     binds: Vec<String>,
@@ -310,9 +309,10 @@ impl InspectionStore for SqliteStore {
         window: &TimeWindow,
     ) -> Result<(Vec<StoredInspection>, VerdictCounts), StoreError> {
         // The inner query repeats the window: "the last inspection of a part within it".
-        let mut c = Clauses::default();
-        c.sql = format!("SELECT {COLUMNS} FROM inspections i WHERE feature = ? AND verdict <> 'error'");
-        c.binds.push(feature.to_string());
+        let mut c = Clauses {
+            sql: format!("SELECT {COLUMNS} FROM inspections i WHERE feature = ? AND verdict <> 'error'"),
+            binds: vec![feature.to_string()],
+        };
         c.window("i.", window);
         c.sql.push_str(
             " AND id = (SELECT MAX(id) FROM inspections j WHERE j.feature = i.feature AND j.verdict <> 'error' \
@@ -326,9 +326,10 @@ impl InspectionStore for SqliteStore {
         }
         let rows = q.fetch_all(&self.pool).await?;
 
-        let mut k = Clauses::default();
-        k.sql = "SELECT verdict, COUNT(*) AS n FROM inspections WHERE feature = ?".into();
-        k.binds.push(feature.to_string());
+        let mut k = Clauses {
+            sql: "SELECT verdict, COUNT(*) AS n FROM inspections WHERE feature = ?".into(),
+            binds: vec![feature.to_string()],
+        };
         k.window("", window);
         k.sql.push_str(" GROUP BY verdict");
         let mut q = sqlx::query(&k.sql);
