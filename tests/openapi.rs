@@ -73,6 +73,8 @@ fn every_error_kind_and_stage_is_in_the_spec() {
     ];
     for k in all_kinds {
         check("ErrorKind", &serde_json::to_value(k).unwrap());
+        // The old name() fell back to "" where serde failed; it is a plain match now.
+        assert_eq!(serde_json::to_value(k).unwrap(), k.name(), "{k:?}");
     }
     assert_eq!(kinds, all_kinds.len());
     use Stage as S;
@@ -89,6 +91,7 @@ fn every_error_kind_and_stage_is_in_the_spec() {
     ];
     for s in all_stages {
         check("Stage", &serde_json::to_value(s).unwrap());
+        assert_eq!(serde_json::to_value(s).unwrap(), s.name(), "{s:?}");
     }
     assert_eq!(stages, all_stages.len());
 }

@@ -88,9 +88,28 @@ pub enum ErrorKind {
 }
 
 impl ErrorKind {
-    /// The snake_case name used in JSON.
-    pub fn name(self) -> String {
-        serde_json::to_value(self).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default()
+    /// The snake_case name used in JSON (the same as serde's).
+    pub fn name(self) -> &'static str {
+        match self {
+            ErrorKind::ImageDecode => "image_decode",
+            ErrorKind::ImageTooLarge => "image_too_large",
+            ErrorKind::SizeMismatch => "size_mismatch",
+            ErrorKind::ImageMissing => "image_missing",
+            ErrorKind::LaserImageBlack => "laser_image_black",
+            ErrorKind::LaserLineMissing => "laser_line_missing",
+            ErrorKind::PlaneUndetermined => "plane_undetermined",
+            ErrorKind::NoHole => "no_hole",
+            ErrorKind::HoleCutByBorder => "hole_cut_by_border",
+            ErrorKind::LedSaturated => "led_saturated",
+            ErrorKind::RimContrastLow => "rim_contrast_low",
+            ErrorKind::RimCoverageLow => "rim_coverage_low",
+            ErrorKind::FitFailed => "fit_failed",
+            ErrorKind::PlaneResidualHigh => "plane_residual_high",
+            ErrorKind::CircleResidualHigh => "circle_residual_high",
+            ErrorKind::RimClipped => "rim_clipped",
+            ErrorKind::RobotMoved => "robot_moved",
+            ErrorKind::BadPose => "bad_pose",
+        }
     }
 }
 

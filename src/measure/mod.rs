@@ -79,9 +79,9 @@ impl Method {
     }
 }
 
-/// Limits that turn a doubtful capture into a refusal with its reason.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
+/// Limits that turn a doubtful capture into a refusal with its reason (the settings file's
+/// `[gates]` table is its wire form, `settings::GatesFile`).
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QualityGates {
     /// Largest RMS of the laser points about the surface plane, µm.
     pub max_plane_rms_um: f64,
