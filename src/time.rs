@@ -75,14 +75,10 @@ impl std::fmt::Display for UtcTime {
     }
 }
 
-/// Milliseconds since the Unix epoch, now.
-pub fn now_ms() -> i64 {
-    Timestamp::now().as_millisecond()
-}
-
 /// `2026-12-12T08:49:31.123Z` from milliseconds since the epoch; a value beyond `jiff`'s range
 /// (about ±9999 years) is clamped to that range.
-pub fn format_ms(ms: i64) -> String {
+#[cfg(test)]
+fn format_ms(ms: i64) -> String {
     let instant = Timestamp::from_millisecond(ms).unwrap_or(if ms < 0 { Timestamp::MIN } else { Timestamp::MAX });
     UtcTime(instant).to_stored()
 }
@@ -93,7 +89,7 @@ pub fn format_ms(ms: i64) -> String {
 /// The date and time separator may be `T`, `t` or a space, the zone `Z` or `z`, and the
 /// fraction has any number of digits (truncated to milliseconds). A leap second (`:60`) is
 /// taken as the first second of the next minute.
-pub fn parse_rfc3339(text: &str) -> Option<i64> {
+fn parse_rfc3339(text: &str) -> Option<i64> {
     let b = text.as_bytes();
     // `d` is a digit, anything else must be that byte (or, at 10, a separator).
     const SHAPE: &[u8; 19] = b"dddd-dd-ddTdd:dd:dd";
@@ -142,21 +138,14 @@ pub fn parse_rfc3339(text: &str) -> Option<i64> {
     Some(instant.as_millisecond() + millis + leap_ms)
 }
 
-/// The canonical stored form (`format_ms`) of an RFC 3339 time with any offset: the form that
-/// compares as text with what the database holds. `Err` carries a sentence naming `name`.
-///
-/// # Errors
-/// A message when `text` is not an RFC 3339 time with an offset.
-pub fn canonical(name: &str, text: Option<&str>) -> Result<Option<String>, String> {
-    text.map(|t| {
-        parse_rfc3339(t).map(format_ms).ok_or_else(|| format!("{name} {t:?} is not an RFC 3339 time with an offset"))
-    })
-    .transpose()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The stored form of an RFC 3339 time with any offset (what the history compares with).
+    fn stored(text: &str) -> Result<String, String> {
+        UtcTime::parse_rfc3339(text).map(|t| t.to_stored())
+    }
 
     #[test]
     fn formats_and_parses_hand_checked_instants() {
@@ -166,12 +155,8 @@ mod tests {
         assert_eq!(parse_rfc3339("2026-12-12T09:49:31.123+01:00"), Some(1_797_065_371_123));
         assert_eq!(parse_rfc3339("2026-12-12T03:19:31.123456-05:30"), Some(1_797_065_371_123));
         assert_eq!(format_ms(0), "1970-01-01T00:00:00.000Z");
-        assert_eq!(
-            canonical("since", Some("2026-12-12T09:49:31.123+01:00")),
-            Ok(Some("2026-12-12T08:49:31.123Z".into()))
-        );
-        assert_eq!(canonical("since", None), Ok(None));
-        assert_eq!(canonical("since", Some("now")), Err("since \"now\" is not an RFC 3339 time with an offset".into()));
+        assert_eq!(stored("2026-12-12T09:49:31.123+01:00"), Ok("2026-12-12T08:49:31.123Z".into()));
+        assert_eq!(stored("now"), Err("\"now\" is not an RFC 3339 time with an offset".into()));
         assert_eq!(format_ms(951_782_400_000), "2000-02-29T00:00:00.000Z");
         // Before the epoch and early years keep the fixed width.
         assert_eq!(format_ms(-1), "1969-12-31T23:59:59.999Z");
@@ -201,11 +186,11 @@ mod tests {
     #[test]
     fn offsets_at_the_ends_of_the_range_are_applied() {
         // +14:00 (Kiribati) and -12:00 (Baker Island) are the extreme offsets in use.
-        assert_eq!(canonical("t", Some("2026-12-13T00:00:00+14:00")), Ok(Some("2026-12-12T10:00:00.000Z".into())));
-        assert_eq!(canonical("t", Some("2026-12-12T00:00:00-12:00")), Ok(Some("2026-12-12T12:00:00.000Z".into())));
+        assert_eq!(stored("2026-12-13T00:00:00+14:00"), Ok("2026-12-12T10:00:00.000Z".into()));
+        assert_eq!(stored("2026-12-12T00:00:00-12:00"), Ok("2026-12-12T12:00:00.000Z".into()));
         assert_eq!(parse_rfc3339("2026-12-12T08:49:31.123-00:00"), parse_rfc3339("2026-12-12T08:49:31.123Z"));
         // Across a year boundary.
-        assert_eq!(canonical("t", Some("2027-01-01T05:00:00+14:00")), Ok(Some("2026-12-31T15:00:00.000Z".into())));
+        assert_eq!(stored("2027-01-01T05:00:00+14:00"), Ok("2026-12-31T15:00:00.000Z".into()));
         for bad in [
             "2026-12-12T08:49:31+24:00",
             "2026-12-12T08:49:31+01:60",
@@ -255,7 +240,7 @@ mod tests {
             assert!(UtcTime::parse_rfc3339(bad).is_err(), "{bad}");
         }
         // A leap second is the first second of the next minute, as before.
-        assert_eq!(canonical("t", Some("2016-12-31T23:59:60Z")), Ok(Some("2017-01-01T00:00:00.000Z".into())));
+        assert_eq!(stored("2016-12-31T23:59:60Z"), Ok("2017-01-01T00:00:00.000Z".into()));
     }
 
     #[test]
@@ -294,6 +279,6 @@ mod tests {
         );
         let now = UtcTime::now();
         assert_eq!(UtcTime::from_stored(&now.to_stored()), Ok(now));
-        assert!((now.as_millis() - now_ms()).abs() < 60_000);
+        assert!((now.as_millis() - Timestamp::now().as_millisecond()).abs() < 60_000);
     }
 }

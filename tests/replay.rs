@@ -121,11 +121,11 @@ fn broken_captures_are_reported_and_the_others_measured() {
     DatasetDir::write_json(&dir, &dataset).unwrap();
     let report = replay(&dir);
     let kind = |i: usize| report.captures[i].outcome.kind.map(|k| k.name());
-    assert_eq!(kind(0).as_deref(), Some("image_missing"));
+    assert_eq!(kind(0), Some("image_missing"));
     assert!(report.captures[0].outcome.error.as_deref().unwrap().contains("LED image"));
-    assert_eq!(kind(1).as_deref(), Some("bad_pose"));
+    assert_eq!(kind(1), Some("bad_pose"));
     assert!(report.captures[1].outcome.error.as_deref().unwrap().contains("\"elbow_joint\""));
-    assert_eq!(kind(2).as_deref(), Some("laser_image_black"));
+    assert_eq!(kind(2), Some("laser_image_black"));
     assert!(report.captures[3].outcome.ok);
     assert_eq!((report.summary.all.n, report.summary.all.n_ok), (4, 1));
 }

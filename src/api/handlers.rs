@@ -174,11 +174,7 @@ fn bad_query(detail: impl Into<String>) -> ApiError {
 
 fn window(since: Option<&str>, until: Option<&str>) -> Result<TimeWindow, ApiError> {
     let time = |name: &str, v: Option<&str>| {
-        v.map(|t| {
-            UtcTime::parse_rfc3339(t)
-                .map_err(|_| bad_query(format!("{name} {t:?} is not an RFC 3339 time with an offset")))
-        })
-        .transpose()
+        v.map(|t| UtcTime::parse_rfc3339(t).map_err(|e| bad_query(format!("{name} {e}")))).transpose()
     };
     Ok(TimeWindow { since: time("since", since)?, until: time("until", until)? })
 }

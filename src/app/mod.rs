@@ -23,6 +23,7 @@ use crate::store::{
     VerdictCounts,
 };
 use crate::time::UtcTime;
+use bytes::Bytes;
 use std::num::NonZeroUsize;
 use std::sync::Arc;
 use std::time::Duration;
@@ -237,11 +238,6 @@ impl Inspector {
         &self.parts.plan
     }
 
-    /// The limits.
-    pub fn limits(&self) -> &Limits {
-        &self.parts.limits
-    }
-
     /// Requests in flight (keys held for idempotency); 0 when idle.
     pub fn in_flight(&self) -> usize {
         self.inflight.len()
@@ -277,10 +273,10 @@ impl Inspector {
             .try_acquire_owned()
             .map_err(|_| InspectError::Busy { workers: self.parts.limits.workers.get() })?;
         let options = self.options_for(&valid.feature, &valid.frames);
-        let measured = self.measure(permit, &request, &valid.frames, options).await?;
+        let measured = self.measure(permit, (&request.laser, &request.led), &valid.frames, options).await?;
         self.put_images(&request, &valid).await?;
         let judged = Judged::new(&valid.feature, &valid.frames, &measured);
-        let record = self.record(&valid, &request, &judged)?;
+        let record = self.record(&valid, &judged);
         let body = InspectionBody::new(&record, &measured, &judged);
         let render = |id: i64| body.to_json(id);
         match self.parts.store.insert(&record, &render).await {
@@ -322,12 +318,12 @@ impl Inspector {
     async fn measure(
         &self,
         permit: tokio::sync::OwnedSemaphorePermit,
-        request: &InspectionRequest,
+        (laser, led): (&Bytes, &Bytes),
         frames: &RobotFrames,
         options: MeasureOptions,
     ) -> Result<Result<Captured, MeasureError>, InspectError> {
         let (measurer, calib, frames) = (Arc::clone(&self.measurer), self.parts.calib.clone(), *frames);
-        let (laser, led, max_pixels) = (request.laser.clone(), request.led.clone(), self.parts.limits.max_image_pixels);
+        let (laser, led, max_pixels) = (laser.clone(), led.clone(), self.parts.limits.max_image_pixels);
         let result = blocking(move || {
             let _permit = permit;
             let job =
@@ -358,22 +354,15 @@ impl Inspector {
             .map_err(|e| InspectError::Storage(StoreError::Io(e)))
     }
 
-    fn record(
-        &self,
-        valid: &ValidRequest,
-        request: &InspectionRequest,
-        judged: &Judged,
-    ) -> Result<InspectionRecord, InspectError> {
-        let meta_json = std::str::from_utf8(&request.meta_json)
-            .map_err(|e| InspectError::bad(BadRequestKind::BadJson, format!("meta: {e}")))?;
-        Ok(InspectionRecord {
+    fn record(&self, valid: &ValidRequest, judged: &Judged) -> InspectionRecord {
+        InspectionRecord {
             key: valid.key.clone(),
             content_hash: valid.content_hash.clone(),
             created_at: UtcTime::now(),
             feature: valid.feature.id.clone(),
             part_serial: valid.meta.part_serial.clone(),
             verdict: judged.verdict,
-            meta_json: meta_json.to_string(),
+            meta_json: valid.meta_json.clone(),
             calibration_hash: self.parts.calibration_hash.clone(),
             tolerances: valid.feature.tolerance.clone(),
             method: Method::default(),
@@ -381,7 +370,7 @@ impl Inspector {
             laser_sha256: valid.laser_sha256.clone(),
             led_sha256: valid.led_sha256.clone(),
             numbers: judged.numbers,
-        })
+        }
     }
 
     /// One stored inspection.
@@ -450,12 +439,12 @@ impl Inspector {
             .try_acquire_owned()
             .map_err(|_| InspectError::Busy { workers: self.parts.limits.workers.get() })?;
         let options = self.options_for(&feature, &frames);
-        let request = InspectionRequest { laser: laser.into(), led: led.into(), meta_json: Default::default() };
-        let measured = self.measure(permit, &request, &frames, options).await.map_err(|e| match e {
+        let (laser, led) = (Bytes::from(laser), Bytes::from(led));
+        let measured = self.measure(permit, (&laser, &led), &frames, options).await.map_err(|e| match e {
             InspectError::BadRequest { detail, .. } => InspectError::NotFound(format!("no overlay: {detail}")),
             other => other,
         })?;
-        blocking(move || overlay_png(&request, measured)).await?
+        blocking(move || overlay_png(&laser, &led, measured)).await?
     }
 
     async fn image_file(&self, id: i64, sha: &str) -> Result<Vec<u8>, InspectError> {
@@ -523,7 +512,7 @@ impl Judged {
 }
 
 /// The overlay of a measurement, or of what a refused measurement saw.
-fn overlay_png(request: &InspectionRequest, measured: Result<Captured, MeasureError>) -> Result<Vec<u8>, InspectError> {
+fn overlay_png(laser: &[u8], led: &[u8], measured: Result<Captured, MeasureError>) -> Result<Vec<u8>, InspectError> {
     use crate::measure::overlay::{draw_measurement, draw_refusal};
     use crate::vision::{Gray, ImageRole};
     match measured {
@@ -534,7 +523,7 @@ fn overlay_png(request: &InspectionRequest, measured: Result<Captured, MeasureEr
             let decode = |bytes: &[u8], role| {
                 Gray::decode(bytes, role, u64::MAX).map_err(|e| InspectError::Internal(e.to_string()))
             };
-            let (laser, led) = (decode(&request.laser, ImageRole::Laser)?, decode(&request.led, ImageRole::Led)?);
+            let (laser, led) = (decode(laser, ImageRole::Laser)?, decode(led, ImageRole::Led)?);
             let rgb =
                 draw_refusal(&laser, &led, &e).ok_or_else(|| InspectError::NotFound(format!("no overlay: {e}")))?;
             Ok(rgb.to_png())

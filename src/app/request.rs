@@ -107,6 +107,8 @@ pub struct ValidRequest {
     pub led_sha256: String,
     /// sha256 of both images' and the meta's hashes: a retry must carry the same.
     pub content_hash: String,
+    /// The meta part as it came, kept with the record.
+    pub meta_json: String,
 }
 
 impl ValidRequest {
@@ -115,7 +117,9 @@ impl ValidRequest {
     /// # Errors
     /// [`InspectError::BadRequest`] (`bad_json`, `unknown_feature`, `bad_pose`).
     pub fn new(request: &InspectionRequest, plan: &FeaturePlan, robot: &Robot) -> Result<Self, InspectError> {
-        let meta = Meta::parse(&request.meta_json)?;
+        let meta_json = std::str::from_utf8(&request.meta_json)
+            .map_err(|e| InspectError::bad(super::BadRequestKind::BadJson, format!("meta: {e}")))?;
+        let meta = Meta::parse(meta_json.as_bytes())?;
         let feature = plan.feature(&meta.feature).cloned().ok_or_else(|| {
             InspectError::bad(
                 super::BadRequestKind::UnknownFeature,
@@ -137,6 +141,7 @@ impl ValidRequest {
             laser_sha256,
             led_sha256,
             content_hash,
+            meta_json: meta_json.to_string(),
         })
     }
 }

@@ -45,12 +45,6 @@ pub fn draw_observations(laser: &Gray, led: &Gray, observations: &Observations) 
     rgb
 }
 
-/// The earlier name of [`draw_observations`].
-#[deprecated(note = "use draw_observations")]
-pub fn draw_overlay(laser: &Gray, led: &Gray, observations: &Observations) -> Rgb {
-    draw_observations(laser, led, observations)
-}
-
 /// Draws a successful measurement.
 pub fn draw_measurement(laser: &Gray, led: &Gray, m: &SensorMeasurement) -> Rgb {
     draw_observations(laser, led, &m.observations)
