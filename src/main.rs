@@ -550,13 +550,11 @@ fn load_settings(config: Option<&Path>, overrides: &Overrides) -> Result<(Settin
     }
     settings.check_against(calib.camera.width, calib.camera.height)?;
     let urdf = std::fs::read_to_string(&settings.urdf).with_context(|| format!("URDF {}", settings.urdf.display()))?;
+    let model = holesight::robot::UrdfModel::from_str(&urdf, &settings.urdf.display().to_string())?;
+    // A misspelt link is named with its setting and where that came from.
+    settings.check_links(&|link| model.has_link(link))?;
     let links = &settings.links;
-    let robot = Robot::from_model(
-        holesight::robot::UrdfModel::from_str(&urdf, &settings.urdf.display().to_string())?,
-        &links.base_link,
-        &links.sensor_link,
-        &links.flange_link,
-    )?;
+    let robot = Robot::from_model(model, &links.base_link, &links.sensor_link, &links.flange_link)?;
     let plan = holesight::plan::FeaturePlan::load(&settings.features)?;
     Ok((settings, Loaded { calib, robot, plan, calibration: StoredCalibration { sensor_toml, urdf } }))
 }

@@ -11,6 +11,17 @@ fn holesight(args: &[&str]) -> (i32, serde_json::Value, String) {
     (out.status.code().unwrap_or(-1), json, String::from_utf8_lossy(&out.stderr).to_string() + &stdout)
 }
 
+/// `holesight measure --laser L --led E --overlay O`.
+fn measure_with_overlay(
+    laser: &std::path::Path,
+    led: &std::path::Path,
+    overlay: &std::path::Path,
+) -> (i32, serde_json::Value, String) {
+    let path = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    let (l, e, o) = (path(laser), path(led), path(overlay));
+    holesight(&["measure", "--laser", &l, "--led", &e, "--overlay", &o])
+}
+
 #[test]
 fn synth_plate_then_measure_then_replay() {
     let dir = common::temp_dir("cli-plate");
@@ -34,15 +45,7 @@ fn synth_plate_then_measure_then_replay() {
     let laser = out.join("images/P001-laser.png");
     let led = out.join("images/P001-led.png");
     let overlay = dir.join("overlay.png");
-    let (code, json, text) = holesight(&[
-        "measure",
-        "--laser",
-        laser.to_str().unwrap(),
-        "--led",
-        led.to_str().unwrap(),
-        "--overlay",
-        overlay.to_str().unwrap(),
-    ]);
+    let (code, json, text) = measure_with_overlay(&laser, &led, &overlay);
     assert_eq!(code, 0, "{text}");
     assert_eq!(json["ok"], true);
     assert_eq!(json["frame"], "sensor");
@@ -102,15 +105,7 @@ fn a_refused_capture_still_writes_the_overlay_of_what_was_seen() {
     let (laser, led, overlay) = (dir.join("laser.png"), dir.join("led.png"), dir.join("overlay.png"));
     std::fs::write(&laser, r.laser.to_png_8bit()).unwrap();
     std::fs::write(&led, r.led.to_png_8bit()).unwrap();
-    let (code, json, text) = holesight(&[
-        "measure",
-        "--laser",
-        laser.to_str().unwrap(),
-        "--led",
-        led.to_str().unwrap(),
-        "--overlay",
-        overlay.to_str().unwrap(),
-    ]);
+    let (code, json, text) = measure_with_overlay(&laser, &led, &overlay);
     assert_eq!(code, 1, "{text}");
     assert_eq!((json["stage"].as_str(), json["kind"].as_str()), (Some("consistency"), Some("robot_moved")));
     let png = image::open(&overlay).unwrap().to_rgb8();
@@ -170,7 +165,8 @@ fn bad_settings_are_refused_at_start_up_naming_the_setting() {
     // size), or created a SQLite file under a folder named `postgres:`.
     let dir = common::temp_dir("cli-bad-settings");
     let db = dir.join("h.db");
-    let cases: [(&str, &str); 5] = [
+    let cases: [(&str, &str); 6] = [
+        ("flange_link = \"tool_0\"", "flange_link = \"tool_0\" in"),
         ("request_timeout_s = -1", "request_timeout_s"),
         ("request_timeout_s = nan", "request_timeout_s"),
         ("image_retention_days = -3", "image_retention_days"),

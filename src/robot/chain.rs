@@ -269,6 +269,11 @@ impl UrdfModel {
         })
     }
 
+    /// Whether the model has a link of this name.
+    pub fn has_link(&self, name: &str) -> bool {
+        self.links.iter().any(|l| l == name)
+    }
+
     /// Names of all movable joints of the robot.
     pub fn movable_joint_names(&self) -> Vec<String> {
         self.parent_joint
