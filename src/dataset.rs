@@ -1,8 +1,8 @@
 //! Recorded inspection datasets, `gauge-dataset/1` (`shared/spec/gauge-dataset.md`):
 //! reading exactly the interchange format (unknown fields ignored) and writing it.
 
-use crate::measure::record::MeasurementRecord;
 use crate::measure::{ErrorKind, MeasureError, Stage};
+use crate::wire::MeasurementRecord;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -229,33 +229,33 @@ impl DatasetDir {
 }
 
 /// One capture's outcome in the replay-report shape, plus the measurement object.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CaptureOutcome {
     /// Measured.
     pub ok: bool,
     /// Frame of `center_mm` and `normal`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub frame: Option<Frame>,
     /// Centre, mm.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub center_mm: Option<[f64; 3]>,
     /// Unit normal.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub normal: Option<[f64; 3]>,
     /// Diameter, mm.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub diameter_mm: Option<f64>,
     /// Why it was not measured.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
     /// The stage that failed.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub stage: Option<Stage>,
     /// What happened, for programs.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub kind: Option<ErrorKind>,
     /// The measurement object.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub measurement: Option<MeasurementRecord>,
 }
 

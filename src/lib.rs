@@ -24,3 +24,4 @@ pub mod store;
 pub mod synth;
 pub mod time;
 pub mod vision;
+pub mod wire;

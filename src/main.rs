@@ -15,6 +15,7 @@ use holesight::store::{
     sqlite::{OpenMode, SqliteStore},
 };
 use holesight::time::UtcTime;
+use holesight::wire::MeasurementRecord;
 use nalgebra::Point2;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -351,7 +352,7 @@ fn run_measure(args: &MeasureArgs) -> Result<ExitCode> {
             ExitCode::from(1)
         }
     };
-    let outcome = CaptureOutcome::from_result(result.map(|c| c.record), frame);
+    let outcome = CaptureOutcome::from_result(result.map(|c| MeasurementRecord::from(&c)), frame);
     println!("{}", serde_json::to_string_pretty(&outcome)?);
     Ok(code)
 }

@@ -10,11 +10,12 @@
 use crate::calib::SensorCalibration;
 use crate::dataset::CaptureOutcome;
 use crate::dataset::{Capture, DatasetDir, DatasetError, Frame};
-use crate::measure::record::{Captured, DEFAULT_MAX_PIXELS, frames_at, measure_capture};
+use crate::measure::record::{DEFAULT_MAX_PIXELS, frames_at, measure_capture};
 use crate::measure::{ErrorKind, MeasureError, MeasureOptions, Method, Stage, Timings};
 use crate::robot::{Robot, RobotPose};
+use crate::wire::MeasurementRecord;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -33,7 +34,7 @@ pub enum ReplayError {
 }
 
 /// One capture of the report.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ReportCapture {
     /// Capture id.
     pub id: String,
@@ -43,10 +44,10 @@ pub struct ReportCapture {
     #[serde(flatten)]
     pub outcome: CaptureOutcome,
     /// Measured minus truth, mm, in the truth's frame.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub error_mm: Option<[f64; 3]>,
     /// Measured minus true diameter, mm.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub diameter_error_mm: Option<f64>,
 }
 
@@ -58,7 +59,7 @@ impl ReportCapture {
 }
 
 /// Max, min, range and sample standard deviation of one quantity.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Spread {
     /// Largest value.
     pub max: f64,
@@ -86,7 +87,7 @@ impl Spread {
 }
 
 /// X, Y, Z and the diameter.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Axes {
     /// X, mm.
     pub x: Option<Spread>,
@@ -99,7 +100,7 @@ pub struct Axes {
 }
 
 /// RMS and max of the 3D centre error, µm.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Center3d {
     /// Root mean square, µm.
     pub rms: f64,
@@ -108,7 +109,7 @@ pub struct Center3d {
 }
 
 /// The errors' table.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ErrorTable {
     /// X, Y, Z and diameter errors, mm.
     #[serde(flatten)]
@@ -118,7 +119,7 @@ pub struct ErrorTable {
 }
 
 /// The paper's table for a group of captures.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Table {
     /// Captures.
     pub n: usize,
@@ -127,12 +128,12 @@ pub struct Table {
     /// Spread of the measured values (the repeatability of the paper's tables 2 and 3).
     pub measured: Axes,
     /// Spread of the errors, where truth is given.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<ErrorTable>,
 }
 
 /// The summary: all captures and per feature.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {
     /// All captures.
     pub all: Table,
@@ -141,7 +142,7 @@ pub struct Summary {
 }
 
 /// Timings, apart from the results.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct Timing {
     /// Wall time of the whole replay, s.
     pub total_s: f64,
@@ -158,7 +159,7 @@ pub struct Timing {
 }
 
 /// The replay report (`--report`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Report {
     /// Dataset name.
     pub dataset: String,
@@ -264,7 +265,8 @@ impl Replayer {
         });
         match measured {
             Err(e) => fail(e),
-            Ok(Captured { mut record, .. }) => {
+            Ok(captured) => {
+                let mut record = MeasurementRecord::from(&captured);
                 let timings = record.timings.take();
                 let outcome = CaptureOutcome::from_result(Ok(record), frame);
                 let (error_mm, diameter_error_mm) = match (&capture.truth, outcome.center_mm, outcome.diameter_mm) {

@@ -11,6 +11,7 @@ use holesight::measure::{MeasureOptions, Method, measure};
 use holesight::numeric::{mean, rms};
 use holesight::synth::{PlateCase, SetSpec, seeded_plate_set, seeded_plate_set_with};
 use holesight::vision::Gray;
+use holesight::wire::MeasurementRecord;
 use rayon::prelude::*;
 use std::sync::OnceLock;
 
@@ -167,9 +168,9 @@ fn mitsuba_sensor_renders_are_measured_within_a_micrometre() {
     for capture in &ds.dataset.captures {
         let laser = common::read(&ds.path(&capture.laser_image));
         let led = common::read(&ds.path(&capture.led_image));
-        let record = measure_capture(&calib, None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS)
-            .unwrap_or_else(|e| panic!("{}: {e}", capture.id))
-            .record;
+        let captured = measure_capture(&calib, None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS)
+            .unwrap_or_else(|e| panic!("{}: {e}", capture.id));
+        let record = MeasurementRecord::from(&captured);
         let truth = capture.truth.as_ref().unwrap();
         let centre = common::dist_um(record.center_in_sensor_mm, truth.center_mm);
         let diameter = 1000.0 * (record.diameter_mm - truth.diameter_mm).abs();

@@ -19,12 +19,13 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("plan", &[]),
     ("inspect", &["plan"]),
     ("measure", &["numeric", "vision", "geometry", "calib", "robot"]),
-    ("dataset", &["robot", "measure"]),
+    ("wire", &["robot", "measure"]),
+    ("dataset", &["robot", "measure", "wire"]),
     ("synth", &["numeric", "vision", "geometry", "calib", "robot", "plan", "dataset"]),
     ("settings", &["robot", "measure"]),
     ("store", &["time", "inspect", "plan", "measure"]),
-    ("replay", &["numeric", "calib", "robot", "measure", "dataset"]),
-    ("app", &["time", "calib", "robot", "plan", "inspect", "measure", "dataset", "store", "vision"]),
+    ("replay", &["numeric", "calib", "robot", "measure", "wire", "dataset"]),
+    ("app", &["time", "calib", "robot", "plan", "inspect", "measure", "wire", "dataset", "store", "vision"]),
     ("api", &["time", "inspect", "store", "settings", "app"]),
 ];
 
@@ -43,6 +44,10 @@ const CONFINED: &[(&str, &[&str])] = &[
 
 /// Modules that do no I/O and have no serde wire types.
 const PURE: &[&str] = &["numeric", "vision", "geometry"];
+
+/// Modules of the core whose types know no serde (their wire forms are in `wire`, `dataset`
+/// and `app`).
+const NO_SERDE: &[&str] = &["numeric", "vision", "geometry", "robot", "measure"];
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     for entry in std::fs::read_dir(dir).unwrap() {
@@ -132,10 +137,13 @@ fn modules_depend_only_in_the_stated_directions() {
                 violations.push(format!("{}: {module} names {krate}", file.display()));
             }
         }
-        if PURE.contains(&module.as_str()) {
-            for io in ["std::fs", "serde::", "Serialize", "Deserialize"] {
-                if code.contains(io) {
-                    violations.push(format!("{}: {module} is pure but names {io}", file.display()));
+        if PURE.contains(&module.as_str()) && code.contains("std::fs") {
+            violations.push(format!("{}: {module} is pure but names std::fs", file.display()));
+        }
+        if NO_SERDE.contains(&module.as_str()) {
+            for wire in ["serde", "Serialize", "Deserialize"] {
+                if code.contains(wire) {
+                    violations.push(format!("{}: {module} is part of the core but names {wire}", file.display()));
                 }
             }
         }

@@ -9,6 +9,7 @@ use holesight::measure::{ErrorKind, MeasureError, MeasureOptions, Stage};
 use holesight::synth::plate::{PlateHole, PlateScene, RenderOptions, RenderedCapture, render};
 use holesight::synth::{PlateParams, scene_from_params};
 use holesight::vision::Gray;
+use holesight::wire::MeasurementRecord;
 
 fn calib() -> SensorCalibration {
     common::calib("sensor.toml")
@@ -20,9 +21,10 @@ fn taught() -> PlateScene {
     scene_from_params(&calib(), &params)
 }
 
-fn measure_rendered(r: &RenderedCapture) -> Result<holesight::measure::record::MeasurementRecord, MeasureError> {
+fn measure_rendered(r: &RenderedCapture) -> Result<MeasurementRecord, MeasureError> {
     let (laser, led) = (r.laser.to_png_8bit(), r.led.to_png_8bit());
-    measure_capture(&calib(), None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS).map(|c| c.record)
+    measure_capture(&calib(), None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS)
+        .map(|c| MeasurementRecord::from(&c))
 }
 
 fn expect_error(r: &RenderedCapture, stage: Stage, kind: ErrorKind, words: &str) -> MeasureError {
@@ -178,9 +180,9 @@ fn sixteen_bit_and_tiff_images_measure_the_same() {
     };
     for format in [image::ImageFormat::Png, image::ImageFormat::Tiff] {
         let (laser, led) = (encode(&r.laser, format), encode(&r.led, format));
-        let m = measure_capture(&calib(), None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS)
-            .unwrap()
-            .record;
+        let m = MeasurementRecord::from(
+            &measure_capture(&calib(), None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS).unwrap(),
+        );
         assert!(common::dist_um(m.center_in_sensor_mm, eight.center_in_sensor_mm) < 0.05, "{format:?}");
         assert_eq!(m.diagnostics.full_scale_dn, 65535.0);
     }

@@ -9,6 +9,7 @@ use holesight::measure::record::{DEFAULT_MAX_PIXELS, measure_capture};
 use holesight::measure::{ErrorKind, MeasureOptions, Stage};
 use holesight::synth::plate::{RenderOptions, render};
 use holesight::synth::{PlateParams, scene_from_params};
+use holesight::wire::MeasurementRecord;
 use serde_json::Value;
 
 fn check(name: &str, value: &Value) {
@@ -30,7 +31,8 @@ fn measured_and_refused_outcomes_match_the_spec() {
     let r = render(&calib, &scene_from_params(&calib, &params), &RenderOptions::default());
     let (laser, led) = (r.laser.to_png_8bit(), r.led.to_png_8bit());
     let outcome = CaptureOutcome::from_result(
-        measure_capture(&calib, None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS).map(|c| c.record),
+        measure_capture(&calib, None, &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS)
+            .map(|c| MeasurementRecord::from(&c)),
         holesight::dataset::Frame::Sensor,
     );
     assert!(outcome.ok);

@@ -3,13 +3,14 @@
 
 use super::Judged;
 use crate::inspect::{Check, Deviations, Verdict};
-use crate::measure::record::{Captured, MeasurementRecord};
+use crate::measure::record::Captured;
 use crate::measure::{Diagnostics, ErrorKind, MeasureError, Method, Stage};
 use crate::store::InspectionRecord;
-use serde::{Deserialize, Serialize};
+use crate::wire::MeasurementRecord;
+use serde::Serialize;
 
 /// Why a capture was not measured, with what was seen up to the failing stage.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Refusal {
     /// The stage that failed.
     pub stage: Stage,
@@ -18,7 +19,7 @@ pub struct Refusal {
     /// A sentence with the numbers.
     pub message: String,
     /// What the measurement saw before it stopped (absent when it stopped at decoding).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub diagnostics: Option<Diagnostics>,
 }
 
@@ -34,7 +35,7 @@ impl From<&MeasureError> for Refusal {
 }
 
 /// A stored inspection as the API shows it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct InspectionBody {
     /// Id.
     pub id: i64,
@@ -70,7 +71,7 @@ impl InspectionBody {
     /// The body of a new inspection (its id is set by [`InspectionBody::to_json`]).
     pub fn new(record: &InspectionRecord, measured: &Result<Captured, MeasureError>, judged: &Judged) -> Self {
         let (measurement, error) = match measured {
-            Ok(c) => (Some(c.record.clone()), None),
+            Ok(c) => (Some(MeasurementRecord::from(c)), None),
             Err(e) => (None, Some(Refusal::from(e))),
         };
         Self {
@@ -99,5 +100,24 @@ impl InspectionBody {
         let mut body = serde_json::to_value(self).map_err(|e| e.to_string())?;
         body["id"] = id.into();
         serde_json::to_string(&body).map_err(|e| e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::measure::{Diagnostics, Observations};
+
+    #[test]
+    fn a_refusal_goes_out_with_its_names_and_what_was_seen() {
+        let plain = MeasureError::new(Stage::Rim, ErrorKind::RimCoverageLow, "top rim found on only 3 of 360 rays");
+        let expected = serde_json::json!({"stage": "rim", "kind": "rim_coverage_low", "message": "top rim found on only 3 of 360 rays"});
+        assert_eq!(serde_json::to_value(Refusal::from(&plain)).unwrap(), expected);
+        let seen = plain.with_seen(Diagnostics { rim_points: 3, ..Diagnostics::default() }, Observations::default());
+        let json = serde_json::to_value(Refusal::from(&seen)).unwrap();
+        assert_eq!(
+            (json["kind"].as_str(), json["diagnostics"]["rim_points"].as_u64()),
+            (Some("rim_coverage_low"), Some(3))
+        );
     }
 }

@@ -14,7 +14,7 @@ pub use request::{InspectionRequest, Meta, ValidRequest};
 
 use crate::calib::SensorCalibration;
 use crate::inspect::{Check, Deviations, Verdict, deviations, judge};
-use crate::measure::record::{Captured, measure_capture};
+use crate::measure::record::{Captured, HoleInBase, measure_capture};
 use crate::measure::{ErrorKind, MeasureError, MeasureOptions, Method, QualityGates, Stage};
 use crate::plan::{Feature, FeaturePlan};
 use crate::robot::{Robot, RobotFrames};
@@ -484,22 +484,22 @@ pub struct Judged {
 }
 
 impl Judged {
-    /// Judges a measured hole (sensor frame, carried into the base frame by `frames`).
+    /// Judges a measured hole in the base frame (the sensor-frame hole carried by `frames`
+    /// when the measurement did not carry it).
     pub fn new(feature: &Feature, frames: &RobotFrames, measured: &Result<Captured, MeasureError>) -> Self {
         let Ok(c) = measured else {
             return Self { verdict: Verdict::Error, deviations: None, checks: Vec::new(), numbers: None };
         };
-        let hole = &c.measurement.hole;
-        let center_in_base = frames.base_from_sensor * hole.center_in_sensor;
-        let normal_in_base = frames.base_from_sensor.rotation * hole.normal_in_sensor;
-        let dev = deviations(feature, &center_in_base, &normal_in_base, hole.diameter_mm);
+        let in_base = c.in_base.clone().unwrap_or_else(|| HoleInBase::of(&c.measurement, frames));
+        let (center_in_base, diameter_mm) = (in_base.center_in_base, c.measurement.hole.diameter_mm);
+        let dev = deviations(feature, &center_in_base, &in_base.normal_in_base, diameter_mm);
         let (checks, verdict) = match &feature.tolerance {
             Some(t) => judge(&dev, t),
             None => (Vec::new(), Verdict::Pass),
         };
         let numbers = Numbers {
             center_in_base_mm: center_in_base.coords.into(),
-            diameter_mm: hole.diameter_mm,
+            diameter_mm,
             dev_x_mm: dev.dx_mm,
             dev_y_mm: dev.dy_mm,
             dev_normal_mm: dev.dn_mm,

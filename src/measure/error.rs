@@ -2,11 +2,9 @@
 //! message with the numbers; beside them, what was seen up to the failing stage.
 
 use super::{Diagnostics, Observations};
-use serde::Serialize;
 
 /// The pipeline stage at which a measurement failed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
     /// Reading and decoding the images.
     Decode,
@@ -46,8 +44,7 @@ impl Stage {
 }
 
 /// What went wrong, stable for programs (`kind` in JSON).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ErrorKind {
     /// An image is not a decodable PNG or TIFF (or is truncated).
     ImageDecode,
@@ -88,7 +85,7 @@ pub enum ErrorKind {
 }
 
 impl ErrorKind {
-    /// The snake_case name used in JSON (the same as serde's).
+    /// The snake_case name used in JSON.
     pub fn name(self) -> &'static str {
         match self {
             ErrorKind::ImageDecode => "image_decode",
@@ -115,9 +112,9 @@ impl ErrorKind {
 
 /// A measurement failure.
 ///
-/// Serialised as `{"stage", "kind", "message"}` (what was seen stays out of the wire
-/// shape), and compared by those three fields alone.
-#[derive(Debug, Clone, thiserror::Error, Serialize, serde::Deserialize)]
+/// Compared by its stage, kind and message alone (what was seen is beside the point); its
+/// wire form is `app::body::Refusal`.
+#[derive(Debug, Clone, thiserror::Error)]
 #[error("{stage_name}: {message}", stage_name = stage.name())]
 pub struct MeasureError {
     /// Where it failed.
@@ -129,7 +126,6 @@ pub struct MeasureError {
     /// What the measurement saw up to the failing stage, for overlays and diagnosis; `None`
     /// when nothing was seen (the images were not decoded) or the error came from elsewhere
     /// (the robot pose).
-    #[serde(skip)]
     pub seen: Option<Box<Seen>>,
 }
 

@@ -44,12 +44,10 @@ pub use laser_stage::{LaserLine, LaserLines, line_run};
 use nalgebra::{Point2, Point3, Unit, Vector3};
 pub use plane_stage::{FirstPlane, SurfacePlane};
 pub use rim_stage::{RimShape, TopRim};
-use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
 /// Which algorithm turns observations into the hole.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "lowercase")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Method {
     /// Robust total-least-squares plane and geometric circle fit in the plane (default).
     #[default]
@@ -151,7 +149,7 @@ impl Default for MeasureOptions {
 }
 
 /// Per-laser-line diagnostics.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct LineDiagnostics {
     /// Stripe centres detected.
     pub points_detected: usize,
@@ -168,7 +166,7 @@ pub struct LineDiagnostics {
 }
 
 /// Timings per stage, ms.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Timings {
     /// Decoding both images (when the caller decoded them).
     pub decode_ms: f64,
@@ -187,7 +185,7 @@ pub struct Timings {
 }
 
 /// What the measurement saw, for people and gates.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Diagnostics {
     /// Laser line x.
     pub laser_x: LineDiagnostics,
@@ -511,17 +509,11 @@ mod tests {
     }
 
     #[test]
-    fn the_wire_shape_and_equality_of_a_refusal_ignore_what_was_seen() {
+    fn the_equality_of_a_refusal_ignores_what_was_seen() {
         let plain = MeasureError::new(Stage::Rim, ErrorKind::RimCoverageLow, "top rim found on only 3 of 360 rays");
         let with_seen =
             plain.clone().with_seen(Diagnostics { rim_points: 3, ..Diagnostics::default() }, Observations::default());
         assert_eq!(plain, with_seen);
-        let json = serde_json::to_value(&with_seen).unwrap();
-        assert_eq!(
-            json,
-            serde_json::json!({"stage": "rim", "kind": "rim_coverage_low", "message": "top rim found on only 3 of 360 rays"})
-        );
-        let back: MeasureError = serde_json::from_value(json).unwrap();
-        assert_eq!((back.clone(), back.seen), (plain, None));
+        assert_ne!(plain, MeasureError::new(Stage::Rim, ErrorKind::RimCoverageLow, "top rim found on 4 of 360 rays"));
     }
 }

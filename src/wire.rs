@@ -1,0 +1,155 @@
+//! The wire forms of what `measure` produces: the measurement object of
+//! `../shared/spec/gauge-dataset.md` (also the `measurement` of the service's `Inspection`), and
+//! the JSON names of the method, the stages and the kinds of refusal.
+//!
+//! The measurement core knows no serde (`tests/architecture.rs` holds it to that); its types
+//! are written out here, field by field, so that a change of the core that would change a file
+//! or an answer shows up in this one place.
+
+use crate::measure::record::Captured;
+use crate::measure::{Diagnostics, ErrorKind, LineDiagnostics, Method, Stage, Timings};
+use crate::robot::pose::to_matrix_rows;
+use serde::Serialize;
+use serde::ser::{SerializeStruct, Serializer};
+
+/// The measurement object.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct MeasurementRecord {
+    /// `robust` or `paper`.
+    pub method: Method,
+    /// Centre of the top rim, sensor frame, mm.
+    pub center_in_sensor_mm: [f64; 3],
+    /// Unit normal towards the sensor, sensor frame.
+    pub normal_in_sensor: [f64; 3],
+    /// Diameter of the top rim, mm.
+    pub diameter_mm: f64,
+    /// Centre in the robot base frame, mm (with a robot pose).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub center_in_base_mm: Option<[f64; 3]>,
+    /// Normal in the robot base frame (with a robot pose).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub normal_in_base: Option<[f64; 3]>,
+    /// `base_from_sensor`, 4 x 4 row-major, translation in mm (with a robot pose).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub base_from_sensor: Option<[[f64; 4]; 4]>,
+    /// What the measurement saw.
+    pub diagnostics: Diagnostics,
+    /// Time per stage, ms (left out where results must compare equal, as in replay reports).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub timings: Option<Timings>,
+}
+
+impl From<&Captured> for MeasurementRecord {
+    fn from(c: &Captured) -> Self {
+        let m = &c.measurement;
+        let (center, normal) = (m.hole.center_in_sensor, m.hole.normal_in_sensor);
+        Self {
+            method: m.method,
+            center_in_sensor_mm: center.coords.into(),
+            normal_in_sensor: normal.into_inner().into(),
+            diameter_mm: m.hole.diameter_mm,
+            center_in_base_mm: c.in_base.as_ref().map(|b| b.center_in_base.coords.into()),
+            normal_in_base: c.in_base.as_ref().map(|b| b.normal_in_base.into_inner().into()),
+            base_from_sensor: c.in_base.as_ref().map(|b| to_matrix_rows(&b.base_from_sensor)),
+            diagnostics: m.diagnostics.clone(),
+            timings: Some(m.timings.clone()),
+        }
+    }
+}
+
+/// Serialises a unit-like enum as its JSON name.
+macro_rules! by_name {
+    ($($t:ty),*) => {$(
+        impl Serialize for $t {
+            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.serialize_str(self.name())
+            }
+        }
+    )*};
+}
+by_name!(Method, Stage, ErrorKind);
+
+/// Serialises a struct of the core field by field, each under its own name.
+macro_rules! fields {
+    ($t:ty, $name:literal, [$($f:ident),* $(,)?]) => {
+        impl Serialize for $t {
+            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                let mut out = s.serialize_struct($name, [$(stringify!($f)),*].len())?;
+                $(out.serialize_field(stringify!($f), &self.$f)?;)*
+                out.end()
+            }
+        }
+    };
+}
+
+fields!(LineDiagnostics, "LineDiagnostics", [points_detected, points_used, peak_level_dn, clipped_px, gap_mismatch_px]);
+fields!(Timings, "Timings", [decode_ms, laser_ms, hole_ms, rim_ms, plane_ms, fit_ms, total_ms]);
+fields!(
+    Diagnostics,
+    "Diagnostics",
+    [
+        laser_x,
+        laser_y,
+        laser_clipped_px,
+        plane_rms_um,
+        rim_rays,
+        rim_points,
+        rim_points_used,
+        rim_coverage,
+        fit_rms_um,
+        rim_contrast_dn,
+        rim_clipped_fraction,
+        full_scale_dn,
+        hole_center_px,
+        other_holes_px,
+        view_angle_deg,
+        warnings,
+    ]
+);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every field of the core's diagnostics reaches the wire: a field added to the struct
+    /// but not to the list above fails here (the destructuring names them all).
+    #[test]
+    fn the_diagnostics_wire_shape_names_every_field() {
+        let Diagnostics {
+            laser_x,
+            laser_y: _,
+            laser_clipped_px: _,
+            plane_rms_um: _,
+            rim_rays: _,
+            rim_points: _,
+            rim_points_used: _,
+            rim_coverage: _,
+            fit_rms_um: _,
+            rim_contrast_dn: _,
+            rim_clipped_fraction: _,
+            full_scale_dn: _,
+            hole_center_px: _,
+            other_holes_px: _,
+            view_angle_deg: _,
+            warnings: _,
+        } = Diagnostics::default();
+        let LineDiagnostics { points_detected: _, points_used: _, peak_level_dn: _, clipped_px: _, gap_mismatch_px: _ } =
+            laser_x;
+        let Timings { decode_ms: _, laser_ms: _, hole_ms: _, rim_ms: _, plane_ms: _, fit_ms: _, total_ms: _ } =
+            Timings::default();
+        let d = Diagnostics { rim_points: 7, warnings: vec!["w".into()], ..Diagnostics::default() };
+        let json = serde_json::to_value(&d).unwrap();
+        assert_eq!(json.as_object().unwrap().len(), 16);
+        assert_eq!((json["rim_points"].as_u64(), json["warnings"][0].as_str()), (Some(7), Some("w")));
+        assert_eq!(json["laser_y"].as_object().unwrap().len(), 5);
+        assert!(json["laser_x"]["gap_mismatch_px"].is_null());
+        assert_eq!(serde_json::to_value(Timings::default()).unwrap().as_object().unwrap().len(), 7);
+    }
+
+    #[test]
+    fn enums_go_out_by_their_names() {
+        assert_eq!(serde_json::to_value(Method::Paper).unwrap(), "paper");
+        assert_eq!(serde_json::to_value(Stage::LaserLines).unwrap(), "laser_lines");
+        assert_eq!(serde_json::to_value(ErrorKind::RimCoverageLow).unwrap(), "rim_coverage_low");
+    }
+}
