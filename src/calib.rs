@@ -74,6 +74,40 @@ pub struct SensorFile {
     pub camera: CameraFile,
     /// The laser sheets.
     pub laser: Vec<LaserFile>,
+    /// What a calibration says of its own result (written by `holesight calibrate sensor`;
+    /// carried for people and tools, not used by the measurement).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<UncertaintyFile>,
+}
+
+/// `[uncertainty]` of a calibrated file: standard uncertainties of the parameters, and where
+/// they come from.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct UncertaintyFile {
+    /// When it was calibrated, RFC 3339.
+    pub date: String,
+    /// The calibration dataset's name.
+    pub dataset: String,
+    /// σ of fx, px.
+    pub fx_px: f64,
+    /// σ of fy, px.
+    pub fy_px: f64,
+    /// σ of cx, px.
+    pub cx_px: f64,
+    /// σ of cy, px.
+    pub cy_px: f64,
+    /// σ of k1, k2, p1, p2, k3 (0 for a coefficient held fixed).
+    pub distortion: [f64; 5],
+    /// σ of laser sheet x's normal, degrees.
+    pub laser_x_normal_deg: f64,
+    /// σ of laser sheet x's offset, µm.
+    pub laser_x_offset_um: f64,
+    /// σ of laser sheet y's normal, degrees.
+    pub laser_y_normal_deg: f64,
+    /// σ of laser sheet y's offset, µm.
+    pub laser_y_offset_um: f64,
+    /// σ of a hole centre over the working volume from these uncertainties, µm RMS.
+    pub hole_center_um: f64,
 }
 
 /// `[camera]` of the calibration file.
@@ -254,6 +288,7 @@ impl SensorCalibration {
                     offset_mm: self.laser(id).offset_mm,
                 })
                 .collect(),
+            uncertainty: None,
         }
     }
 
@@ -267,7 +302,21 @@ impl SensorCalibration {
 }
 
 fn unknown_fields(value: &toml::Table) -> Vec<String> {
-    const TOP: &[&str] = &["format", "serial", "camera", "laser"];
+    const TOP: &[&str] = &["format", "serial", "camera", "laser", "uncertainty"];
+    const UNCERTAINTY: &[&str] = &[
+        "date",
+        "dataset",
+        "fx_px",
+        "fy_px",
+        "cx_px",
+        "cy_px",
+        "distortion",
+        "laser_x_normal_deg",
+        "laser_x_offset_um",
+        "laser_y_normal_deg",
+        "laser_y_offset_um",
+        "hole_center_um",
+    ];
     const CAMERA: &[&str] = &["width", "height", "fx", "fy", "cx", "cy", "distortion"];
     const LASER: &[&str] = &["name", "normal", "offset_mm"];
     let mut warnings = Vec::new();
@@ -279,6 +328,9 @@ fn unknown_fields(value: &toml::Table) -> Vec<String> {
     check(value, TOP, "");
     if let Some(toml::Value::Table(camera)) = value.get("camera") {
         check(camera, CAMERA, "camera.");
+    }
+    if let Some(toml::Value::Table(uncertainty)) = value.get("uncertainty") {
+        check(uncertainty, UNCERTAINTY, "uncertainty.");
     }
     if let Some(toml::Value::Array(lasers)) = value.get("laser") {
         for laser in lasers.iter().filter_map(|l| l.as_table()) {

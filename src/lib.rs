@@ -11,6 +11,8 @@
 pub mod api;
 pub mod app;
 pub mod calib;
+pub mod calib_dataset;
+pub mod calibrate;
 pub mod dataset;
 pub mod geometry;
 pub mod inspect;

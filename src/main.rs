@@ -46,9 +46,46 @@ enum Command {
     Replay(ReplayArgs),
     /// Run the inspection service (HTTP API, SQLite history).
     Serve(ServeArgs),
+    /// Calibrate from recorded images (the sensor from a checkerboard folder).
+    #[command(subcommand)]
+    Calibrate(CalibrateCommand),
     /// Write stored inspections as a gauge dataset (images, poses and the calibration they were
     /// measured with), so production captures can be replayed.
     Export(ExportArgs),
+}
+
+#[derive(Subcommand)]
+enum CalibrateCommand {
+    /// The camera and both laser sheets from a calib-dataset/1 folder of checkerboard images
+    /// (some with the laser lines on a plain plate at the same pose). Writes a
+    /// sensor-calibration/1 file with an [uncertainty] table; on a refusal (too few views,
+    /// too little tilt, parallel laser stripes, a residual above its limit) exits 1, writes no
+    /// calibration, and writes the report with the refusal's kind when --report is given.
+    Sensor(CalibrateSensorArgs),
+}
+
+#[derive(Args)]
+struct CalibrateSensorArgs {
+    /// The calibration folder (dataset.json, calib-dataset/1).
+    dir: PathBuf,
+    /// Write the calibrated sensor file here.
+    #[arg(long)]
+    out: PathBuf,
+    /// Write the calibration-report/1 JSON here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Solve for k3 too (held at 0 otherwise).
+    #[arg(long)]
+    k3: bool,
+    /// Skip the odd/even cross-validation.
+    #[arg(long)]
+    no_validate: bool,
+    /// Refuse above this reprojection RMS, px.
+    #[arg(long, default_value_t = 0.5)]
+    max_reprojection_px: f64,
+    /// Refuse above this RMS of the laser points about a sheet, µm.
+    #[arg(long, default_value_t = 25.0)]
+    max_laser_um: f64,
 }
 
 #[derive(Args)]
@@ -693,6 +730,45 @@ fn run_export(args: &ExportArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn run_calibrate_sensor(args: &CalibrateSensorArgs) -> Result<ExitCode> {
+    use holesight::calibrate::{SensorOptions, calibrate_sensor, report};
+    let started = std::time::Instant::now();
+    let input = report::read_input(&args.dir).map_err(|e| anyhow::anyhow!(e))?;
+    let options = SensorOptions {
+        k3: args.k3,
+        validate: !args.no_validate,
+        max_reprojection_rms_px: args.max_reprojection_px,
+        max_laser_rms_um: args.max_laser_um,
+    };
+    let result = calibrate_sensor(&input, &options);
+    let date = holesight::time::UtcTime::now().to_stored();
+    let elapsed_ms = started.elapsed().as_secs_f64() * 1000.0;
+    let report = report::report(&input, &result, &date, elapsed_ms);
+    let text = serde_json::to_string_pretty(&report)?;
+    if let Some(path) = &args.report {
+        std::fs::write(path, text.clone() + "\n").with_context(|| format!("report {}", path.display()))?;
+    }
+    match &result {
+        Ok(c) => {
+            let toml = report::calibration_toml(c, &input.name, &date).map_err(|e| anyhow::anyhow!(e))?;
+            std::fs::write(&args.out, toml).with_context(|| format!("calibration {}", args.out.display()))?;
+            for w in &c.warnings {
+                eprintln!("warning: {w}");
+            }
+            println!("{text}");
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(refused) => {
+            for w in &refused.warnings {
+                eprintln!("warning: {w}");
+            }
+            eprintln!("error: calibration refused: {}", refused.refusal);
+            println!("{text}");
+            Ok(ExitCode::from(1))
+        }
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
@@ -703,6 +779,7 @@ fn main() -> ExitCode {
         Command::Replay(args) => run_replay(args),
         Command::Serve(args) => run_serve(args),
         Command::Export(args) => run_export(args),
+        Command::Calibrate(CalibrateCommand::Sensor(args)) => run_calibrate_sensor(args),
     };
     match result {
         Ok(code) => code,

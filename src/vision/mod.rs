@@ -1,6 +1,7 @@
 //! Images to pixel observations: laser stripe centres, the hole's blob and its top-rim
 //! edgels. Pixels only: nothing here knows millimetres, calibrations or frames.
 
+pub mod checkerboard;
 pub mod hole;
 pub mod image;
 pub mod laser;
