@@ -84,3 +84,72 @@ fn the_mitsuba_calibration_beats_opencv_on_every_figure() {
     let v = calibrated.validation.expect("odd/even validation");
     assert!(v.center_diff_um_rms < 2.0 * v.predicted_um_rms, "{v:?}");
 }
+
+/// The sample's input, decoded once for the refusal tests.
+fn sample_input() -> Option<&'static holesight::calibrate::CalibrationInput> {
+    static INPUT: std::sync::OnceLock<Option<holesight::calibrate::CalibrationInput>> = std::sync::OnceLock::new();
+    INPUT
+        .get_or_init(|| common::shared("datasets/sample-mitsuba/calib").map(|dir| report::read_input(&dir).unwrap()))
+        .as_ref()
+}
+
+fn refusal_of(
+    input: &holesight::calibrate::CalibrationInput,
+    options: &SensorOptions,
+) -> holesight::calibrate::Refused {
+    *calibrate_sensor(input, options).expect_err("this calibration must be refused")
+}
+
+const QUICK: SensorOptions =
+    SensorOptions { k3: false, validate: false, max_reprojection_rms_px: 0.5, max_laser_rms_um: 25.0 };
+
+#[test]
+fn too_few_views_and_too_few_laser_views_are_refused_by_kind() {
+    use holesight::calibrate::RefusalKind;
+    let Some(sample) = sample_input() else { return };
+    let mut few = sample.clone();
+    few.views.retain(|v| ["plane-01", "plane-02", "target-03"].contains(&v.id.as_str()));
+    let r = refusal_of(&few, &QUICK);
+    assert_eq!(r.refusal.kind, RefusalKind::TooFewViews, "{}", r.refusal);
+    assert!(r.refusal.message.contains("3 of 3 views") && r.refusal.message.contains("at least 4"), "{}", r.refusal);
+    let mut one_laser = sample.clone();
+    for v in one_laser.views.iter_mut().filter(|v| v.id != "plane-01") {
+        v.laser = None;
+    }
+    let r = refusal_of(&one_laser, &QUICK);
+    assert_eq!(r.refusal.kind, RefusalKind::TooFewLaserViews, "{}", r.refusal);
+}
+
+#[test]
+fn residuals_above_their_limits_are_refused_by_kind() {
+    use holesight::calibrate::RefusalKind;
+    let Some(sample) = sample_input() else { return };
+    let strict_corners = SensorOptions { max_reprojection_rms_px: 0.01, ..QUICK };
+    let r = refusal_of(sample, &strict_corners);
+    assert_eq!(r.refusal.kind, RefusalKind::ReprojectionResidualHigh, "{}", r.refusal);
+    assert!(r.per_view.iter().all(|v| v.rms_px.is_some()), "the refusal still says how each view fitted");
+    let strict_laser = SensorOptions { max_laser_rms_um: 0.1, ..QUICK };
+    let r = refusal_of(sample, &strict_laser);
+    assert_eq!(r.refusal.kind, RefusalKind::LaserResidualHigh, "{}", r.refusal);
+    assert!(r.refusal.message.contains("laser line x"), "{}", r.refusal);
+}
+
+/// A view whose board is cut (half the image blanked) is dropped with a warning naming it;
+/// the rest still calibrate.
+#[test]
+fn a_view_without_the_whole_board_is_dropped_with_a_warning() {
+    let Some(sample) = sample_input() else { return };
+    let mut cut = sample.clone();
+    let view = cut.views.iter_mut().find(|v| v.id == "target-05").unwrap();
+    let width = view.led.width;
+    for (i, px) in view.led.data.iter_mut().enumerate() {
+        if i % width < width / 2 {
+            *px = 200.0;
+        }
+    }
+    let c = calibrate_sensor(&cut, &QUICK).unwrap();
+    let dropped = c.per_view.iter().find(|v| v.id == "target-05").unwrap();
+    assert!(!dropped.used && dropped.note.as_deref().is_some_and(|n| n.contains("board not found whole")));
+    assert!(c.warnings.iter().any(|w| w.contains("target-05")), "{:?}", c.warnings);
+    assert_eq!(c.per_view.iter().filter(|v| v.used).count(), 11);
+}

@@ -200,3 +200,56 @@ fn bad_settings_are_refused_at_start_up_naming_the_setting() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("postgres"), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(std::fs::read_dir(&here).unwrap().count(), 0, "a URL is never taken for a path");
 }
+
+/// `holesight calibrate sensor` on the independent sample: the calibrated file carries its
+/// uncertainties and is read by `measure` without a warning; a refusal exits 1, writes no
+/// calibration, and its report names the kind.
+#[test]
+fn calibrate_sensor_writes_a_file_measure_reads_and_refuses_by_kind() {
+    let Some(sample) = common::shared("datasets/sample-mitsuba/calib") else { return };
+    let Some(captures) = common::shared("datasets/sample-mitsuba/sensor") else { return };
+    let dir = common::temp_dir("cli-calibrate");
+    let (out, report) = (dir.join("sensor.toml"), dir.join("report.json"));
+    let s = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    let (code, json, text) =
+        holesight(&["calibrate", "sensor", &s(&sample), "--out", &s(&out), "--report", &s(&report)]);
+    assert_eq!(code, 0, "{text}");
+    assert_eq!((json["format"].as_str(), json["ok"].as_bool()), (Some("calibration-report/1"), Some(true)), "{text}");
+    assert_eq!(json["inputs"]["views_used"], 12);
+    let written: serde_json::Value = serde_json::from_slice(&common::read(&report)).unwrap();
+    assert_eq!(written, json, "the report file is what was printed");
+    let calib = holesight::calib::SensorCalibration::load(&out).unwrap();
+    assert!(calib.warnings.is_empty(), "{:?}", calib.warnings);
+    let file: toml::Table = std::fs::read_to_string(&out).unwrap().parse().unwrap();
+    let u = &file["uncertainty"];
+    assert_eq!(u["dataset"].as_str(), Some("sample-mitsuba-calib"));
+    assert!(u["fx_px"].as_float().is_some_and(|v| v > 0.0 && v < 5.0), "{u}");
+    let (laser, led) = (captures.join("images/S01-01-laser.png"), captures.join("images/S01-01-led.png"));
+    // A capture of another sensor: measured or refused on its merits (exit 0 or 1), never a
+    // file error (2), and the file gives no warning.
+    let (code, json, text) = holesight(&["measure", "--calib", &s(&out), "--laser", &s(&laser), "--led", &s(&led)]);
+    assert!(code < 2 && json["ok"].is_boolean(), "{text}");
+    assert!(!text.contains("warning") && !text.contains("sensor calibration"), "{text}");
+
+    let refused = dir.join("refused.toml");
+    let (code, json, text) = holesight(&[
+        "calibrate",
+        "sensor",
+        &s(&sample),
+        "--out",
+        &s(&refused),
+        "--no-validate",
+        "--max-reprojection-px",
+        "0.01",
+    ]);
+    assert_eq!(code, 1, "{text}");
+    assert_eq!(
+        (json["ok"].as_bool(), json["refusal"]["kind"].as_str()),
+        (Some(false), Some("reprojection_residual_high"))
+    );
+    assert!(text.contains("calibration refused"), "{text}");
+    assert!(!refused.exists(), "a refusal writes no calibration");
+    let (code, _, text) = holesight(&["calibrate", "sensor", &s(&dir), "--out", &s(&refused)]);
+    assert_eq!(code, 2, "{text}");
+    assert!(text.contains("dataset.json"), "{text}");
+}
