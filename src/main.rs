@@ -238,6 +238,30 @@ enum SynthCommand {
     Plate(SynthPlateArgs),
     /// Render the feature plan's holes seen from robot poses (truth in the base frame).
     GaugeBlock(SynthGaugeArgs),
+    /// Render a sensor-calibration dataset (calib-dataset/1: checkerboard views, some with the
+    /// laser lines on a plain plate) of a true sensor drawn around the design, with truth.json.
+    Calib(SynthCalibArgs),
+}
+
+#[derive(Args)]
+struct SynthCalibArgs {
+    /// Output dataset folder.
+    dir: PathBuf,
+    /// The design sensor (written as the dataset's nominal file).
+    #[arg(long, default_value = "calib/sensor.toml")]
+    calib: PathBuf,
+    /// Seed of the true sensor, the poses and the noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Views of the target alone.
+    #[arg(long, default_value_t = 8)]
+    target_views: usize,
+    /// Views with a laser image.
+    #[arg(long, default_value_t = 4)]
+    plane_views: usize,
+    /// Render with the design sensor itself instead of one drawn around it.
+    #[arg(long)]
+    exact: bool,
 }
 
 #[derive(Args)]
@@ -476,6 +500,21 @@ fn run_synth_gauge(args: &SynthGaugeArgs) -> Result<ExitCode> {
     }
     let dataset = write_gauge_dataset(&args.dir, &calib, &robot, &urdf_text, &plan, &options)?;
     eprintln!("wrote {} captures of {} to {}", dataset.captures.len(), plan.name, args.dir.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_synth_calib(args: &SynthCalibArgs) -> Result<ExitCode> {
+    use holesight::synth::board::{
+        BoardSetSpec, board_render_options, perturbed_calibration, seeded_board_views, write_calib_dataset,
+    };
+    let design = load_calib(&args.calib)?;
+    let truth = if args.exact { design.clone() } else { perturbed_calibration(&design, args.seed) };
+    let spec =
+        BoardSetSpec { target_views: args.target_views, plane_views: args.plane_views, ..BoardSetSpec::default() };
+    let views = seeded_board_views(&truth, &spec, args.seed);
+    write_calib_dataset(&args.dir, &design, &truth, &spec.target(), &views, &board_render_options(args.seed))
+        .with_context(|| format!("calibration dataset {}", args.dir.display()))?;
+    eprintln!("wrote {} views to {} (truth in truth.json)", views.len(), args.dir.display());
     Ok(ExitCode::SUCCESS)
 }
 
@@ -776,6 +815,7 @@ fn main() -> ExitCode {
         Command::Fk(args) => run_fk(args),
         Command::Synth(SynthCommand::Plate(args)) => run_synth_plate(args),
         Command::Synth(SynthCommand::GaugeBlock(args)) => run_synth_gauge(args),
+        Command::Synth(SynthCommand::Calib(args)) => run_synth_calib(args),
         Command::Replay(args) => run_replay(args),
         Command::Serve(args) => run_serve(args),
         Command::Export(args) => run_export(args),

@@ -153,3 +153,166 @@ fn a_view_without_the_whole_board_is_dropped_with_a_warning() {
     assert!(c.warnings.iter().any(|w| w.contains("target-05")), "{:?}", c.warnings);
     assert_eq!(c.per_view.iter().filter(|v| v.used).count(), 11);
 }
+
+/// Seeded calibrations on this crate's own renders: each with a different true sensor around
+/// the design (focal length ± 0.2 %, principal point ± 4 px, distortion, sheets tilted
+/// 0.05-0.3° and shifted ± 0.3 mm), 8 target and 4 laser views, noise as in the samples.
+/// The recovered calibration, used on holes over the working volume seen through the true
+/// one, is within 1 µm RMS after the best rigid motion and within 3σ of its own reported
+/// uncertainty before it; each parameter's error lies within 3σ in at least 95 % of cases.
+#[test]
+fn seeded_renders_calibrate_within_their_uncertainty() {
+    use holesight::synth::board::{BoardSetSpec, perturbed_calibration, render_board_view, seeded_board_views};
+    const SEEDS: u64 = 20;
+    let design = common::calib("sensor.toml");
+    let spec = BoardSetSpec::default();
+    let board = spec.target();
+    let (mut checks, mut inside) = (0usize, 0usize);
+    let mut worst_after = 0.0f64;
+    let mut misses = Vec::new();
+    for seed in 1..=SEEDS {
+        let truth = perturbed_calibration(&design, seed);
+        let views = seeded_board_views(&truth, &spec, seed);
+        let images: Vec<holesight::calibrate::ViewImages> = views
+            .iter()
+            .enumerate()
+            .map(|(k, view)| {
+                let options = holesight::synth::board::board_render_options(seed * 100 + k as u64);
+                let (led, laser) = render_board_view(&truth, &board, view, &options);
+                holesight::calibrate::ViewImages { id: view.id.clone(), led, laser, surface_offset_mm: 0.0 }
+            })
+            .collect();
+        let input = holesight::calibrate::CalibrationInput {
+            name: format!("seed-{seed}"),
+            nominal: design.clone(),
+            board: holesight::calibrate::Board {
+                cols: board.inner_corners[0],
+                rows: board.inner_corners[1],
+                square_mm: board.square_mm,
+            },
+            views: images,
+        };
+        let c = calibrate_sensor(&input, &QUICK).unwrap_or_else(|e| panic!("seed {seed}: {}", e.refusal));
+        let (before, after) = rms_before_and_after_rigid(&truth, &c.calibration).unwrap();
+        let sigma = c.uncertainty.hole_center_um_rms;
+        eprintln!(
+            "seed {seed:2}: holes {before:6.2} µm (σ {sigma:5.2}), {after:.3} µm after rigid; reprojection {:.4} px",
+            c.reprojection_rms_px
+        );
+        assert!(after < 1.0, "seed {seed}: {after} µm after the rigid fit");
+        assert!(before < 3.0 * sigma, "seed {seed}: {before} µm, σ {sigma} µm");
+        worst_after = worst_after.max(after);
+        let cam = &truth.camera;
+        let mut truths: Vec<(&str, f64)> = vec![
+            ("fx", cam.fx),
+            ("fy", cam.fy),
+            ("cx", cam.cx),
+            ("cy", cam.cy),
+            ("k1", cam.distortion[0]),
+            ("k2", cam.distortion[1]),
+            ("p1", cam.distortion[2]),
+            ("p2", cam.distortion[3]),
+        ];
+        let mut errors: Vec<(String, f64, f64)> = truths
+            .drain(..)
+            .map(|(name, t)| {
+                let p = c.parameters.iter().find(|p| p.name == name).unwrap();
+                (name.to_string(), p.value - t, p.sigma)
+            })
+            .collect();
+        for id in [LaserId::X, LaserId::Y] {
+            let p = |suffix: &str| c.parameters.iter().find(|p| p.name == format!("laser_{id}_{suffix}")).unwrap();
+            let angle = c.calibration.laser(id).normal.angle(&truth.laser(id).normal).to_degrees();
+            errors.push((format!("laser_{id}_normal"), angle, p("normal").sigma));
+            let offset_um = 1000.0 * (c.calibration.laser(id).offset_mm - truth.laser(id).offset_mm);
+            errors.push((format!("laser_{id}_offset"), offset_um, p("offset").sigma));
+        }
+        for (name, err, sigma) in errors {
+            checks += 1;
+            if err.abs() <= 3.0 * sigma {
+                inside += 1;
+            } else {
+                misses.push(format!("seed {seed} {name}: {err:.3e} vs σ {sigma:.3e}"));
+            }
+        }
+    }
+    eprintln!(
+        "{inside} of {checks} parameter errors within 3σ; worst after rigid {worst_after:.3} µm; misses: {misses:?}"
+    );
+    assert!(inside as f64 >= 0.95 * checks as f64, "{inside} of {checks} within 3σ: {misses:?}");
+}
+
+/// Renders views of the design sensor (no laser image unless the view has one).
+fn render_views(
+    calib: &SensorCalibration,
+    views: &[holesight::synth::board::BoardView],
+) -> holesight::calibrate::CalibrationInput {
+    use holesight::synth::board::{BoardTarget, board_render_options, render_board_view};
+    let board = BoardTarget::default();
+    let images = views
+        .iter()
+        .enumerate()
+        .map(|(k, view)| {
+            let (led, laser) = render_board_view(calib, &board, view, &board_render_options(900 + k as u64));
+            holesight::calibrate::ViewImages { id: view.id.clone(), led, laser, surface_offset_mm: 0.0 }
+        })
+        .collect();
+    holesight::calibrate::CalibrationInput {
+        name: "refusals".into(),
+        nominal: calib.clone(),
+        board: holesight::calibrate::Board { cols: 9, rows: 7, square_mm: 2.0 },
+        views: images,
+    }
+}
+
+/// A board view with its centre on the optical axis at `z_mm`, tilted by `tilt_deg` about
+/// the camera's `axis`.
+fn view_about(
+    id: &str,
+    axis: [f64; 3],
+    tilt_deg: f64,
+    z_mm: f64,
+    with_laser: bool,
+) -> holesight::synth::board::BoardView {
+    use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
+    let rotation = UnitQuaternion::from_axis_angle(&Unit::new_normalize(Vector3::from(axis)), tilt_deg.to_radians());
+    let center = holesight::synth::board::BoardTarget::default().center_in_target();
+    let t = Point3::new(0.0, 0.0, z_mm).coords - rotation * center.coords;
+    holesight::synth::board::BoardView {
+        id: id.into(),
+        camera_from_target: Isometry3::from_parts(Translation3::from(t), rotation),
+        with_laser,
+    }
+}
+
+#[test]
+fn boards_facing_the_camera_and_parallel_laser_stripes_are_refused_by_kind() {
+    use holesight::calibrate::RefusalKind;
+    let design = common::calib("sensor.toml");
+    // Boards within 4° of facing the camera: focal length and distance trade.
+    let facing: Vec<_> =
+        [([1.0, 0.0, 0.0], 3.0), ([0.0, 1.0, 0.0], -2.0), ([1.0, 1.0, 0.0], 4.0), ([1.0, -1.0, 0.0], 0.0)]
+            .iter()
+            .enumerate()
+            .map(|(k, (axis, tilt))| view_about(&format!("facing-{k}"), *axis, *tilt, 95.0 + 4.0 * k as f64, false))
+            .collect();
+    let r = refusal_of(&render_views(&design, &facing), &QUICK);
+    assert_eq!(r.refusal.kind, RefusalKind::TooLittleTilt, "{}", r.refusal);
+    // Boards tilted about different axes, but every laser view tilted about the camera's x
+    // axis: the lines of sheet x (whose normal lies in the y-z plane) all run along x.
+    let mut views: Vec<_> =
+        [([1.0, 0.0, 0.0], 25.0), ([0.0, 1.0, 0.0], -25.0), ([1.0, 1.0, 0.0], 30.0), ([1.0, -1.0, 0.0], -20.0)]
+            .iter()
+            .enumerate()
+            .map(|(k, (axis, tilt))| view_about(&format!("target-{k}"), *axis, *tilt, 92.0 + 5.0 * k as f64, false))
+            .collect();
+    views.extend(
+        [(-20.0, 96.0), (25.0, 104.0)]
+            .iter()
+            .enumerate()
+            .map(|(k, (tilt, z))| view_about(&format!("plane-{k}"), [1.0, 0.0, 0.0], *tilt, *z, true)),
+    );
+    let r = refusal_of(&render_views(&design, &views), &QUICK);
+    assert_eq!(r.refusal.kind, RefusalKind::LaserStripesParallel, "{}", r.refusal);
+    assert!(r.refusal.message.contains("laser line x"), "{}", r.refusal);
+}

@@ -165,9 +165,9 @@ impl Problem<'_> {
             out.extend_from_slice(&[r[0] * s, r[1] * s]);
         }
         if let (Some(laser), Some(l)) = (raw.laser, self.laser_of(view)) {
-            for k in 0..2 {
-                for (r, w) in laser[k].iter().zip(&self.laser_weights[l][k]) {
-                    out.push(r * w.sqrt() / self.sigma_laser_mm[k]);
+            for ((residuals, weights), sigma) in laser.iter().zip(&self.laser_weights[l]).zip(self.sigma_laser_mm) {
+                for (r, w) in residuals.iter().zip(weights) {
+                    out.push(r * w.sqrt() / sigma);
                 }
             }
         }

@@ -144,8 +144,8 @@ fn refuse(kind: RefusalKind, message: impl Into<String>) -> Refusal {
     Refusal { kind, message: message.into() }
 }
 
-/// One view as the calibration used it.
-#[derive(Debug, Clone, PartialEq, Default)]
+/// One view as the calibration used it (an entry of the report's `per_view`).
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize)]
 pub struct ViewOutcome {
     /// View id.
     pub id: String,
@@ -163,8 +163,8 @@ pub struct ViewOutcome {
     pub note: Option<String>,
 }
 
-/// A solved parameter.
-#[derive(Debug, Clone, PartialEq)]
+/// A solved parameter (an entry of the report's `parameters`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Parameter {
     /// Name (`fx`, `k1`, `laser_x_normal`, `laser_x_offset`, ...).
     pub name: String,
@@ -240,10 +240,13 @@ pub struct Refused {
     pub warnings: Vec<String>,
 }
 
+/// Stripe centres of lines x and y, px.
+type Stripes = [Vec<Point2<f64>>; 2];
+
 /// What the images showed, per view of the input.
 struct Seen {
     corners: Vec<Option<Vec<CornerSeen>>>,
-    stripes: Vec<Option<[Vec<Point2<f64>>; 2]>>,
+    stripes: Vec<Option<Stripes>>,
 }
 
 /// Calibrates the camera and both laser sheets.
@@ -289,7 +292,8 @@ pub fn calibrate_sensor(input: &CalibrationInput, options: &SensorOptions) -> Re
 /// Corners in every LED image and stripes in every laser image, in parallel.
 fn look(input: &CalibrationInput, per_view: &mut [ViewOutcome], warnings: &mut Vec<String>) -> Seen {
     let board = input.board;
-    let found: Vec<(Result<Vec<CornerSeen>, String>, Option<Result<[Vec<Point2<f64>>; 2], String>>)> = input
+    type Found = (Result<Vec<CornerSeen>, String>, Option<Result<Stripes, String>>);
+    let found: Vec<Found> = input
         .views
         .par_iter()
         .map(|v| {

@@ -2,7 +2,7 @@
 //! `calibration-report/1` JSON (`../shared/spec/calib-dataset.md`) and the calibrated
 //! `sensor-calibration/1` file with its `[uncertainty]` table.
 
-use super::{Board, CalibrationInput, Refused, SensorCalibrated, ViewImages, ViewOutcome};
+use super::{Board, CalibrationInput, Parameter, Refused, SensorCalibrated, ViewImages, ViewOutcome};
 use crate::calib::{LaserId, SensorCalibration, UncertaintyFile};
 use crate::calib_dataset::CalibDatasetDir;
 use crate::vision::{Gray, ImageRole};
@@ -61,9 +61,9 @@ pub struct Report {
     /// Counts of the input.
     pub inputs: Inputs,
     /// Per view.
-    pub per_view: Vec<ViewJson>,
+    pub per_view: Vec<ViewOutcome>,
     /// Every parameter with its σ.
-    pub parameters: Vec<ParameterJson>,
+    pub parameters: Vec<Parameter>,
     /// Camera parameters correlated beyond ±0.9.
     pub correlations: Vec<CorrelationJson>,
     /// Residuals.
@@ -93,38 +93,6 @@ pub struct Inputs {
     pub laser_views: usize,
     /// Laser views used.
     pub laser_views_used: usize,
-}
-
-/// One entry of `per_view`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ViewJson {
-    /// View id.
-    pub id: String,
-    /// Used.
-    pub used: bool,
-    /// Reprojection RMS, px.
-    pub rms_px: Option<f64>,
-    /// Largest residual, px.
-    pub max_px: Option<f64>,
-    /// Corners beyond the outlier limit.
-    pub outliers: usize,
-    /// Stripe centres used, lines x and y.
-    pub laser_points: Option<[usize; 2]>,
-    /// Why dropped, or what is odd.
-    pub note: Option<String>,
-}
-
-/// One entry of `parameters`.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ParameterJson {
-    /// Name.
-    pub name: String,
-    /// Value.
-    pub value: f64,
-    /// Standard uncertainty.
-    pub sigma: f64,
-    /// Unit.
-    pub unit: &'static str,
 }
 
 /// One entry of `correlations`.
@@ -197,21 +165,6 @@ pub struct RefusalJson {
     pub message: String,
 }
 
-fn views_json(per_view: &[ViewOutcome]) -> Vec<ViewJson> {
-    per_view
-        .iter()
-        .map(|v| ViewJson {
-            id: v.id.clone(),
-            used: v.used,
-            rms_px: v.rms_px,
-            max_px: v.max_px,
-            outliers: v.outliers,
-            laser_points: v.laser_points,
-            note: v.note.clone(),
-        })
-        .collect()
-}
-
 fn inputs(input: &CalibrationInput, per_view: &[ViewOutcome]) -> Inputs {
     let laser = |v: &&ViewOutcome| v.laser_points.is_some();
     Inputs {
@@ -250,12 +203,8 @@ pub fn report(
     match result {
         Ok(c) => {
             r.inputs = inputs(input, &c.per_view);
-            r.per_view = views_json(&c.per_view);
-            r.parameters = c
-                .parameters
-                .iter()
-                .map(|p| ParameterJson { name: p.name.clone(), value: p.value, sigma: p.sigma, unit: p.unit })
-                .collect();
+            r.per_view = c.per_view.clone();
+            r.parameters = c.parameters.clone();
             r.correlations = c
                 .correlations
                 .iter()
@@ -286,7 +235,7 @@ pub fn report(
         }
         Err(refused) => {
             r.inputs = inputs(input, &refused.per_view);
-            r.per_view = views_json(&refused.per_view);
+            r.per_view = refused.per_view.clone();
             r.warnings = refused.warnings.clone();
             r.refusal =
                 Some(RefusalJson { kind: refused.refusal.kind.name(), message: refused.refusal.message.clone() });

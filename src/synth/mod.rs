@@ -3,6 +3,7 @@
 //! writer of gauge datasets (`shared/spec/gauge-dataset.md`) with the truth in the sensor
 //! frame.
 
+pub mod board;
 pub mod gauge;
 pub mod plate;
 

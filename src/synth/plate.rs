@@ -17,12 +17,19 @@
 //! changes, or where a stripe is, take 8 x 8 stratified samples. Then defocus (a Gaussian whose sigma
 //! grows with the distance from the focus plane, per pixel), shot noise, read noise and
 //! quantisation to 8 bits with clipping.
+//!
+//! The top face may carry a printed [`Checkerboard`] (a calibration target): its albedo then
+//! varies over the face, and pixels where it changes (a square's edge, the board's border)
+//! are area-sampled like the hole's edges. A scene with `diameter_mm = 0` and no other holes
+//! is a plain plate. An optional `cos^p` vignetting of the lens darkens the image corners.
 
 use crate::calib::{LaserId, SensorCalibration};
+use crate::geometry::Camera;
 use crate::numeric::rng::SplitMix64;
 use crate::vision::Gray;
 use nalgebra::{Isometry3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector2, Vector3};
 use rayon::prelude::*;
+use std::sync::{Arc, Mutex};
 
 /// A hole in the plate, in the plate frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,13 +40,61 @@ pub struct PlateHole {
     pub diameter_mm: f64,
 }
 
+/// A checkerboard printed on the plate's top face: the calibration target of
+/// `shared/spec/calib-dataset.md`.
+///
+/// The target frame (the spec's) has its origin at inner corner 0, x along a row of `cols`
+/// corners, y along a column of `rows` corners and z into the plate; on the plate it lies at
+/// `origin_mm` (plate frame x, y) with its x along the plate's x and its y and z along the
+/// plate's -y and -z (the plate's z points out of the material): see
+/// [`Checkerboard::plate_from_target`]. Square `(i, j)`, `i = 0..=cols`, `j = 0..=rows`,
+/// spans target x in `[s (i - 1), s i]` and y in `[s (j - 1), s j]`, and is black where
+/// `i + j` is even (so the square in the +x, +y quadrant of corner 0 is black). Outside the
+/// board the plate has the scene's own albedo.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Checkerboard {
+    /// Inner corners `[cols, rows]`.
+    pub inner_corners: [usize; 2],
+    /// Side of a square, mm.
+    pub square_mm: f64,
+    /// Inner corner 0 on the top face, plate frame x, y, mm.
+    pub origin_mm: [f64; 2],
+    /// Diffuse reflectance of the black squares.
+    pub black_albedo: f64,
+    /// Diffuse reflectance of the white squares.
+    pub white_albedo: f64,
+}
+
+impl Checkerboard {
+    /// Maps target coordinates into plate coordinates (a half turn about x, then the shift to
+    /// `origin_mm`).
+    pub fn plate_from_target(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(self.origin_mm[0], self.origin_mm[1], 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+        )
+    }
+
+    /// Whether the square at plate `(x, y)` of the top face is black; `None` off the board.
+    pub fn is_black_at(&self, x: f64, y: f64) -> Option<bool> {
+        let (tx, ty) = (x - self.origin_mm[0], self.origin_mm[1] - y);
+        let i = (tx / self.square_mm).floor() + 1.0;
+        let j = (ty / self.square_mm).floor() + 1.0;
+        let [cols, rows] = self.inner_corners;
+        if !(i >= 0.0 && j >= 0.0 && i <= cols as f64 && j <= rows as f64) {
+            return None;
+        }
+        Some((i + j).rem_euclid(2.0) == 0.0)
+    }
+}
+
 /// The scene: where the plate is and what it looks like.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlateScene {
     /// Maps plate coordinates into sensor coordinates; the plate origin is the centre of the
     /// measured hole's top rim.
     pub sensor_from_plate: Isometry3<f64>,
-    /// Diameter of the measured hole, mm.
+    /// Diameter of the measured hole, mm (0: no hole).
     pub diameter_mm: f64,
     /// Plate thickness, mm.
     pub thickness_mm: f64,
@@ -55,6 +110,8 @@ pub struct PlateScene {
     pub background_albedo: f64,
     /// Diffuse reflectance of the plate.
     pub albedo: f64,
+    /// A checkerboard printed on the top face (none by default).
+    pub pattern: Option<Checkerboard>,
 }
 
 impl PlateScene {
@@ -84,6 +141,7 @@ impl PlateScene {
             background_z_mm: 600.0,
             background_albedo: 0.03,
             albedo: 0.5,
+            pattern: None,
         }
     }
 
@@ -95,6 +153,11 @@ impl PlateScene {
     /// The measured hole's normal in the sensor frame (towards the sensor).
     pub fn normal_in_sensor(&self) -> Unit<Vector3<f64>> {
         Unit::new_normalize(self.sensor_from_plate.rotation * Vector3::z())
+    }
+
+    /// A printed pattern on a plate without holes (nothing casts a shadow on the top face).
+    fn is_printed_and_plain(&self) -> bool {
+        self.pattern.is_some() && self.holes().all(|h| h.diameter_mm <= 0.0)
     }
 
     fn holes(&self) -> impl Iterator<Item = PlateHole> + '_ {
@@ -110,6 +173,29 @@ impl PlateScene {
     fn hole_at(&self, x: f64, y: f64) -> Option<PlateHole> {
         self.holes()
             .find(|h| (x - h.center_mm[0]).powi(2) + (y - h.center_mm[1]).powi(2) < (h.diameter_mm / 2.0).powi(2))
+    }
+
+    /// Diffuse reflectance of a hit on the plate's top face.
+    fn top_albedo(&self, point: &Point3<f64>) -> f64 {
+        match self.pattern.and_then(|p| p.is_black_at(point.x, point.y)) {
+            None => self.albedo,
+            Some(true) => self.pattern.map_or(self.albedo, |p| p.black_albedo),
+            Some(false) => self.pattern.map_or(self.albedo, |p| p.white_albedo),
+        }
+    }
+
+    /// What the top face shows at a hit, for finding pixels where it changes: 0 for the plain
+    /// plate (and for everything that is not the top face), 1 for a black square, 2 for a
+    /// white one.
+    fn tone(&self, hit: &Hit) -> u8 {
+        if hit.material != Material::Surface {
+            return 0;
+        }
+        match self.pattern.and_then(|p| p.is_black_at(hit.point.x, hit.point.y)) {
+            None => 0,
+            Some(true) => 1,
+            Some(false) => 2,
+        }
     }
 
     /// Material at (x, y) of a face of the slab.
@@ -170,6 +256,16 @@ pub struct RenderOptions {
     /// Shift of the plate between the laser and the LED shot, mm in the sensor frame (a
     /// robot that moved).
     pub led_shift_mm: [f64; 3],
+    /// Vignetting of the lens: the image is darkened by `cos^p` of the angle between a pixel's
+    /// ray and the optical axis (0: none; 4 is the natural falloff of a thin lens).
+    pub vignetting_cos_power: f64,
+    /// Area-sample the first and last row and column as the renderer always has: their ray
+    /// Jacobian takes the neighbour across the image border from the next or previous row
+    /// (or pixel 0), which spreads their samples far beyond the pixel, so an edge or stripe
+    /// pixel there comes out wrong (a laser line fades in its last column). On by default so
+    /// that the images of existing scenes, and the tests built on them, stay byte-identical;
+    /// `false` samples the border pixels over their own area (one-sided differences).
+    pub legacy_border_sampling: bool,
 }
 
 impl Default for RenderOptions {
@@ -190,6 +286,8 @@ impl Default for RenderOptions {
             blur_px_per_mm: 0.03,
             seed: 1,
             led_shift_mm: [0.0; 3],
+            vignetting_cos_power: 0.0,
+            legacy_border_sampling: true,
         }
     }
 }
@@ -331,15 +429,22 @@ impl Lights {
     }
 }
 
-/// Radiance (grey levels) of a hit in the laser image and in the LED image.
-fn shade(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: &Hit) -> (f64, f64) {
+/// Radiance (grey levels) of a hit in the laser image (`laser_image`) or the LED image.
+fn shade(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: &Hit, laser_image: bool) -> f64 {
     let albedo = match hit.material {
         Material::Background => scene.background_albedo,
-        _ => scene.albedo,
+        Material::Surface => scene.top_albedo(&hit.point),
+        Material::Wall => scene.albedo,
     } / 0.5;
-    let p = hit.point;
-    let n = hit.normal;
-    // LED.
+    if laser_image {
+        shade_laser(scene, options, lights, hit, albedo)
+    } else {
+        shade_led(scene, options, lights, hit, albedo)
+    }
+}
+
+fn shade_led(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: &Hit, albedo: f64) -> f64 {
+    let (p, n) = (hit.point, hit.normal);
     let mut led = 0.0;
     for source in &lights.leds {
         let l = source - p;
@@ -348,8 +453,11 @@ fn shade(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: &Hit
             led += cos_i / l.norm_squared();
         }
     }
-    let led = options.led_level_dn * albedo * led / lights.led_norm;
-    // Lasers.
+    options.led_level_dn * albedo * led / lights.led_norm
+}
+
+fn shade_laser(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: &Hit, albedo: f64) -> f64 {
+    let (p, n) = (hit.point, hit.normal);
     let view = (lights.camera - p).normalize();
     let mut laser = if hit.material == Material::Surface { options.ambient_dn * albedo } else { 0.0 };
     let w = options.laser_half_thickness_mm;
@@ -377,7 +485,7 @@ fn shade(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: &Hit
         }
         laser += value;
     }
-    (laser, led)
+    laser
 }
 
 /// Renders the laser and LED images of a scene.
@@ -390,20 +498,69 @@ pub fn render(calib: &SensorCalibration, scene: &PlateScene, options: &RenderOpt
         s
     };
     let scene_led = shifted(options.led_shift_mm);
-    // Rays of pixel centres, row by row.
-    let rays: Vec<Vector3<f64>> = (0..w * h)
-        .into_par_iter()
-        .map(|i| {
-            let px = Point2::new((i % w) as f64, (i / w) as f64);
-            cam.ray_in_sensor(px).unwrap_or_else(|| Vector3::new(0.0, 0.0, 1.0))
-        })
-        .collect();
+    let rays = pixel_rays(calib);
     let (laser, depth_l) = render_one(calib, scene, options, &rays, true);
     let (led, depth_e) = render_one(calib, &scene_led, options, &rays, false);
     let mut rng = SplitMix64::new(options.seed);
     let laser = finish(laser, &depth_l, w, h, options, &mut rng);
     let led = finish(led, &depth_e, w, h, options, &mut rng);
     RenderedCapture { laser, led }
+}
+
+/// Renders only the laser image of a scene: the same image as [`render`]'s `laser`.
+pub fn render_laser(calib: &SensorCalibration, scene: &PlateScene, options: &RenderOptions) -> Gray {
+    let cam = &calib.camera;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let rays = pixel_rays(calib);
+    let (laser, depth) = render_one(calib, scene, options, &rays, true);
+    finish(laser, &depth, w, h, options, &mut SplitMix64::new(options.seed))
+}
+
+/// Renders only the LED image of a scene: the same image as [`render`]'s `led` (its noise
+/// continues the random stream after the laser image's, as in [`render`]).
+pub fn render_led(calib: &SensorCalibration, scene: &PlateScene, options: &RenderOptions) -> Gray {
+    let cam = &calib.camera;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let mut scene_led = scene.clone();
+    scene_led.sensor_from_plate.translation.vector += Vector3::from(options.led_shift_mm);
+    let rays = pixel_rays(calib);
+    let (led, depth) = render_one(calib, &scene_led, options, &rays, false);
+    let mut rng = SplitMix64::new(options.seed);
+    // The laser image's noise draws, skipped: one normal per pixel for the shot noise (when
+    // on) and one for the read noise, as in `finish`.
+    let draws = w * h * if options.gain_e_per_dn > 0.0 { 2 } else { 1 };
+    for _ in 0..draws {
+        rng.normal();
+    }
+    finish(led, &depth, w, h, options, &mut rng)
+}
+
+/// Rays of pixel centres, row by row, in the sensor frame (`(x', y', 1)`). The rays of the
+/// last few cameras are kept: a calibration set renders a dozen views through one camera,
+/// and undistorting every pixel costs as much as shading it.
+fn pixel_rays(calib: &SensorCalibration) -> Arc<Vec<Vector3<f64>>> {
+    type Rays = Arc<Vec<Vector3<f64>>>;
+    static CACHE: Mutex<Vec<(Camera, Rays)>> = Mutex::new(Vec::new());
+    let cam = &calib.camera;
+    if let Some((_, rays)) = CACHE.lock().unwrap_or_else(|e| e.into_inner()).iter().find(|(c, _)| c == cam) {
+        return Arc::clone(rays);
+    }
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let rays: Arc<Vec<Vector3<f64>>> = Arc::new(
+        (0..w * h)
+            .into_par_iter()
+            .map(|i| {
+                let px = Point2::new((i % w) as f64, (i / w) as f64);
+                cam.ray_in_sensor(px).unwrap_or_else(|| Vector3::new(0.0, 0.0, 1.0))
+            })
+            .collect(),
+    );
+    let mut cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    if cache.len() >= 2 {
+        cache.remove(0);
+    }
+    cache.push((cam.clone(), Arc::clone(&rays)));
+    rays
 }
 
 /// Samples per pixel side where the material changes or a stripe is.
@@ -421,7 +578,6 @@ fn render_one(
     let (w, h) = (cam.width as usize, cam.height as usize);
     let plate_from_sensor = scene.sensor_from_plate.inverse();
     let lights = Lights::new(calib, scene, options, &plate_from_sensor);
-    let pick = |s: (f64, f64)| if laser_image { s.0 } else { s.1 };
     // First pass: centre samples, materials.
     // The defocus of a pixel follows the depth of the plate's top plane along its ray, also
     // where the ray passes through a hole: a rim is blurred by the rim's depth, not by the
@@ -436,11 +592,21 @@ fn render_one(
             (ray * (-origin.z / dir.z)).z.clamp(1.0, options.focus_z_mm * 3.0)
         }
     };
-    let centre: Vec<(Material, f64, f64)> = rays
+    // Per pixel centre: material, tone of the printed pattern, radiance, depth. On a printed
+    // plate without holes the LED image's irradiance is smooth: it is shaded on a grid of
+    // every GRID-th pixel and interpolated, and only the print is looked up per pixel.
+    let irradiance = (!laser_image && scene.is_printed_and_plain())
+        .then(|| IrradianceGrid::new(scene, options, &lights, &plate_from_sensor, rays, w, h));
+    let centre: Vec<(Material, u8, f64, f64)> = rays
         .par_iter()
-        .map(|ray| {
+        .enumerate()
+        .map(|(i, ray)| {
             let hit = trace(scene, &plate_from_sensor, ray);
-            (hit.material, pick(shade(scene, options, &lights, &hit)), plane_depth(ray))
+            let value = match &irradiance {
+                Some(grid) if hit.material == Material::Surface => grid.at(i % w, i / w) * scene.top_albedo(&hit.point),
+                _ => shade(scene, options, &lights, &hit, laser_image),
+            };
+            (hit.material, scene.tone(&hit), value, plane_depth(ray))
         })
         .collect();
     let stripe_level = 0.002 * options.laser_peak_dn;
@@ -448,7 +614,7 @@ fn render_one(
         .into_par_iter()
         .map(|i| {
             let (u, v) = (i % w, i / w);
-            let (material, value, _) = centre[i];
+            let (material, tone, value, _) = centre[i];
             let mut edge = laser_image && value > options.ambient_dn * 2.0 + stripe_level;
             if !edge {
                 'n: for dv in -1i64..=1 {
@@ -459,7 +625,8 @@ fn render_one(
                         }
                         let j = nv as usize * w + nu as usize;
                         if centre[j].0 != material
-                            || (laser_image && centre[j].1 > options.ambient_dn * 2.0 + stripe_level)
+                            || centre[j].1 != tone
+                            || (laser_image && centre[j].2 > options.ambient_dn * 2.0 + stripe_level)
                         {
                             edge = true;
                             break 'n;
@@ -476,7 +643,72 @@ fn render_one(
             )
         })
         .collect();
-    (values, centre.into_iter().map(|c| c.2).collect())
+    let values = vignetted(values, rays, options.vignetting_cos_power);
+    (values, centre.into_iter().map(|c| c.3).collect())
+}
+
+/// Applies the lens's `cos^p` falloff (`p = 0`: the values unchanged).
+fn vignetted(mut values: Vec<f64>, rays: &[Vector3<f64>], power: f64) -> Vec<f64> {
+    if power != 0.0 {
+        // A ray (x', y', 1) makes an angle with cosine 1 / |ray| with the optical axis.
+        values.par_iter_mut().zip(rays.par_iter()).for_each(|(v, ray)| *v *= ray.norm().powf(-power));
+    }
+    values
+}
+
+/// Spacing of the irradiance grid, px.
+const GRID: usize = 8;
+
+/// The LED irradiance of the top face (radiance over albedo) at every `GRID`-th pixel,
+/// bilinearly interpolated in between.
+struct IrradianceGrid {
+    nodes_u: usize,
+    values: Vec<f64>,
+}
+
+impl IrradianceGrid {
+    fn new(
+        scene: &PlateScene,
+        options: &RenderOptions,
+        lights: &Lights,
+        plate_from_sensor: &Isometry3<f64>,
+        rays: &[Vector3<f64>],
+        w: usize,
+        h: usize,
+    ) -> Self {
+        let (nodes_u, nodes_v) = ((w - 1).div_ceil(GRID) + 1, (h - 1).div_ceil(GRID) + 1);
+        let values = (0..nodes_u * nodes_v)
+            .into_par_iter()
+            .map(|k| {
+                let (u, v) = (((k % nodes_u) * GRID).min(w - 1), ((k / nodes_u) * GRID).min(h - 1));
+                // A node off the plate: the irradiance of the top face's plane there.
+                let mut hit = trace(scene, plate_from_sensor, &rays[v * w + u]);
+                if hit.material != Material::Surface {
+                    let origin = plate_from_sensor * Point3::origin();
+                    let dir = plate_from_sensor * rays[v * w + u];
+                    hit = Hit {
+                        material: Material::Surface,
+                        point: origin + dir * (-origin.z / dir.z),
+                        normal: Vector3::z(),
+                    };
+                }
+                shade(scene, options, lights, &hit, false) / scene.top_albedo(&hit.point)
+            })
+            .collect();
+        Self { nodes_u, values }
+    }
+
+    fn at(&self, u: usize, v: usize) -> f64 {
+        let (gu, gv) = (u / GRID, v / GRID);
+        let (fu, fv) = ((u % GRID) as f64 / GRID as f64, (v % GRID) as f64 / GRID as f64);
+        let node = |a: usize, b: usize| self.values[(gv + b) * self.nodes_u + gu + a];
+        let top = node(0, 0) * (1.0 - fu) + if fu > 0.0 { node(1, 0) * fu } else { 0.0 };
+        if fv == 0.0 {
+            return top;
+        }
+        let bottom = node(0, 1) * (1.0 - fu) + if fu > 0.0 { node(1, 1) * fu } else { 0.0 };
+        top * (1.0 - fv) + bottom * fv
+    }
 }
 
 /// What sampling one pixel's area needs.
@@ -492,13 +724,38 @@ struct Pixel<'a> {
 
 /// Stratified, jittered samples over the pixel square (8 x 8), so that the area integral is
 /// unbiased whatever the edge's phase; rays from the local Jacobian of the ray field (central
-/// differences).
+/// differences; one-sided in the border rows and columns unless
+/// [`RenderOptions::legacy_border_sampling`]).
 fn area_sample(p: &Pixel<'_>, i: usize) -> f64 {
     let (rays, w) = (p.rays, p.w);
     let n = rays.len();
     let ray = rays[i];
-    let du_ray = 0.5 * (rays[(i + 1).min(n - 1)] - rays[i.saturating_sub(1)]);
-    let dv_ray = 0.5 * (rays[(i + w).min(n - 1)] - rays[i.saturating_sub(w)]);
+    let (du_ray, dv_ray) = if p.options.legacy_border_sampling {
+        (
+            0.5 * (rays[(i + 1).min(n - 1)] - rays[i.saturating_sub(1)]),
+            0.5 * (rays[(i + w).min(n - 1)] - rays[i.saturating_sub(w)]),
+        )
+    } else {
+        let (u, v, h) = (i % w, i / w, n / w);
+        let along = |before: Option<usize>, after: Option<usize>| match (before, after) {
+            (Some(b), Some(a)) => 0.5 * (rays[a] - rays[b]),
+            (None, Some(a)) => rays[a] - ray,
+            (Some(b), None) => ray - rays[b],
+            (None, None) => Vector3::zeros(),
+        };
+        (
+            along((u > 0).then(|| i - 1), (u + 1 < w).then_some(i + 1)),
+            along((v > 0).then(|| i - w), (v + 1 < h).then_some(i + w)),
+        )
+    };
+    // A printed pattern on a plate without holes, in the LED image: the light falling on the
+    // plate is smooth across a pixel's footprint (some 20 µm), only the print changes, so the
+    // irradiance of the pixel centre serves every sample (24 LEDs shaded once, not 64 times).
+    let plain = !p.laser_image && p.scene.is_printed_and_plain();
+    let irradiance = plain
+        .then(|| trace(p.scene, p.plate_from_sensor, &ray))
+        .filter(|centre| centre.material == Material::Surface)
+        .map(|centre| shade(p.scene, p.options, p.lights, &centre, false) / p.scene.top_albedo(&centre.point));
     let mut jitter = SplitMix64::new(i as u64 ^ 0x9e37_79b9);
     let mut sum = 0.0;
     for sy in 0..SUB {
@@ -507,8 +764,10 @@ fn area_sample(p: &Pixel<'_>, i: usize) -> f64 {
             let oy = (sy as f64 + jitter.uniform()) / SUB as f64 - 0.5;
             let r = ray + du_ray * ox + dv_ray * oy;
             let hit = trace(p.scene, p.plate_from_sensor, &r);
-            let (laser, led) = shade(p.scene, p.options, p.lights, &hit);
-            sum += if p.laser_image { laser } else { led };
+            sum += match irradiance {
+                Some(e) if hit.material == Material::Surface => e * p.scene.top_albedo(&hit.point),
+                _ => shade(p.scene, p.options, p.lights, &hit, p.laser_image),
+            };
         }
     }
     sum / (SUB * SUB) as f64
@@ -570,4 +829,91 @@ fn gaussian_blur(values: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
         dst
     };
     pass(&pass(values, true), false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The repository's sensor at a fifth of the resolution (fast renders).
+    fn small_calib() -> SensorCalibration {
+        let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/calib/sensor.toml")).unwrap();
+        let mut calib = SensorCalibration::from_toml(&text, "calib/sensor.toml").unwrap();
+        let c = &mut calib.camera;
+        (c.width, c.height, c.fx, c.fy, c.cx, c.cy) = (260, 206, c.fx / 5.0, c.fy / 5.0, 129.5, 102.5);
+        calib
+    }
+
+    fn tilted_plate() -> PlateScene {
+        let normal = Unit::new_normalize(Vector3::new(0.2, -0.1, -1.0));
+        PlateScene::new(Point3::new(0.5, -0.3, 100.0), normal, 8.0, 2.0)
+    }
+
+    #[test]
+    fn the_single_image_renders_equal_the_pair() {
+        let calib = small_calib();
+        let options = RenderOptions { led_shift_mm: [0.2, 0.0, 0.0], ..RenderOptions::default() };
+        for scene in [tilted_plate(), PlateScene { pattern: Some(board()), diameter_mm: 0.0, ..tilted_plate() }] {
+            let pair = render(&calib, &scene, &options);
+            assert_eq!(render_laser(&calib, &scene, &options), pair.laser);
+            assert_eq!(render_led(&calib, &scene, &options), pair.led);
+        }
+    }
+
+    fn board() -> Checkerboard {
+        Checkerboard {
+            inner_corners: [9, 7],
+            square_mm: 2.0,
+            origin_mm: [-8.0, 6.0],
+            black_albedo: 0.04,
+            white_albedo: 0.8,
+        }
+    }
+
+    #[test]
+    fn the_checkerboard_follows_the_spec_s_squares() {
+        let b = board();
+        let plate_from_target = b.plate_from_target();
+        let at = |x: f64, y: f64| {
+            let p = plate_from_target * Point3::new(x, y, 0.0);
+            assert!(p.z.abs() < 1e-12);
+            b.is_black_at(p.x, p.y)
+        };
+        // Square (1, 1), the +x, +y quadrant of corner 0, is black; (0, 0) too; (1, 0) white.
+        assert_eq!(at(0.5, 0.5), Some(true));
+        assert_eq!(at(-0.5, -0.5), Some(true));
+        assert_eq!(at(0.5, -0.5), Some(false));
+        // The last square (9, 7) spans x in [16, 18], y in [12, 14]; beyond it is plain plate.
+        assert_eq!(at(17.9, 13.9), Some(true));
+        assert_eq!(at(17.9, 12.1 - 2.0), Some(false));
+        assert_eq!(at(18.1, 13.0), None);
+        assert_eq!(at(-2.1, 0.0), None);
+        // The target's z points into the plate (plate -z), its y along plate -y.
+        let z = plate_from_target * Vector3::z();
+        assert!((z + Vector3::z()).norm() < 1e-12);
+        assert!((plate_from_target * Vector3::y() + Vector3::y()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn square_edges_are_area_sampled() {
+        // A frontal board: an edge pixel reads between the black and the white level.
+        let calib = small_calib();
+        let options = RenderOptions {
+            read_noise_dn: 0.0,
+            gain_e_per_dn: 0.0,
+            blur_sigma_px: 0.0,
+            blur_px_per_mm: 0.0,
+            ..RenderOptions::default()
+        };
+        let frontal = Unit::new_normalize(-Vector3::z());
+        let scene =
+            PlateScene { pattern: Some(board()), ..PlateScene::new(Point3::new(0.0, 0.0, 100.0), frontal, 0.0, 2.0) };
+        let led = render_led(&calib, &scene, &options);
+        let levels: Vec<f32> = led.data.clone();
+        let (dark, bright) =
+            (levels.iter().copied().fold(f32::MAX, f32::min), levels.iter().copied().fold(0.0, f32::max));
+        let between = levels.iter().filter(|&&v| v > dark + 20.0 && v < bright - 20.0).count();
+        assert!(dark < 15.0 && bright > 150.0, "{dark} {bright}");
+        assert!(between > 100, "only {between} pixels between the levels");
+    }
 }
