@@ -316,3 +316,36 @@ fn boards_facing_the_camera_and_parallel_laser_stripes_are_refused_by_kind() {
     assert_eq!(r.refusal.kind, RefusalKind::LaserStripesParallel, "{}", r.refusal);
     assert!(r.refusal.message.contains("laser line x"), "{}", r.refusal);
 }
+
+/// The corner detector on this crate's own renders, against the true corner positions (the
+/// corners projected through the true camera): whole, in order (or its half turn), and
+/// within 0.05 px RMS, on a tilted view and a view turned 90° in the image.
+#[test]
+fn corners_of_our_renders_are_found_where_they_are() {
+    use holesight::synth::board::{BoardTarget, board_render_options, render_board_view, true_corners_px};
+    use holesight::vision::checkerboard::find_checkerboard;
+    let design = common::calib("sensor.toml");
+    let board = BoardTarget::default();
+    let turned = {
+        let mut v = view_about("turned", [0.3, 1.0, 0.0], 28.0, 104.0, false);
+        v.camera_from_target.rotation =
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 90f64.to_radians())
+                * v.camera_from_target.rotation;
+        let center = board.center_in_target();
+        v.camera_from_target.translation.vector =
+            Vector3::new(0.0, 0.0, 104.0) - v.camera_from_target.rotation * center.coords;
+        v
+    };
+    for view in [view_about("tilted", [1.0, 1.0, 0.0], 35.0, 96.0, false), turned] {
+        let (led, _) = render_board_view(&design, &board, &view, &board_render_options(5));
+        let found = find_checkerboard(&led, 9, 7).unwrap_or_else(|e| panic!("{}: {e}", view.id));
+        let truth = true_corners_px(&design, &board, &view);
+        let rms = |order: &mut dyn Iterator<Item = usize>| {
+            let sum: f64 = order.zip(&found.corners_px).map(|(k, p)| (truth[k] - p).norm_squared()).sum();
+            (sum / truth.len() as f64).sqrt()
+        };
+        let rms_px = rms(&mut (0..63)).min(rms(&mut (0..63).rev()));
+        eprintln!("{}: corners {rms_px:.4} px RMS from the truth", view.id);
+        assert!(rms_px < 0.05, "{}: {rms_px} px", view.id);
+    }
+}

@@ -778,6 +778,48 @@ mod tests {
         assert_eq!(refuse(RefusalKind::TooLittleTilt, "x").to_string(), "too_little_tilt: x");
     }
 
+    /// Corners that do not determine a homography (a view whose corners all lie on a line)
+    /// leave the calibration undetermined: refused as `not_determined`, not solved.
+    #[test]
+    fn undetermined_data_are_refused_as_not_determined() {
+        let calib =
+            SensorCalibration::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calib/sensor.toml"))
+                .unwrap();
+        let board = Board { cols: 9, rows: 7, square_mm: 2.0 };
+        let view = |axis: [f64; 3], deg: f64| {
+            let pose = Isometry3::from_parts(
+                nalgebra::Translation3::new(-8.0, -6.0, 100.0),
+                nalgebra::UnitQuaternion::from_axis_angle(
+                    &nalgebra::Unit::new_normalize(nalgebra::Vector3::from(axis)),
+                    deg.to_radians(),
+                ),
+            );
+            (0..63)
+                .map(|k| {
+                    let t = board.corner_mm(k);
+                    CornerSeen {
+                        target_mm: t,
+                        pixel: calib.camera.project(&(pose * Point3::new(t.x, t.y, 0.0))).unwrap(),
+                    }
+                })
+                .collect::<Vec<_>>()
+        };
+        let mut corners: Vec<Option<Vec<CornerSeen>>> =
+            [([1.0, 0.0, 0.0], 25.0), ([0.0, 1.0, 0.0], 25.0), ([1.0, 1.0, 0.0], -25.0), ([1.0, -1.0, 0.0], 30.0)]
+                .iter()
+                .map(|(a, d)| Some(view(*a, *d)))
+                .collect();
+        let mut collinear = view([1.0, 0.0, 0.0], 20.0);
+        for c in &mut collinear {
+            c.pixel.y = 500.0;
+        }
+        corners.push(Some(collinear));
+        let seen = Seen { stripes: vec![None; corners.len()], corners };
+        let input = CalibrationInput { name: "t".into(), nominal: calib.clone(), board, views: Vec::new() };
+        let err = solve(&input, &seen, &[0, 1, 2, 3, 4], &SensorOptions::default()).err().unwrap();
+        assert_eq!(err.kind, RefusalKind::NotDetermined, "{err}");
+    }
+
     #[test]
     fn boards_that_face_the_camera_or_tilt_about_one_axis_are_refused() {
         let tilt = |axis: [f64; 3], deg: f64| {

@@ -25,6 +25,11 @@ pub fn homography(target_mm: &[Point2<f64>], pixels: &[Point2<f64>]) -> Option<M
     }
     let h = smallest_right_singular_vector(&(a.transpose() * &a))?;
     let hn = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
+    // Points on a line (in either plane) give a rank-deficient map, not a homography.
+    let sv = hn.singular_values();
+    if !(sv.min() > 1e-6 * sv.max()) {
+        return None;
+    }
     let h = tb.try_inverse()? * hn * ta;
     let scale = h[(2, 2)];
     (scale.abs() > 1e-12 && h.iter().all(|v| v.is_finite())).then(|| h / scale)
@@ -222,5 +227,7 @@ mod tests {
         assert!(zhang_intrinsics(&[h, h], 1300, 1030).is_none());
         assert!(homography(&target[..3], &px[..3]).is_none());
         assert!(zhang_intrinsics(&[h, h, h], 1300, 1030).is_none(), "three copies of one frontal view");
+        let on_a_line: Vec<Point2<f64>> = px.iter().map(|p| Point2::new(p.x, 500.0)).collect();
+        assert!(homography(&target, &on_a_line).is_none(), "corners seen on a line");
     }
 }
