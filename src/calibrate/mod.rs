@@ -439,9 +439,9 @@ fn solve(input: &CalibrationInput, seen: &Seen, views: &[usize], options: &Senso
     let camera = first.model.camera().ok_or_else(|| refuse(RefusalKind::NotDetermined, "no camera"))?;
     let mut laser = Vec::new();
     let mut sheet_points: [Vec<Vec<Point3<f64>>>; 2] = [Vec::new(), Vec::new()];
-    for &i in &laser_views {
-        let view = views.iter().position(|&v| v == i).unwrap_or_default();
-        let pixels = seen.stripes[i].clone().unwrap_or_default();
+    // Model view `view` is input view `i`; the laser views are those with stripes.
+    for (view, i, pixels) in views.iter().enumerate().filter_map(|(view, &i)| Some((view, i, seen.stripes[i].clone()?)))
+    {
         let offset = input.views[i].surface_offset_mm;
         for k in 0..2 {
             sheet_points[k].push(sheets::triangulate(&camera, &first.model.poses[view], offset, &pixels[k]));
