@@ -3,7 +3,7 @@
 //! the same pose, and the nominal sensor they start from. Read exactly as specified (unknown
 //! fields ignored) and written by the renderer.
 
-use crate::dataset::DatasetError;
+use crate::dataset::{DatasetError, check_format, check_unique_ids, read_dataset_json};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -69,19 +69,10 @@ impl CalibDatasetDir {
     /// # Errors
     /// A [`DatasetError`] naming the file and field.
     pub fn open(dir: &Path) -> Result<Self, DatasetError> {
-        let path = dir.join("dataset.json");
-        let p = path.display().to_string();
-        let text = std::fs::read_to_string(&path).map_err(|source| DatasetError::Io { path: p.clone(), source })?;
-        let dataset: CalibDataset =
-            serde_json::from_str(&text).map_err(|e| DatasetError::Json { path: p.clone(), message: e.to_string() })?;
+        let (dataset, p): (CalibDataset, String) = read_dataset_json(dir)?;
+        check_format(&p, &dataset.format, CALIB_DATASET_FORMAT)?;
         let field =
             |field: &str, message: String| DatasetError::Field { path: p.clone(), field: field.into(), message };
-        if dataset.format != CALIB_DATASET_FORMAT {
-            return Err(field(
-                "format",
-                format!("unknown format {:?} (this build reads {CALIB_DATASET_FORMAT:?})", dataset.format),
-            ));
-        }
         let t = &dataset.target;
         if t.kind != "checkerboard" {
             return Err(field("target.kind", format!("{:?}: this build calibrates from a \"checkerboard\"", t.kind)));
@@ -96,11 +87,8 @@ impl CalibDatasetDir {
         if !nominal.is_file() {
             return Err(field("nominal", format!("nominal sensor file {} not found", nominal.display())));
         }
-        let mut seen = std::collections::BTreeSet::new();
+        check_unique_ids(&p, "views", "view", dataset.views.iter().map(|v| v.id.as_str()))?;
         for (i, v) in dataset.views.iter().enumerate() {
-            if !seen.insert(v.id.as_str()) {
-                return Err(field(&format!("views[{i}].id"), format!("view id {:?} is not unique", v.id)));
-            }
             if v.laser_surface_offset_mm.is_some_and(|o| !o.is_finite()) {
                 return Err(field(&format!("views[{i}].laser_surface_offset_mm"), "must be a finite length".into()));
             }

@@ -42,6 +42,49 @@ pub enum DatasetError {
     },
 }
 
+/// `DIR/dataset.json` parsed as `T`, with the file's path for messages (shared by the
+/// dataset formats).
+pub(crate) fn read_dataset_json<T: serde::de::DeserializeOwned>(dir: &Path) -> Result<(T, String), DatasetError> {
+    let path = dir.join("dataset.json");
+    let p = path.display().to_string();
+    let text = std::fs::read_to_string(&path).map_err(|source| DatasetError::Io { path: p.clone(), source })?;
+    let value =
+        serde_json::from_str(&text).map_err(|e| DatasetError::Json { path: p.clone(), message: e.to_string() })?;
+    Ok((value, p))
+}
+
+/// Refuses a `format` other than the one this build reads.
+pub(crate) fn check_format(path: &str, found: &str, expected: &str) -> Result<(), DatasetError> {
+    if found == expected {
+        return Ok(());
+    }
+    Err(DatasetError::Field {
+        path: path.into(),
+        field: "format".into(),
+        message: format!("unknown format {found:?} (this build reads {expected:?})"),
+    })
+}
+
+/// Refuses the first id of `list` (`what` ids) that repeats an earlier one.
+pub(crate) fn check_unique_ids<'a>(
+    path: &str,
+    list: &str,
+    what: &str,
+    ids: impl Iterator<Item = &'a str>,
+) -> Result<(), DatasetError> {
+    let mut seen = std::collections::BTreeSet::new();
+    for (i, id) in ids.enumerate() {
+        if !seen.insert(id) {
+            return Err(DatasetError::Field {
+                path: path.into(),
+                field: format!("{list}[{i}].id"),
+                message: format!("{what} id {id:?} is not unique"),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// The frame of a truth.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -181,19 +224,10 @@ impl DatasetDir {
     /// # Errors
     /// A [`DatasetError`] naming the file and field.
     pub fn open(dir: &Path) -> Result<Self, DatasetError> {
-        let path = dir.join("dataset.json");
-        let p = path.display().to_string();
-        let text = std::fs::read_to_string(&path).map_err(|source| DatasetError::Io { path: p.clone(), source })?;
-        let dataset: Dataset =
-            serde_json::from_str(&text).map_err(|e| DatasetError::Json { path: p.clone(), message: e.to_string() })?;
+        let (dataset, p): (Dataset, String) = read_dataset_json(dir)?;
+        check_format(&p, &dataset.format, DATASET_FORMAT)?;
         let field =
             |field: &str, message: String| DatasetError::Field { path: p.clone(), field: field.into(), message };
-        if dataset.format != DATASET_FORMAT {
-            return Err(field(
-                "format",
-                format!("unknown format {:?} (this build reads {DATASET_FORMAT:?})", dataset.format),
-            ));
-        }
         let sensor = dir.join(&dataset.sensor);
         if !sensor.is_file() {
             return Err(field("sensor", format!("sensor calibration {} not found", sensor.display())));
@@ -204,12 +238,7 @@ impl DatasetDir {
                 return Err(field("robot.urdf", format!("URDF {} not found", urdf.display())));
             }
         }
-        let mut seen = std::collections::BTreeSet::new();
-        for (i, c) in dataset.captures.iter().enumerate() {
-            if !seen.insert(c.id.as_str()) {
-                return Err(field(&format!("captures[{i}].id"), format!("capture id {:?} is not unique", c.id)));
-            }
-        }
+        check_unique_ids(&p, "captures", "capture", dataset.captures.iter().map(|c| c.id.as_str()))?;
         Ok(Self { dir: dir.to_path_buf(), dataset })
     }
 

@@ -787,25 +787,22 @@ fn run_calibrate_sensor(args: &CalibrateSensorArgs) -> Result<ExitCode> {
     if let Some(path) = &args.report {
         std::fs::write(path, text.clone() + "\n").with_context(|| format!("report {}", path.display()))?;
     }
-    match &result {
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    let code = match &result {
         Ok(c) => {
             let toml = report::calibration_toml(c, &input.name, &date).map_err(|e| anyhow::anyhow!(e))?;
             std::fs::write(&args.out, toml).with_context(|| format!("calibration {}", args.out.display()))?;
-            for w in &c.warnings {
-                eprintln!("warning: {w}");
-            }
-            println!("{text}");
-            Ok(ExitCode::SUCCESS)
+            ExitCode::SUCCESS
         }
         Err(refused) => {
-            for w in &refused.warnings {
-                eprintln!("warning: {w}");
-            }
             eprintln!("error: calibration refused: {}", refused.refusal);
-            println!("{text}");
-            Ok(ExitCode::from(1))
+            ExitCode::from(1)
         }
-    }
+    };
+    println!("{text}");
+    Ok(code)
 }
 
 fn main() -> ExitCode {

@@ -501,7 +501,6 @@ fn link_given(setting: &str, (value, origin): (String, Origin)) -> Result<String
     Ok(value)
 }
 
-/// Checks each quality gate: finite and in its range.
 /// The `[gates]` table: the wire form of [`QualityGates`] (which knows no serde); keys left
 /// out keep their defaults.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -539,6 +538,7 @@ impl GatesFile {
     }
 }
 
+/// Checks each quality gate: finite and in its range.
 fn check_gates(gates: &QualityGates, origin: &Origin) -> Result<(), SettingsError> {
     let positive = [("max_plane_rms_um", gates.max_plane_rms_um), ("max_circle_rms_um", gates.max_circle_rms_um)];
     for (key, v) in positive {

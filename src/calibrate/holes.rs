@@ -139,14 +139,15 @@ pub fn center_errors_um(truth: &SensorCalibration, recovered: &SensorCalibration
 /// RMS of the centre errors (µm), and the same after the best rigid motion of the sensor
 /// frame (the motion that carries the measured centres onto the true ones).
 pub fn rms_before_and_after_rigid(truth: &SensorCalibration, recovered: &SensorCalibration) -> Option<(f64, f64)> {
-    let holes = working_volume(truth);
-    let mut measured = Vec::new();
-    let mut true_centres = Vec::new();
-    for hole in &holes {
-        let pixels = pixels_of(truth, hole)?;
-        measured.push(center_through(recovered, &pixels)?);
-        true_centres.push(hole.center);
-    }
+    rigid_rms_um(&working_volume(truth), &center_errors_um(truth, recovered))
+}
+
+/// RMS of the centre errors of `holes` (µm, from [`center_errors_um`]), and the same after
+/// the best rigid motion; `None` when a hole was not measured.
+pub fn rigid_rms_um(holes: &[WorkingHole], errors_um: &[Option<Vector3<f64>>]) -> Option<(f64, f64)> {
+    let true_centres: Vec<Point3<f64>> = holes.iter().map(|h| h.center).collect();
+    let measured: Vec<Point3<f64>> =
+        holes.iter().zip(errors_um).map(|(h, e)| e.map(|e| h.center + e / 1000.0)).collect::<Option<_>>()?;
     let before = rms_distance_um(&measured, &true_centres);
     let aligned = rigid_fit(&measured, &true_centres)?;
     let moved: Vec<Point3<f64>> = measured.iter().map(|p| aligned.0 * p + aligned.1).collect();
@@ -178,14 +179,15 @@ pub fn rigid_fit(from: &[Point3<f64>], to: &[Point3<f64>]) -> Option<(Rotation3<
     Some((r, cb - r * ca))
 }
 
-/// The calibration's parameters as a flat vector of increments, in the bundle's order for
-/// the camera and the sheets: the free intrinsics, then `[a, b, c]` per sheet.
-pub type Stepper<'a> = &'a dyn Fn(&[f64]) -> SensorCalibration;
+/// The calibration moved by a flat vector of increments, in the bundle's order for the camera
+/// and the sheets (the free intrinsics, then `[a, b, c]` per sheet); `None` when the step
+/// leaves no valid camera.
+pub type Stepper<'a> = &'a dyn Fn(&[f64]) -> Option<SensorCalibration>;
 
 /// The standard uncertainty (µm: the square root of the summed variances of the three axes)
 /// of each hole's centre measured through `calib`, from the covariance `cov` of the
 /// parameter increments that `step` applies: the Jacobian of the centres by central
-/// differences. `None` for a hole `calib` does not see whole.
+/// differences. `None` for a hole `calib` does not see whole, or when a step leaves no camera.
 pub fn center_sigmas_um(
     calib: &SensorCalibration,
     holes: &[WorkingHole],
@@ -207,8 +209,8 @@ pub fn center_sigmas_um(
             pixels
                 .iter()
                 .map(|px| {
-                    let px = px.as_ref()?;
-                    Some((center_through(&plus, px)? - center_through(&minus, px)?) / (2.0 * h))
+                    let (px, plus, minus) = (px.as_ref()?, plus.as_ref()?, minus.as_ref()?);
+                    Some((center_through(plus, px)? - center_through(minus, px)?) / (2.0 * h))
                 })
                 .collect(),
         );

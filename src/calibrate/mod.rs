@@ -18,6 +18,7 @@ pub mod sheets;
 pub mod zhang;
 
 use crate::calib::{LaserId, SensorCalibration};
+use crate::geometry::Camera;
 use crate::vision::Gray;
 use crate::vision::checkerboard::find_checkerboard;
 use bundle::{LaserSeen, Observed, Solution, adjust};
@@ -270,7 +271,10 @@ pub fn calibrate_sensor(input: &CalibrationInput, options: &SensorOptions) -> Re
         return Err(Box::new(Refused { refusal, per_view, warnings }));
     }
     fill_views(&solved, &seen, &mut per_view);
-    let calibration = solved.calibration(&input.nominal);
+    let calibration = match solved.calibration(&input.nominal) {
+        Ok(c) => c,
+        Err(refusal) => return Err(Box::new(Refused { refusal, per_view, warnings })),
+    };
     let parameters = parameters_of(&solved, &input.nominal);
     let uncertainty = working_uncertainty(&solved, &calibration);
     let validation = if options.validate { cross_validate(input, &seen, &all, options, &mut warnings) } else { None };
@@ -358,15 +362,18 @@ impl Solved {
         })
     }
 
-    fn calibration(&self, nominal: &SensorCalibration) -> SensorCalibration {
-        let model = &self.solution.model;
-        let mut calib = nominal.clone();
-        if let Some(camera) = model.camera() {
-            calib.camera = camera;
-        }
-        calib.lasers = model.sheets;
+    /// The calibration solved for, on the nominal file's serial.
+    ///
+    /// # Errors
+    /// `not_determined` when the solved intrinsics are no camera (the solver accepts only
+    /// steps that project, so this would be a defect, and it is said rather than hidden).
+    fn calibration(&self, nominal: &SensorCalibration) -> Result<SensorCalibration, Refusal> {
+        let mut calib =
+            self.solution.model.calibration(nominal).ok_or_else(|| {
+                refuse(RefusalKind::NotDetermined, "the solved intrinsics do not make a valid camera")
+            })?;
         calib.warnings.clear();
-        calib
+        Ok(calib)
     }
 }
 
@@ -609,20 +616,21 @@ fn strong_correlations(s: &Solution) -> Vec<(String, String, f64)> {
     out
 }
 
-/// The calibration's camera and sheets as increments (free intrinsics, then `[a, b, c]` per
-/// sheet), with their marginal covariance and central-difference steps.
-fn camera_and_sheets(s: &Solution) -> (Vec<usize>, DMatrix<f64>, Vec<f64>) {
+/// The marginal covariance of the camera and the sheets (free intrinsics, then `[a, b, c]`
+/// per sheet) and their central-difference steps.
+fn camera_and_sheets(s: &Solution) -> (DMatrix<f64>, Vec<f64>) {
     let mut index: Vec<usize> = (0..s.layout.free_intrinsics.len()).collect();
     if let Some(start) = s.layout.sheets {
         index.extend(start..start + 6);
     }
     let steps = s.layout.steps();
     let cov = DMatrix::from_fn(index.len(), index.len(), |i, j| s.covariance[(index[i], index[j])]);
-    (index.clone(), cov, index.iter().map(|&i| steps[i]).collect())
+    (cov, index.iter().map(|&i| steps[i]).collect())
 }
 
-/// The calibration moved by increments of its camera and sheets.
-fn stepped_calibration(base: &SensorCalibration, s: &Solution, delta: &[f64]) -> SensorCalibration {
+/// The calibration moved by increments of its camera and sheets (in [`camera_and_sheets`]
+/// order; the sheets' part may be left out).
+fn stepped_calibration(base: &SensorCalibration, s: &Solution, delta: &[f64]) -> Option<SensorCalibration> {
     let mut model = s.model.clone();
     let n = s.layout.free_intrinsics.len();
     for (k, &i) in s.layout.free_intrinsics.iter().enumerate() {
@@ -632,22 +640,21 @@ fn stepped_calibration(base: &SensorCalibration, s: &Solution, delta: &[f64]) ->
         model.step_sheet(0, &delta[n..n + 3]);
         model.step_sheet(1, &delta[n + 3..n + 6]);
     }
-    let mut calib = base.clone();
-    if let Some(camera) = model.camera() {
-        calib.camera = camera;
-    }
-    calib.lasers = model.sheets;
-    calib
+    model.calibration(base)
+}
+
+/// σ of the centres of `volume`'s holes measured through `calib`, the calibration of `s`.
+fn hole_sigmas_um(s: &Solution, calib: &SensorCalibration, volume: &[holes::WorkingHole]) -> Vec<Option<f64>> {
+    let (cov, steps) = camera_and_sheets(s);
+    let step = |delta: &[f64]| stepped_calibration(calib, s, delta);
+    holes::center_sigmas_um(calib, volume, &cov, &steps, &step)
 }
 
 fn working_uncertainty(solved: &Solved, calibration: &SensorCalibration) -> WorkingUncertainty {
     let s = &solved.solution;
-    let (_, cov, steps) = camera_and_sheets(s);
-    let step = |delta: &[f64]| stepped_calibration(calibration, s, delta);
     let volume = holes::working_volume(calibration);
-    let holes: Vec<f64> =
-        holes::center_sigmas_um(calibration, &volume, &cov, &steps, &step).into_iter().flatten().collect();
-    let projection = projection_sigmas_um(calibration, s, &cov, &steps);
+    let holes: Vec<f64> = hole_sigmas_um(s, calibration, &volume).into_iter().flatten().collect();
+    let projection = projection_sigmas_um(calibration, s);
     WorkingUncertainty {
         projection_um_rms: crate::numeric::rms(projection.iter().copied()),
         projection_um_max: projection.iter().copied().fold(0.0, f64::max),
@@ -658,9 +665,20 @@ fn working_uncertainty(solved: &Solved, calibration: &SensorCalibration) -> Work
 
 /// σ (µm at 100 mm) of the projection of points at 100 mm on a 5 x 5 grid over the image,
 /// from the intrinsics' covariance.
-fn projection_sigmas_um(calibration: &SensorCalibration, s: &Solution, cov: &DMatrix<f64>, steps: &[f64]) -> Vec<f64> {
+fn projection_sigmas_um(calibration: &SensorCalibration, s: &Solution) -> Vec<f64> {
+    let (cov, steps) = camera_and_sheets(s);
     let n = s.layout.free_intrinsics.len();
     let cam = &calibration.camera;
+    // The camera stepped by plus and minus each intrinsic's step, once for the whole grid.
+    let stepped: Vec<Option<(Camera, Camera)>> = (0..n)
+        .map(|i| {
+            let mut delta = vec![0.0; n];
+            delta[i] = steps[i];
+            let plus = stepped_calibration(calibration, s, &delta)?.camera;
+            delta[i] = -steps[i];
+            Some((plus, stepped_calibration(calibration, s, &delta)?.camera))
+        })
+        .collect();
     let mut out = Vec::new();
     for gu in 0..5 {
         for gv in 0..5 {
@@ -672,12 +690,11 @@ fn projection_sigmas_um(calibration: &SensorCalibration, s: &Solution, cov: &DMa
             let point = Point3::from(ray * (100.0 / ray.z));
             let mut jac = DMatrix::<f64>::zeros(2, n);
             let mut ok = true;
-            for i in 0..n {
-                let mut delta = vec![0.0; n + 6];
-                delta[i] = steps[i];
-                let plus = stepped_calibration(calibration, s, &delta).camera.project(&point);
-                delta[i] = -steps[i];
-                let minus = stepped_calibration(calibration, s, &delta).camera.project(&point);
+            for (i, cameras) in stepped.iter().enumerate() {
+                let (plus, minus) = match cameras {
+                    Some((p, m)) => (p.project(&point), m.project(&point)),
+                    None => (None, None),
+                };
                 match (plus, minus) {
                     (Some(p), Some(m)) => jac.set_column(i, &((p - m) / (2.0 * steps[i]))),
                     _ => ok = false,
@@ -718,18 +735,18 @@ fn cross_validate(
             return None;
         }
     };
-    let calibs: Vec<SensorCalibration> = solved.iter().map(|s| s.calibration(&input.nominal)).collect();
+    let calibs: Vec<SensorCalibration> =
+        match solved.iter().map(|s| s.calibration(&input.nominal)).collect::<Result<Vec<_>, _>>() {
+            Ok(c) => c,
+            Err(e) => {
+                warnings.push(format!("no odd/even cross-validation: {e}"));
+                return None;
+            }
+        };
     // The holes of the working volume as the first half sees them, measured by both.
     let volume = holes::working_volume(&calibs[0]);
-    let sigmas: Vec<Vec<Option<f64>>> = solved
-        .iter()
-        .zip(&calibs)
-        .map(|(s, c)| {
-            let (_, cov, steps) = camera_and_sheets(&s.solution);
-            let step = |delta: &[f64]| stepped_calibration(c, &s.solution, delta);
-            holes::center_sigmas_um(c, &volume, &cov, &steps, &step)
-        })
-        .collect();
+    let sigmas: Vec<Vec<Option<f64>>> =
+        solved.iter().zip(&calibs).map(|(s, c)| hole_sigmas_um(&s.solution, c, &volume)).collect();
     let errors = holes::center_errors_um(&calibs[0], &calibs[1]);
     let mut diffs = Vec::new();
     let mut predicted = Vec::new();
@@ -742,7 +759,7 @@ fn cross_validate(
     if diffs.is_empty() {
         return None;
     }
-    let (_, after) = holes::rms_before_and_after_rigid(&calibs[0], &calibs[1])?;
+    let (_, after) = holes::rigid_rms_um(&volume, &errors)?;
     let v = Validation {
         center_diff_um_rms: crate::numeric::rms(diffs.iter().copied()),
         center_diff_um_max: diffs.iter().copied().fold(0.0, f64::max),

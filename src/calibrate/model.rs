@@ -2,6 +2,7 @@
 //! view, the two laser sheets; and their local increments, so that a solver can step in flat
 //! vectors while rotations and unit normals stay what they are.
 
+use crate::calib::SensorCalibration;
 use crate::geometry::Plane;
 use crate::geometry::camera::Camera;
 use nalgebra::{Isometry3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector3};
@@ -36,6 +37,14 @@ impl Model {
     pub fn camera(&self) -> Option<Camera> {
         let [fx, fy, cx, cy, k1, k2, p1, p2, k3] = self.intrinsics;
         Camera::try_new(self.size.0, self.size.1, fx, fy, cx, cy, [k1, k2, p1, p2, k3]).ok()
+    }
+
+    /// `base` with this model's camera and sheets; `None` when the intrinsics are no camera.
+    pub fn calibration(&self, base: &SensorCalibration) -> Option<SensorCalibration> {
+        let mut calib = base.clone();
+        calib.camera = self.camera()?;
+        calib.lasers = self.sheets;
+        Some(calib)
     }
 
     /// Steps intrinsic `i` by `delta`.
