@@ -17,7 +17,7 @@ paths:
         '200': { description: alive, content: { application/json: { schema: { $ref: '#/components/schemas/Status' } } } }
   /readyz:
     get:
-      summary: Readiness (database answers, calibration and plan loaded).
+      summary: Readiness (database answers, image folder takes a probe file, no storage fault in the last 5 s; calibration and plan loaded).
       responses:
         '200': { description: ready, content: { application/json: { schema: { $ref: '#/components/schemas/Status' } } } }
         '503': { $ref: '#/components/responses/Problem' }
@@ -253,7 +253,8 @@ components:
           description: >-
             unauthorized, forbidden, multipart, unknown_part, missing_part, duplicate_part, bad_json, unknown_feature,
             bad_pose, image_decode, image_too_large, bad_query, too_large, request_timeout, not_found, conflict,
-            busy, timeout, not_ready, internal
+            busy, timeout, storage_unavailable (a full disk, an image folder not writable or the database locked:
+            nothing was stored, retry after Retry-After), not_ready, internal
     MeasurementProblem:
       type: object
       additionalProperties: false

@@ -799,6 +799,12 @@ async fn serve(settings: Settings, loaded: Loaded) -> Result<()> {
         },
         gates: settings.gates,
     }));
+    // What a crash left behind (images written before their row, temporary files) goes
+    // before the first request; a sweep that fails is logged, not fatal.
+    match inspector.sweep_orphans().await {
+        Ok(n) => tracing::info!(removed = n, "orphan images swept"),
+        Err(e) => tracing::error!(error = %e, "orphan image sweep"),
+    }
     let listener =
         tokio::net::TcpListener::bind(settings.bind).await.with_context(|| format!("binding {}", settings.bind))?;
     let local = listener.local_addr()?;

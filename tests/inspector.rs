@@ -15,40 +15,16 @@ use holesight::plan::FeaturePlan;
 use holesight::robot::Robot;
 use holesight::store::sqlite::{OpenMode, SqliteStore};
 use holesight::store::{ImageStore, InspectionStore, StoredCalibration};
-use holesight::synth::gauge::{GaugeOptions, write_gauge_dataset};
 use http_body_util::BodyExt;
 use serde_json::{Value, json};
 use std::num::NonZeroUsize;
 use std::path::PathBuf;
-use std::sync::{Arc, Condvar, Mutex, OnceLock};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 use tower::ServiceExt;
 
-/// Two rendered captures of PH001 (two robot poses), rendered once per run.
-struct Captures {
-    laser: Vec<Vec<u8>>,
-    led: Vec<Vec<u8>>,
-    joints: Vec<Value>,
-}
-
-fn captures() -> &'static Captures {
-    static CAPTURES: OnceLock<Captures> = OnceLock::new();
-    CAPTURES.get_or_init(|| {
-        let root = common::root();
-        let dir = common::temp_dir("inspector-captures");
-        let urdf = std::fs::read_to_string(root.join("calib/robot.urdf")).unwrap();
-        let robot = Robot::load(&root.join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0").unwrap();
-        let mut plan = FeaturePlan::load(&root.join("calib/features.toml")).unwrap();
-        plan.features.retain(|f| f.id == "PH001");
-        let options = GaugeOptions { poses_per_hole: 2, ..GaugeOptions::default() };
-        let ds = write_gauge_dataset(&dir, &common::calib("sensor.toml"), &robot, &urdf, &plan, &options).unwrap();
-        let read = |p: &str| common::read(&dir.join(p));
-        Captures {
-            laser: ds.captures.iter().map(|c| read(&c.laser_image)).collect(),
-            led: ds.captures.iter().map(|c| read(&c.led_image)).collect(),
-            joints: ds.captures.iter().map(|c| json!(c.joints)).collect(),
-        }
-    })
+fn captures() -> &'static common::captures::Captures {
+    common::captures::ph001()
 }
 
 /// A measurer that holds every measurement until released.
@@ -241,6 +217,37 @@ async fn a_full_pool_answers_503_with_retry_after_at_once_and_reads_go_on() {
     assert_eq!(first.await.unwrap().status, StatusCode::CREATED);
     assert_eq!(stored(&app).await, 1, "the refused request stored nothing");
     assert_eq!(app.inspector.in_flight(), 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn beyond_two_requests_per_worker_a_request_is_refused_before_its_body_is_read() {
+    let held = Arc::new(Held::default());
+    let app = app("admission", Setup { workers: 1, measurer: held.clone(), ..Setup::default() }).await;
+    // Two admitted: r1 measuring, and its duplicate waiting for it.
+    let admitted: Vec<_> = (0..2)
+        .map(|_| {
+            let router = app.router.clone();
+            tokio::spawn(async move { call(&router, post("r1", 0)).await })
+        })
+        .collect();
+    held.until_entered(1).await;
+    while app.inspector.in_flight() < 1 {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    // A body without its led part would be a 400 once read: the 503 says it was not.
+    let c = captures();
+    let refused = call(&app.router, post_parts(&[("laser", &c.laser[1]), ("meta", &meta("r2", 1))])).await;
+    assert_eq!(refused.status, StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!((refused.json()["kind"].as_str(), refused.retry_after.as_deref()), (Some("busy"), Some("1")));
+    held.release();
+    for a in admitted {
+        assert_eq!(a.await.unwrap().status, StatusCode::CREATED);
+    }
+    assert_eq!(stored(&app).await, 1);
+    // Admission is free again: the malformed body is now read and refused for what it is.
+    let read = call(&app.router, post_parts(&[("laser", &c.laser[1]), ("meta", &meta("r2", 1))])).await;
+    assert_eq!((read.status, read.json()["kind"].as_str()), (StatusCode::BAD_REQUEST, Some("missing_part")));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

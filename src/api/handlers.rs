@@ -68,12 +68,15 @@ async fn readyz(State(state): State<Arc<AppState>>) -> Response {
             .into_response(),
         Err(e) => {
             tracing::warn!(error = %e, "not ready");
-            problem(
+            let mut response = problem(
                 StatusCode::SERVICE_UNAVAILABLE,
                 "not ready",
-                "the database does not answer",
+                &e.to_string(),
                 serde_json::json!({"kind": "not_ready"}),
-            )
+            );
+            let after = HeaderValue::from(crate::app::STORAGE_FAULT_HOLD.as_secs());
+            response.headers_mut().insert(axum::http::header::RETRY_AFTER, after);
+            response
         }
     }
 }
@@ -128,6 +131,15 @@ async fn post_inspection(
 ) -> Result<Response, ApiError> {
     state.authorize(&headers, Role::Cell)?;
     let limit = state.inspector.request_timeout();
+    let _admitted = match state.inspector.admit() {
+        Ok(permit) => permit,
+        Err(busy) => {
+            // Read and drop the body (bounded by the body limit and the time limit) rather than
+            // close on a client still sending: it then gets the 503, not a reset connection.
+            let _ = tokio::time::timeout(limit, drain(multipart)).await;
+            return Err(busy.into());
+        }
+    };
     let request = tokio::time::timeout(limit, read_parts(multipart)).await.map_err(|_| {
         ApiError::BodyTimeout(format!("the request body did not arrive within {} s", limit.as_secs_f64()))
     })??;
@@ -136,6 +148,14 @@ async fn post_inspection(
         state.metrics.outcome(inspection.verdict.name());
     }
     inspection_response(inspection.verdict, &inspection.body_json)
+}
+
+/// Reads a multipart body to its end, keeping nothing.
+async fn drain(multipart: Result<Multipart, axum::extract::multipart::MultipartRejection>) {
+    let Ok(mut multipart) = multipart else { return };
+    while let Ok(Some(mut field)) = multipart.next_field().await {
+        while let Ok(Some(_)) = field.chunk().await {}
+    }
 }
 
 /// The parts `laser`, `led` and `meta`, each exactly once.

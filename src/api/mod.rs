@@ -81,6 +81,10 @@ impl IntoResponse for ApiError {
                 InspectError::Conflict(_) => (StatusCode::CONFLICT, "conflict", "conflict"),
                 InspectError::Busy { .. } => (StatusCode::SERVICE_UNAVAILABLE, "busy", "busy"),
                 InspectError::Timeout { .. } => (StatusCode::SERVICE_UNAVAILABLE, "timeout", "timeout"),
+                InspectError::Unavailable(_) => {
+                    tracing::warn!(error = %e, "storage unavailable");
+                    (StatusCode::SERVICE_UNAVAILABLE, "storage unavailable", "storage_unavailable")
+                }
                 InspectError::Storage(_) | InspectError::Internal(_) => {
                     tracing::error!(error = %e, "internal error");
                     return problem(
@@ -94,7 +98,13 @@ impl IntoResponse for ApiError {
         };
         let mut response = problem(status, title, &detail, serde_json::json!({ "kind": kind }));
         if status == StatusCode::SERVICE_UNAVAILABLE {
-            response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+            // A busy pool frees within a measurement; a storage fault is held for as long.
+            let after = if matches!(self, ApiError::Inspect(InspectError::Unavailable(_))) {
+                HeaderValue::from(crate::app::STORAGE_FAULT_HOLD.as_secs())
+            } else {
+                HeaderValue::from_static("1")
+            };
+            response.headers_mut().insert(header::RETRY_AFTER, after);
         }
         if status == StatusCode::UNAUTHORIZED {
             response.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));

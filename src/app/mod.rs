@@ -108,12 +108,23 @@ pub enum InspectError {
         /// The limit.
         after: Duration,
     },
-    /// The history or the image files failed; details for the log.
+    /// The storage cannot take the request now (a full disk, a folder not writable, the
+    /// database locked by another process); nothing of the request was stored, and a retry
+    /// after the fault has passed succeeds.
+    #[error("storage unavailable, nothing was stored; retry later: {0}")]
+    Unavailable(String),
+    /// The history or the image files failed otherwise; details for the log.
     #[error("storage: {0}")]
-    Storage(#[from] StoreError),
+    Storage(StoreError),
     /// Anything else; details for the log.
     #[error("{0}")]
     Internal(String),
+}
+
+impl From<StoreError> for InspectError {
+    fn from(e: StoreError) -> Self {
+        if e.is_resource_fault() { Self::Unavailable(e.to_string()) } else { Self::Storage(e) }
+    }
 }
 
 impl InspectError {
@@ -207,8 +218,22 @@ pub struct Inspector {
     parts: InspectorParts,
     measurer: Arc<dyn CaptureMeasurer>,
     pool: Arc<tokio::sync::Semaphore>,
+    /// Requests admitted at once (see [`Inspector::admit`]).
+    admission: Arc<tokio::sync::Semaphore>,
     inflight: inflight::Inflight,
+    /// The last resource fault of the storage, until an inspection is stored again.
+    storage_fault: std::sync::Mutex<Option<(std::time::Instant, String)>>,
 }
+
+/// Inspection requests admitted per measurement worker: the bodies being received, measured
+/// or stored at once. Two, so that the next captures upload while the workers measure; a
+/// request beyond is refused before its body is buffered, which bounds the memory of bodies
+/// under any overload to `2 × workers × max_body`.
+pub const ADMITTED_PER_WORKER: usize = 2;
+
+/// How long after a resource fault of the storage the service says it is not ready (unless
+/// an inspection is stored meanwhile): as long as the `Retry-After` of the 503 it answered.
+pub const STORAGE_FAULT_HOLD: Duration = Duration::from_secs(5);
 
 /// Which image of an inspection.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -235,7 +260,19 @@ impl Inspector {
     /// An inspector measuring with another measurer (tests).
     pub fn with_measurer(parts: InspectorParts, measurer: Arc<dyn CaptureMeasurer>) -> Self {
         let pool = Arc::new(tokio::sync::Semaphore::new(parts.limits.workers.get()));
-        Self { parts, measurer, pool, inflight: inflight::Inflight::default() }
+        let admission = Arc::new(tokio::sync::Semaphore::new(ADMITTED_PER_WORKER * parts.limits.workers.get()));
+        let (inflight, storage_fault) = (inflight::Inflight::default(), Default::default());
+        Self { parts, measurer, pool, admission, inflight, storage_fault }
+    }
+
+    /// Admits one inspection request, before its body is read: held until its answer is made.
+    ///
+    /// # Errors
+    /// [`InspectError::Busy`] when [`ADMITTED_PER_WORKER`] × workers requests are admitted.
+    pub fn admit(&self) -> Result<tokio::sync::OwnedSemaphorePermit, InspectError> {
+        Arc::clone(&self.admission)
+            .try_acquire_owned()
+            .map_err(|_| InspectError::Busy { workers: self.parts.limits.workers.get() })
     }
 
     /// The time limit of one request (the front end's body reading has it too).
@@ -253,12 +290,36 @@ impl Inspector {
         self.inflight.len()
     }
 
-    /// `Ok` when the history answers.
+    /// `Ok` when the history answers, the image folder takes a probe file, and no inspection
+    /// failed to be stored for a resource fault in the last [`STORAGE_FAULT_HOLD`].
     ///
     /// # Errors
-    /// The store's error.
+    /// [`InspectError::Unavailable`] naming what is not ready.
     pub async fn ready(&self) -> Result<(), InspectError> {
-        Ok(self.parts.store.ready().await?)
+        let unavailable = |what: String| InspectError::Unavailable(what);
+        self.parts.store.ready().await.map_err(|e| unavailable(e.to_string()))?;
+        let images = self.parts.images.clone();
+        let dir = images.dir().display().to_string();
+        blocking(move || images.probe()).await?.map_err(|e| unavailable(format!("image folder {dir}: {e}")))?;
+        let fault = self.storage_fault.lock().map_err(|_| InspectError::Internal("fault state poisoned".into()))?;
+        match fault.as_ref() {
+            Some((at, what)) if at.elapsed() < STORAGE_FAULT_HOLD => Err(unavailable(format!(
+                "{:.1} s ago an inspection could not be stored: {what}",
+                at.elapsed().as_secs_f64()
+            ))),
+            _ => Ok(()),
+        }
+    }
+
+    /// Keeps the last resource fault of the storage for [`Inspector::ready`]; a stored
+    /// inspection clears it.
+    fn note_storage(&self, outcome: &Result<Inspection, InspectError>) {
+        let Ok(mut fault) = self.storage_fault.lock() else { return };
+        match outcome {
+            Ok(_) => *fault = None,
+            Err(InspectError::Unavailable(what)) => *fault = Some((std::time::Instant::now(), what.clone())),
+            Err(_) => {}
+        }
     }
 
     /// Measures, judges and stores one inspection, within the request time limit. A retry
@@ -269,7 +330,10 @@ impl Inspector {
     /// [`InspectError::BadRequest`] (nothing stored), `Conflict`, `Busy`, `Timeout`, `Storage`.
     pub async fn submit(&self, request: InspectionRequest) -> Result<Inspection, InspectError> {
         let after = self.parts.limits.request_timeout;
-        tokio::time::timeout(after, self.submit_now(request)).await.unwrap_or(Err(InspectError::Timeout { after }))
+        let outcome =
+            tokio::time::timeout(after, self.submit_now(request)).await.unwrap_or(Err(InspectError::Timeout { after }));
+        self.note_storage(&outcome);
+        outcome
     }
 
     async fn submit_now(&self, request: InspectionRequest) -> Result<Inspection, InspectError> {
@@ -361,7 +425,7 @@ impl Inspector {
             [(valid.laser_sha256.clone(), request.laser.clone()), (valid.led_sha256.clone(), request.led.clone())];
         blocking(move || files.iter().try_for_each(|(sha, bytes)| images.put(sha, bytes)))
             .await?
-            .map_err(|e| InspectError::Storage(StoreError::Io(e)))
+            .map_err(|e| InspectError::from(StoreError::Io(e)))
     }
 
     fn record(&self, valid: &ValidRequest, judged: &Judged) -> InspectionRecord {
@@ -552,7 +616,7 @@ impl Inspector {
         let (images, sha) = (self.parts.images.clone(), sha.to_string());
         blocking(move || images.get(&sha))
             .await?
-            .map_err(|e| InspectError::Storage(StoreError::Io(e)))?
+            .map_err(|e| InspectError::from(StoreError::Io(e)))?
             .ok_or_else(|| InspectError::NotFound(format!("the images of inspection {id} are no longer kept")))
     }
 
@@ -562,7 +626,22 @@ impl Inspector {
     /// I/O errors.
     pub async fn prune_images(&self, keep: Duration) -> Result<usize, InspectError> {
         let images = self.parts.images.clone();
-        blocking(move || images.prune(keep)).await?.map_err(|e| InspectError::Storage(StoreError::Io(e)))
+        blocking(move || images.prune(keep)).await?.map_err(|e| InspectError::from(StoreError::Io(e)))
+    }
+
+    /// Deletes what a crash left in the image folder (see [`ImageStore::sweep_orphans`]):
+    /// files no stored inspection refers to, older than the request time limit. Run at
+    /// start-up; returns how many.
+    ///
+    /// # Errors
+    /// Storage errors.
+    pub async fn sweep_orphans(&self) -> Result<usize, InspectError> {
+        let as_of = std::time::SystemTime::now();
+        let referenced = self.parts.store.referenced_images().await?;
+        let (images, window) = (self.parts.images.clone(), self.parts.limits.request_timeout);
+        blocking(move || images.sweep_orphans(&referenced, as_of, window))
+            .await?
+            .map_err(|e| InspectError::from(StoreError::Io(e)))
     }
 
     /// Closes the history (a clean shutdown).

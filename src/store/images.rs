@@ -5,9 +5,13 @@
 //! a crash or a power loss; two writers of the same bytes never share a temporary file. All
 //! calls block: async callers run them on a blocking thread.
 
+use std::collections::HashSet;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime};
+
+/// Bytes of the readiness probe: a few blocks, so that a full disk fails it.
+const PROBE_BYTES: usize = 16 * 1024;
 
 /// The image folder.
 #[derive(Debug, Clone)]
@@ -95,12 +99,45 @@ impl ImageStore {
         }
     }
 
-    /// Deletes image files not used for longer than `keep` (and temporary files a crash left
-    /// behind, after the same time); returns how many.
+    /// Writes, fsyncs and removes a small probe file: `Ok` when the folder takes new images
+    /// (it exists, is writable, and the disk has room for at least a few blocks).
+    ///
+    /// # Errors
+    /// The I/O error of the probe.
+    pub fn probe(&self) -> std::io::Result<()> {
+        std::fs::create_dir_all(&self.dir)?;
+        let mut probe = tempfile::Builder::new().prefix(".probe-").suffix(".tmp").tempfile_in(&self.dir)?;
+        probe.write_all(&[0u8; PROBE_BYTES])?;
+        probe.as_file().sync_all()
+    }
+
+    /// Deletes what a crash left behind, once it is older than `window` (the longest a request
+    /// can be in flight, so that nothing a live request still writes is touched): image files
+    /// that no stored inspection refers to (`referenced`, their sha256) and temporary files.
+    /// Returns how many.
     ///
     /// # Errors
     /// I/O errors reading the folder.
-    pub fn prune(&self, keep: Duration) -> std::io::Result<usize> {
+    ///
+    /// `as_of` is when `referenced` was read: ages count from then, so that a file whose row
+    /// was committed after the read is younger than the window and kept.
+    pub fn sweep_orphans(
+        &self,
+        referenced: &HashSet<String>,
+        as_of: SystemTime,
+        window: Duration,
+    ) -> std::io::Result<usize> {
+        let orphan = |name: &str| match name.strip_suffix(".img") {
+            Some(sha) => !referenced.contains(sha),
+            None => name.starts_with('.') && name.ends_with(".tmp"),
+        };
+        self.remove_where(as_of, |name, age| age > window && orphan(name))
+    }
+
+    /// Removes the files in the shard folders for which `remove(name, age at as_of)` holds,
+    /// fsyncing each folder that changed; returns how many. A file removed meanwhile by
+    /// another instance is not an error.
+    fn remove_where(&self, as_of: SystemTime, remove: impl Fn(&str, Duration) -> bool) -> std::io::Result<usize> {
         let mut removed = 0;
         for dir in std::fs::read_dir(&self.dir)? {
             let dir = dir?.path();
@@ -110,14 +147,14 @@ impl ImageStore {
             let mut removed_here = 0;
             for f in std::fs::read_dir(&dir)? {
                 let f = f?;
-                let age = f.metadata()?.modified()?.elapsed().unwrap_or(Duration::ZERO);
-                if age > keep {
-                    match std::fs::remove_file(f.path()) {
-                        Ok(()) => removed_here += 1,
-                        // Another pruner (a second instance) was first.
-                        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                        Err(e) => return Err(e),
-                    }
+                let age = as_of.duration_since(f.metadata()?.modified()?).unwrap_or(Duration::ZERO);
+                if !remove(&f.file_name().to_string_lossy(), age) {
+                    continue;
+                }
+                match std::fs::remove_file(f.path()) {
+                    Ok(()) => removed_here += 1,
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                    Err(e) => return Err(e),
                 }
             }
             if removed_here > 0 {
@@ -126,6 +163,15 @@ impl ImageStore {
             removed += removed_here;
         }
         Ok(removed)
+    }
+
+    /// Deletes image files not used for longer than `keep` (and temporary files a crash left
+    /// behind, after the same time); returns how many.
+    ///
+    /// # Errors
+    /// I/O errors reading the folder.
+    pub fn prune(&self, keep: Duration) -> std::io::Result<usize> {
+        self.remove_where(SystemTime::now(), |_, age| age > keep)
     }
 }
 
@@ -155,6 +201,27 @@ mod tests {
         assert_eq!(images.get(&sha).unwrap(), Some(bytes));
         let leftovers = std::fs::read_dir(images.dir().join(&sha[..2])).unwrap().count();
         assert_eq!(leftovers, 1, "no temporary file left behind");
+    }
+
+    #[test]
+    fn the_sweep_removes_unreferenced_and_temporary_files_older_than_the_window_only() {
+        let images = ImageStore::open(&temp("sweep")).unwrap();
+        let (kept, orphan) = (crate::store::sha256_hex(&[b"kept"]), crate::store::sha256_hex(&[b"orphan"]));
+        images.put(&kept, b"kept").unwrap();
+        images.put(&orphan, b"orphan").unwrap();
+        let crashed = images.dir().join(&kept[..2]).join(".incoming-crash.tmp");
+        std::fs::write(&crashed, b"half").unwrap();
+        let referenced = HashSet::from([kept.clone()]);
+        let hour = Duration::from_secs(3600);
+        assert_eq!(images.sweep_orphans(&referenced, SystemTime::now(), hour).unwrap(), 0, "all too young");
+        let later = SystemTime::now() + 2 * hour;
+        assert_eq!(images.sweep_orphans(&referenced, later, hour).unwrap(), 2);
+        assert_eq!(images.get(&kept).unwrap().as_deref(), Some(&b"kept"[..]));
+        assert_eq!(images.get(&orphan).unwrap(), None);
+        assert!(!crashed.exists());
+        images.probe().unwrap();
+        let left = std::fs::read_dir(images.dir()).unwrap().filter(|f| !f.as_ref().unwrap().path().is_dir()).count();
+        assert_eq!(left, 0, "the probe leaves nothing behind");
     }
 
     #[test]

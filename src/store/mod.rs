@@ -83,6 +83,33 @@ pub enum StoreError {
     Io(#[from] std::io::Error),
 }
 
+impl StoreError {
+    /// A fault of the storage's resources that may pass by itself: a full disk, a folder not
+    /// writable, the database locked by another process or not reachable. The request may be
+    /// retried later, and the service is not ready meanwhile; anything else is a defect.
+    pub fn is_resource_fault(&self) -> bool {
+        match self {
+            StoreError::Io(e) => e.kind() != std::io::ErrorKind::InvalidInput,
+            StoreError::Database(e) => database_resource_fault(e),
+            _ => false,
+        }
+    }
+}
+
+/// SQLite's primary result codes (the low byte of the extended code) and PostgreSQL's SQLSTATE
+/// classes of a resource fault: SQLITE_BUSY, LOCKED, READONLY, IOERR, FULL, CANTOPEN; class 08
+/// (connection), 53 (insufficient resources), 57P (operator intervention).
+fn database_resource_fault(e: &sqlx::Error) -> bool {
+    match e {
+        sqlx::Error::Io(_) | sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed => true,
+        sqlx::Error::Database(d) => d.code().is_some_and(|code| match code.parse::<i32>() {
+            Ok(sqlite) => matches!(sqlite & 0xff, 5 | 6 | 8 | 10 | 13 | 14),
+            Err(_) => code.starts_with("08") || code.starts_with("53") || code.starts_with("57P"),
+        }),
+        _ => false,
+    }
+}
+
 /// Hex sha256 of some bytes, concatenated.
 pub fn sha256_hex(parts: &[&[u8]]) -> String {
     let mut h = Sha256::new();
@@ -341,6 +368,12 @@ pub trait InspectionStore: Send + Sync {
     /// # Errors
     /// The database error.
     async fn ready(&self) -> Result<(), StoreError>;
+
+    /// The sha256 of every image a stored inspection refers to (for the orphan sweep).
+    ///
+    /// # Errors
+    /// The database error.
+    async fn referenced_images(&self) -> Result<std::collections::HashSet<String>, StoreError>;
 
     /// Stores a calibration once, by hash (a second call with the same hash does nothing).
     ///

@@ -17,6 +17,10 @@ use std::path::Path;
 /// The migrations this build knows.
 pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
 
+/// How long a statement waits for a lock another connection or process holds, and a request
+/// for a connection of the pool, before the store answers a resource fault (503).
+pub const BUSY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
+
 /// How to open a database.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum OpenMode {
@@ -160,7 +164,7 @@ impl SqliteStore {
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Full)
             .foreign_keys(true)
-            .busy_timeout(std::time::Duration::from_secs(5));
+            .busy_timeout(BUSY_TIMEOUT);
         if mode == OpenMode::ReadOnly {
             options = options.pragma("query_only", "ON");
         }
@@ -173,7 +177,12 @@ impl SqliteStore {
             }
             _ => StoreError::Database(e),
         };
-        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(options).await.map_err(unreadable)?;
+        let pool = SqlitePoolOptions::new()
+            .max_connections(4)
+            .acquire_timeout(BUSY_TIMEOUT)
+            .connect_with(options)
+            .await
+            .map_err(unreadable)?;
         let known = MIGRATOR.iter().map(|m| m.version).max().unwrap_or(0);
         let has_table: i64 =
             sqlx::query_scalar("SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name = '_sqlx_migrations'")
@@ -207,6 +216,14 @@ impl InspectionStore for SqliteStore {
     async fn ready(&self) -> Result<(), StoreError> {
         sqlx::query("SELECT 1").execute(&self.pool).await?;
         Ok(())
+    }
+
+    async fn referenced_images(&self) -> Result<std::collections::HashSet<String>, StoreError> {
+        let shas: Vec<String> =
+            sqlx::query_scalar("SELECT laser_sha256 FROM inspections UNION SELECT led_sha256 FROM inspections")
+                .fetch_all(&self.pool)
+                .await?;
+        Ok(shas.into_iter().collect())
     }
 
     async fn put_calibration(&self, hash: &str, calibration: &StoredCalibration) -> Result<(), StoreError> {
