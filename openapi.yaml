@@ -252,7 +252,8 @@ components:
           type: string
           description: >-
             unauthorized, forbidden, multipart, unknown_part, missing_part, duplicate_part, bad_json, unknown_feature,
-            bad_pose, image_decode, image_too_large, bad_query, too_large, request_timeout, not_found, conflict,
+            bad_pose, image_decode, image_too_large, bad_query, too_large, request_timeout, not_found,
+            method_not_allowed, conflict,
             busy, timeout, storage_unavailable (a full disk, an image folder not writable or the database locked:
             nothing was stored, retry after Retry-After), not_ready, internal
     MeasurementProblem:

@@ -802,7 +802,8 @@ async fn serve(settings: Settings, loaded: Loaded) -> Result<()> {
     // What a crash left behind (images written before their row, temporary files) goes
     // before the first request; a sweep that fails is logged, not fatal.
     match inspector.sweep_orphans().await {
-        Ok(n) => tracing::info!(removed = n, "orphan images swept"),
+        Ok(0) => {}
+        Ok(n) => tracing::warn!(removed = n, "files left by a crash removed from the image folder"),
         Err(e) => tracing::error!(error = %e, "orphan image sweep"),
     }
     let listener =

@@ -36,6 +36,9 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/inspections/{id}", get(get_inspection))
         .route("/v1/inspections/{id}/images/{which}", get(get_image))
         .fallback(|| async { ApiError::from(InspectError::NotFound("no such route".into())) })
+        .method_not_allowed_fallback(|method: axum::http::Method| async move {
+            ApiError::MethodNotAllowed(format!("{method} is not allowed on this route"))
+        })
         .layer(axum::middleware::from_fn_with_state(state.clone(), count_request))
         .layer(DefaultBodyLimit::max(limit))
         .with_state(state)

@@ -34,6 +34,9 @@ pub enum ApiError {
     /// The token's role may not do this.
     #[error("{0}")]
     Forbidden(String),
+    /// The route exists, not with this method.
+    #[error("{0}")]
+    MethodNotAllowed(String),
     /// The body is larger than allowed.
     #[error("{0}")]
     TooLarge(String),
@@ -73,6 +76,9 @@ impl IntoResponse for ApiError {
         let (status, title, kind) = match &self {
             ApiError::Unauthorized(_) => (StatusCode::UNAUTHORIZED, "unauthorized", "unauthorized"),
             ApiError::Forbidden(_) => (StatusCode::FORBIDDEN, "forbidden", "forbidden"),
+            ApiError::MethodNotAllowed(_) => {
+                (StatusCode::METHOD_NOT_ALLOWED, "method not allowed", "method_not_allowed")
+            }
             ApiError::TooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "payload too large", "too_large"),
             ApiError::BodyTimeout(_) => (StatusCode::REQUEST_TIMEOUT, "request timeout", "request_timeout"),
             ApiError::Inspect(e) => match e {
@@ -157,6 +163,10 @@ pub use handlers::{CSV_COLUMNS, router};
 /// them and stops (slowloris) is closed then, instead of being held forever.
 pub const HEADER_READ_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
 
+/// The read buffer of a connection, and so the most a request's head may take (hyper's
+/// default is about 400 KB): a larger head is refused with 431 instead of being buffered.
+pub const MAX_HEADER_BYTES: usize = 64 * 1024;
+
 /// Serves the API on a bound listener until `shutdown` completes, then finishes the requests
 /// in flight. HTTP/1.1 through hyper, with [`HEADER_READ_TIMEOUT`] on every request's headers
 /// (axum's own `serve` sets no timer, so hyper's header timeout never fires there).
@@ -171,7 +181,7 @@ pub async fn serve(
     use hyper_util::rt::{TokioIo, TokioTimer};
     let app = router(state);
     let mut http = hyper::server::conn::http1::Builder::new();
-    http.timer(TokioTimer::new()).header_read_timeout(HEADER_READ_TIMEOUT);
+    http.timer(TokioTimer::new()).header_read_timeout(HEADER_READ_TIMEOUT).max_buf_size(MAX_HEADER_BYTES);
     let graceful = hyper_util::server::graceful::GracefulShutdown::new();
     let mut shutdown = std::pin::pin!(shutdown);
     loop {

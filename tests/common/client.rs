@@ -21,7 +21,16 @@ impl Client {
     /// Starts the server with the cell, viewer and admin tokens, two workers and `extra`
     /// configuration lines.
     pub fn start(dir: &Path, db: &Path, extra: &str) -> Client {
-        let config = config_file(
+        Client { server: Server::start(&Self::config(dir, extra), db), spec: super::openapi::spec() }
+    }
+
+    /// As [`Client::start`], with the server's log written to `log`.
+    pub fn start_logged(dir: &Path, db: &Path, extra: &str, log: &Path) -> Client {
+        Client { server: Server::start_logged(&Self::config(dir, extra), db, log), spec: super::openapi::spec() }
+    }
+
+    fn config(dir: &Path, extra: &str) -> std::path::PathBuf {
+        config_file(
             dir,
             &format!(
                 r#"max_body_mib = 4
@@ -33,8 +42,7 @@ tokens = [
 ]
 {extra}"#
             ),
-        );
-        Client { server: Server::start(&config, db), spec: super::openapi::spec() }
+        )
     }
 
     /// Sends a request; panics when the response does not fit the spec.

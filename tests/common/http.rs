@@ -47,6 +47,15 @@ impl Server {
     /// Starts `holesight serve` with a config file and database, and waits until `/readyz`
     /// answers 200 (polling, bounded).
     pub fn start(config: &Path, database: &Path) -> Server {
+        Self::start_with_stderr(config, database, Stdio::inherit())
+    }
+
+    /// As [`Server::start`], with the server's log (its stderr) written to `log`.
+    pub fn start_logged(config: &Path, database: &Path, log: &Path) -> Server {
+        Self::start_with_stderr(config, database, std::fs::File::create(log).expect("log file").into())
+    }
+
+    fn start_with_stderr(config: &Path, database: &Path, stderr: Stdio) -> Server {
         let mut child = Command::new(env!("CARGO_BIN_EXE_holesight"))
             .args(["serve", "--bind", "127.0.0.1:0", "--config"])
             .arg(config)
@@ -55,7 +64,7 @@ impl Server {
             .current_dir(super::root())
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
+            .stderr(stderr)
             .spawn()
             .expect("holesight serve");
         let mut line = String::new();
@@ -82,23 +91,7 @@ impl Server {
         headers: &[(&str, &str)],
         body: &[u8],
     ) -> std::io::Result<Response> {
-        let mut stream = TcpStream::connect(&self.addr)?;
-        stream.set_read_timeout(Some(std::time::Duration::from_secs(60)))?;
-        let mut head = format!(
-            "{method} {path} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\nContent-Length: {}\r\n",
-            self.addr,
-            body.len()
-        );
-        for (k, v) in headers {
-            head += &format!("{k}: {v}\r\n");
-        }
-        head += "\r\n";
-        stream.write_all(head.as_bytes())?;
-        // The server may answer and close before reading all of an oversize body.
-        let _ = stream.write_all(body);
-        let mut raw = Vec::new();
-        let _ = stream.read_to_end(&mut raw);
-        parse(&raw).ok_or_else(|| std::io::Error::other("no HTTP response"))
+        request_at(&self.addr, method, path, headers, body)
     }
 
     /// Sends a request and returns the response.
@@ -125,6 +118,31 @@ impl Drop for Server {
     }
 }
 
+/// Sends one request to `addr` on a new connection; an error when the connection fails or
+/// the response is cut short (a server killed while answering).
+pub fn request_at(
+    addr: &str,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: &[u8],
+) -> std::io::Result<Response> {
+    let mut stream = TcpStream::connect(addr)?;
+    stream.set_read_timeout(Some(std::time::Duration::from_secs(60)))?;
+    let mut head =
+        format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n", body.len());
+    for (k, v) in headers {
+        head += &format!("{k}: {v}\r\n");
+    }
+    head += "\r\n";
+    stream.write_all(head.as_bytes())?;
+    // The server may answer and close before reading all of an oversize body.
+    let _ = stream.write_all(body);
+    let mut raw = Vec::new();
+    let _ = stream.read_to_end(&mut raw);
+    parse(&raw).ok_or_else(|| std::io::Error::other("no complete HTTP response"))
+}
+
 fn parse(raw: &[u8]) -> Option<Response> {
     let end = raw.windows(4).position(|w| w == b"\r\n\r\n")?;
     let head = std::str::from_utf8(&raw[..end]).ok()?;
@@ -145,6 +163,10 @@ fn parse(raw: &[u8]) -> Option<Response> {
             rest = rest.get(nl + 4 + size..)?;
         }
         body = out;
+    } else if let Some((_, length)) = headers.iter().find(|(k, _)| k == "content-length") {
+        if length.parse::<usize>().ok()? != body.len() {
+            return None;
+        }
     }
     Some(Response { status, headers, body })
 }
