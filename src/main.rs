@@ -737,21 +737,26 @@ fn over_limit(
 /// them against each other.
 fn load_settings(config: Option<&Path>, overrides: &Overrides) -> Result<(Settings, Loaded)> {
     let settings = Settings::load(config, overrides)?;
-    let sensor_toml = std::fs::read_to_string(&settings.sensor)
-        .with_context(|| format!("sensor calibration {}", settings.sensor.display()))?;
+    let sensor_toml = read_setting_file("sensor", "sensor calibration", &settings.sensor)?;
     let calib = SensorCalibration::from_toml(&sensor_toml, &settings.sensor.display().to_string())?;
     for w in &calib.warnings {
         tracing::warn!("{}: {w}", settings.sensor.display());
     }
     settings.check_against(calib.camera.width, calib.camera.height)?;
-    let urdf = std::fs::read_to_string(&settings.urdf).with_context(|| format!("URDF {}", settings.urdf.display()))?;
+    let urdf = read_setting_file("urdf", "URDF", &settings.urdf)?;
     let model = holesight::robot::UrdfModel::from_str(&urdf, &settings.urdf.display().to_string())?;
     // A misspelt link is named with its setting and where that came from.
     settings.check_links(&|link| model.has_link(link))?;
     let links = &settings.links;
     let robot = Robot::from_model(model, &links.base_link, &links.sensor_link, &links.flange_link)?;
-    let plan = holesight::plan::FeaturePlan::load(&settings.features)?;
+    let plan_toml = read_setting_file("features", "feature plan", &settings.features)?;
+    let plan = holesight::plan::FeaturePlan::from_toml(&plan_toml, &settings.features.display().to_string())?;
     Ok((settings, Loaded { calib, robot, plan, calibration: StoredCalibration { sensor_toml, urdf } }))
+}
+
+/// Reads the file a setting names; the error names the setting and the file.
+fn read_setting_file(key: &str, what: &str, path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).with_context(|| format!("{what} {} (setting `{key}`)", path.display()))
 }
 
 /// The files the settings point at.

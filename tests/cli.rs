@@ -165,13 +165,20 @@ fn bad_settings_are_refused_at_start_up_naming_the_setting() {
     // size), or created a SQLite file under a folder named `postgres:`.
     let dir = common::temp_dir("cli-bad-settings");
     let db = dir.join("h.db");
-    let cases: [(&str, &str); 6] = [
+    let cases: [(&str, &str); 13] = [
         ("flange_link = \"tool_0\"", "flange_link = \"tool_0\" in"),
         ("request_timeout_s = -1", "request_timeout_s"),
         ("request_timeout_s = nan", "request_timeout_s"),
         ("image_retention_days = -3", "image_retention_days"),
         ("max_image_pixels = 1000", "max_image_pixels"),
         ("workers = 0", "workers"),
+        ("workers = 100000", "workers"),
+        ("max_body_mib = 0", "max_body_mib"),
+        ("prune_interval_s = -5", "prune_interval_s"),
+        ("image_retention_days = inf", "image_retention_days"),
+        ("colour = \"red\"", "colour"),
+        ("sensor = \"no/such/sensor.toml\"", "no/such/sensor.toml"),
+        ("features = \"/\"", "setting `features`"),
     ];
     for (line, setting) in cases {
         let config = dir.join("bad.toml");

@@ -557,6 +557,34 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn every_connection_is_in_wal_mode_with_full_synchronous_commits() {
+        let (store, _) = fresh("durability").await;
+        // More connections than the pool keeps idle: each is opened with the same pragmas.
+        let mut held = Vec::new();
+        for _ in 0..4 {
+            let mut conn = store.pool.acquire().await.unwrap();
+            let mode: String = sqlx::query_scalar("PRAGMA journal_mode").fetch_one(&mut *conn).await.unwrap();
+            let sync: i64 = sqlx::query_scalar("PRAGMA synchronous").fetch_one(&mut *conn).await.unwrap();
+            assert_eq!((mode.as_str(), sync), ("wal", 2), "WAL with synchronous = FULL (2)");
+            held.push(conn);
+        }
+        // The database is locked for no longer than the busy timeout: a bounded wait.
+        let busy: i64 = sqlx::query_scalar("PRAGMA busy_timeout").fetch_one(&mut *held[0]).await.unwrap();
+        assert_eq!(busy, BUSY_TIMEOUT.as_millis() as i64);
+    }
+
+    #[test]
+    fn resource_faults_are_told_from_defects() {
+        use std::io::{Error, ErrorKind};
+        assert!(StoreError::Io(Error::from_raw_os_error(28)).is_resource_fault(), "ENOSPC");
+        assert!(StoreError::Io(Error::from(ErrorKind::PermissionDenied)).is_resource_fault());
+        assert!(!StoreError::Io(Error::from(ErrorKind::InvalidInput)).is_resource_fault(), "a bad name is a defect");
+        assert!(StoreError::Database(sqlx::Error::PoolTimedOut).is_resource_fault());
+        assert!(!StoreError::Conflict.is_resource_fault());
+        assert!(!StoreError::Body("x".into()).is_resource_fault());
+    }
+
+    #[tokio::test]
     async fn a_baseline_round_trips_is_superseded_and_cleared_but_kept() {
         let (store, db) = fresh("baseline").await;
         assert_eq!(store.baseline("PH001").await.unwrap(), None);
