@@ -275,9 +275,9 @@ components:
       required: [request_id, feature]
       description: Exactly one of joints, joints_deg, flange_pose.
       properties:
-        request_id: { type: string }
-        cell: { type: string, default: default }
-        part_serial: { type: string }
+        request_id: { type: string, minLength: 1, maxLength: 200, description: 'no control characters' }
+        cell: { type: string, default: default, minLength: 1, maxLength: 200 }
+        part_serial: { type: string, minLength: 1, maxLength: 200 }
         feature: { type: string }
         joints: { type: object, additionalProperties: { type: number }, description: 'rad; mm for prismatic joints' }
         joints_deg: { type: object, additionalProperties: { type: number }, description: 'deg; mm for prismatic joints' }

@@ -199,6 +199,15 @@ fn meta_kinds() -> Vec<Kind> {
             let pose = json!({"position_mm": [700.0, 0.0, 400.0], "rotation_vector": [0.0, 0.0, 0.0]});
             ctx.post_meta(&ctx.meta_with(|m| m["flange_pose"] = pose))
         }),
+        ("a name too long, blank or with a control character", |ctx, r| {
+            let field = *r.pick(&["request_id", "cell", "part_serial"]);
+            let value = match r.below(0, 3) {
+                0 => "n".repeat(r.below(201, 100_000) as usize),
+                1 => " ".repeat(r.below(0, 4) as usize),
+                _ => format!("S{}\u{7}\n", r.next()),
+            };
+            ctx.post_meta(&ctx.meta_with(|m| m[field] = json!(value)))
+        }),
         ("unknown feature", |ctx, r| {
             let name = r.pick(&["<script>alert(1)</script>", "PH001\u{0}", "../../etc", "Ω≈ç√"]).to_string();
             let name = format!("{name}{}", r.next());

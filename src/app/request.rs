@@ -47,6 +47,25 @@ pub struct Meta {
     pub flange_pose: Option<FlangePoseJson>,
 }
 
+/// Longest `request_id`, `cell` or `part_serial`, in characters: they are keys and filters,
+/// kept with every record and shown on pages.
+pub const MAX_NAME_CHARS: usize = 200;
+
+/// A name the client gives: not blank, at most [`MAX_NAME_CHARS`], no control characters.
+fn check_name(field: &str, value: &str) -> Result<(), String> {
+    if value.trim().is_empty() {
+        return Err(format!("meta: {field} must not be empty"));
+    }
+    let chars = value.chars().count();
+    if chars > MAX_NAME_CHARS {
+        return Err(format!("meta: {field} has {chars} characters, at most {MAX_NAME_CHARS} are allowed"));
+    }
+    if let Some(c) = value.chars().find(|c| c.is_control()) {
+        return Err(format!("meta: {field} contains the control character {c:?}"));
+    }
+    Ok(())
+}
+
 fn default_cell() -> String {
     "default".into()
 }
@@ -64,11 +83,10 @@ impl Meta {
             return Err(bad("meta: expected a JSON object".into()));
         }
         let meta: Meta = serde_json::from_value(value).map_err(|e| bad(format!("meta: {e}")))?;
-        if meta.request_id.trim().is_empty() {
-            return Err(bad("meta: request_id must not be empty".into()));
-        }
-        if meta.cell.trim().is_empty() {
-            return Err(bad("meta: cell must not be empty".into()));
+        check_name("request_id", &meta.request_id).map_err(bad)?;
+        check_name("cell", &meta.cell).map_err(bad)?;
+        if let Some(serial) = &meta.part_serial {
+            check_name("part_serial", serial).map_err(bad)?;
         }
         Ok(meta)
     }
@@ -165,6 +183,14 @@ mod tests {
             kind(r#"{"request_id": "r", "feature": "PH001", "extra": 1}"#),
             Some(super::super::BadRequestKind::BadJson)
         );
+        let long = format!(r#"{{"request_id": "{}", "feature": "PH001"}}"#, "r".repeat(MAX_NAME_CHARS + 1));
+        assert_eq!(kind(&long), Some(super::super::BadRequestKind::BadJson), "a request id too long");
+        let longest = format!(r#"{{"request_id": "{}", "feature": "PH001"}}"#, "Ω".repeat(MAX_NAME_CHARS));
+        assert_eq!(kind(&longest), None, "characters are counted, not bytes");
+        let control = r#"{"request_id": "r\u0007", "feature": "PH001"}"#;
+        assert_eq!(kind(control), Some(super::super::BadRequestKind::BadJson), "a control character");
+        let serial = r#"{"request_id": "r", "part_serial": "", "feature": "PH001"}"#;
+        assert_eq!(kind(serial), Some(super::super::BadRequestKind::BadJson), "an empty serial");
         let m = Meta::parse(br#"{"request_id": "r", "feature": "PH001", "joints": {}}"#).unwrap();
         assert_eq!(m.cell, "default");
         assert!(matches!(m.pose(), Ok(RobotPose::Joints(_))));
