@@ -246,10 +246,15 @@ impl SensorCalibration {
             if !(laser.offset_mm.is_finite() && laser.offset_mm > 0.0) {
                 return Err(err(format!("offset_mm = {} must be positive", laser.offset_mm)));
             }
+            // Divided by a norm just below 1, the largest finite offset is no longer finite.
+            let offset_mm = laser.offset_mm / norm;
+            if !offset_mm.is_finite() {
+                return Err(err(format!("offset_mm = {:e} is too large", laser.offset_mm)));
+            }
             if lasers[id.index()].is_some() {
                 return Err(err("given twice".into()));
             }
-            lasers[id.index()] = Some(Plane { normal: Unit::new_normalize(n), offset_mm: laser.offset_mm / norm });
+            lasers[id.index()] = Some(Plane { normal: Unit::new_normalize(n), offset_mm });
         }
         let [Some(x), Some(y)] = lasers else {
             let missing = if lasers[0].is_none() { "x" } else { "y" };

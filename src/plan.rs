@@ -145,6 +145,62 @@ pub struct FeaturePlan {
     pub features: Vec<Feature>,
 }
 
+/// The farthest a hole of a plan may lie from the base, and the longest length in it, mm: 50 m,
+/// the robot's reach limit (`robot::MAX_REACH_MM`), so that only nonsense is refused. A plan
+/// must not carry numbers that make every deviation of its feature infinite.
+pub const MAX_PLAN_MM: f64 = 50_000.0;
+
+/// What is wrong with one feature's values, if anything.
+fn check_feature(f: &Feature) -> Result<(), String> {
+    let n = Vector3::from(f.normal);
+    if !((n.norm() - 1.0).abs() < 1e-3) {
+        return Err(format!("normal {:?} is not a unit vector", f.normal));
+    }
+    let center = Vector3::from(f.center_mm);
+    if !(center.norm() <= MAX_PLAN_MM) {
+        return Err(format!("center_mm {:?} must be finite and within {MAX_PLAN_MM} mm of the base", f.center_mm));
+    }
+    let x = Vector3::from(f.x_axis);
+    if !x.norm().is_finite() {
+        return Err(format!("x_axis {:?} must be a finite vector", f.x_axis));
+    }
+    if (x - n * n.dot(&x)).norm() < 1e-3 {
+        return Err("x_axis is parallel to the normal".into());
+    }
+    if !(f.diameter_mm > 0.0 && f.thickness_mm > 0.0) {
+        return Err("diameter_mm and thickness_mm must be positive".into());
+    }
+    if !(f.diameter_mm <= MAX_PLAN_MM && f.thickness_mm <= MAX_PLAN_MM) {
+        return Err(format!("diameter_mm and thickness_mm must be at most {MAX_PLAN_MM} mm"));
+    }
+    if !(1..=MAX_SUBGROUP).contains(&f.subgroup_size) {
+        return Err(format!("subgroup_size {} is not within 1..={MAX_SUBGROUP}", f.subgroup_size));
+    }
+    if let Some(m) = f.masters.iter().find(|m| m.diameter_mm.is_some_and(|d| !(d > 0.0))) {
+        return Err(format!("master {:?}: diameter_mm must be positive", m.part_serial));
+    }
+    let master_ok = |m: &Master| {
+        m.diameter_mm.is_none_or(|d| d <= MAX_PLAN_MM)
+            && m.center_mm.is_none_or(|c| Vector3::from(c).norm() <= MAX_PLAN_MM)
+    };
+    if let Some(m) = f.masters.iter().find(|m| !master_ok(m)) {
+        return Err(format!(
+            "master {:?}: center_mm and diameter_mm must be finite and within {MAX_PLAN_MM} mm",
+            m.part_serial
+        ));
+    }
+    if let Some(t) = &f.tolerance {
+        let offset = t.surface_offset_mm.unwrap_or(1.0);
+        if !(t.position_mm > 0.0 && t.diameter_mm > 0.0 && t.normal_deg > 0.0 && offset > 0.0) {
+            return Err("tolerances must be positive".into());
+        }
+        if ![t.position_mm, t.diameter_mm, t.normal_deg, offset].iter().all(|v| v.is_finite()) {
+            return Err("tolerances must be finite".into());
+        }
+    }
+    Ok(())
+}
+
 impl FeaturePlan {
     /// Reads and checks a plan.
     ///
@@ -175,28 +231,7 @@ impl FeaturePlan {
             if !seen.insert(f.id.as_str()) {
                 return Err(bad("given twice".into()));
             }
-            let n = Vector3::from(f.normal);
-            if !((n.norm() - 1.0).abs() < 1e-3) {
-                return Err(bad(format!("normal {:?} is not a unit vector", f.normal)));
-            }
-            let x = Vector3::from(f.x_axis);
-            if (x - n * n.dot(&x)).norm() < 1e-3 {
-                return Err(bad("x_axis is parallel to the normal".into()));
-            }
-            if !(f.diameter_mm > 0.0 && f.thickness_mm > 0.0) {
-                return Err(bad("diameter_mm and thickness_mm must be positive".into()));
-            }
-            if !(1..=MAX_SUBGROUP).contains(&f.subgroup_size) {
-                return Err(bad(format!("subgroup_size {} is not within 1..={MAX_SUBGROUP}", f.subgroup_size)));
-            }
-            if let Some(m) = f.masters.iter().find(|m| m.diameter_mm.is_some_and(|d| !(d > 0.0))) {
-                return Err(bad(format!("master {:?}: diameter_mm must be positive", m.part_serial)));
-            }
-            if let Some(t) = &f.tolerance {
-                if !(t.position_mm > 0.0 && t.diameter_mm > 0.0 && t.normal_deg > 0.0) {
-                    return Err(bad("tolerances must be positive".into()));
-                }
-            }
+            check_feature(f).map_err(bad)?;
         }
         Ok(plan)
     }

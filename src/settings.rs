@@ -457,7 +457,7 @@ fn invalid(setting: impl Into<String>, value: String, origin: &Origin, problem: 
     SettingsError::Invalid { setting: setting.into(), value, origin: origin.clone(), problem: problem.into() }
 }
 
-/// A number of seconds in `(0, max_s]`.
+/// A number of seconds in `(0, max_s]`, at least a nanosecond.
 fn positive_seconds(
     setting: &str,
     (value, origin): (f64, Origin),
@@ -469,7 +469,14 @@ fn positive_seconds(
         return Err(invalid(setting, toml_float(value), &origin, problem));
     }
     let seconds = if unit == "days" { value * 86_400.0 } else { value };
-    Duration::try_from_secs_f64(seconds).map_err(|e| invalid(setting, toml_float(value), &origin, e.to_string()))
+    let duration = Duration::try_from_secs_f64(seconds)
+        .map_err(|e| invalid(setting, toml_float(value), &origin, e.to_string()))?;
+    // A positive value below a nanosecond would be a zero duration: a time limit that every
+    // request exceeds, or an interval that tokio refuses with a panic.
+    if duration.is_zero() {
+        return Err(invalid(setting, toml_float(value), &origin, format!("must be at least a nanosecond ({unit})")));
+    }
+    Ok(duration)
 }
 
 /// A whole number in `[min, max]`.

@@ -269,6 +269,40 @@ pub fn rpy_to_quaternion(roll: f64, pitch: f64, yaw: f64) -> UnitQuaternion<f64>
     UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m))
 }
 
+/// Refuses a joint whose numbers the chains would use are not finite (URDF text may spell
+/// `nan` and `inf`, and metres of 1e308 are no finite millimetres): the origin, and for a
+/// movable joint its axis, its limits (but a continuous joint's) and its mimic factors.
+fn check_joint_numbers(joint: &urdf_rs::Joint, origin: &str) -> Result<(), RobotError> {
+    use urdf_rs::JointType;
+    let unit = if matches!(joint.joint_type, JointType::Prismatic) { 1000.0 } else { 1.0 };
+    let (xyz, rpy) = (joint.origin.xyz.0, joint.origin.rpy.0);
+    // (what, the values as written, the values as used: mm and rad)
+    let mut fields = vec![
+        ("origin xyz", xyz.to_vec(), xyz.map(|v| v * 1000.0).to_vec()),
+        ("origin rpy", rpy.to_vec(), rpy.to_vec()),
+    ];
+    if !matches!(joint.joint_type, JointType::Fixed) {
+        fields.push(("axis xyz", joint.axis.xyz.0.to_vec(), joint.axis.xyz.0.to_vec()));
+    }
+    if matches!(joint.joint_type, JointType::Revolute | JointType::Prismatic) {
+        let limits = [joint.limit.lower, joint.limit.upper];
+        fields.push(("limit lower, upper", limits.to_vec(), limits.map(|v| v * unit).to_vec()));
+    }
+    if let Some(m) = &joint.mimic {
+        let (multiplier, offset) = (m.multiplier.unwrap_or(1.0), m.offset.unwrap_or(0.0));
+        fields.push(("mimic multiplier, offset", vec![multiplier, offset], vec![multiplier, offset * unit]));
+    }
+    for (what, written, used) in fields {
+        if !used.iter().all(|v| v.is_finite()) {
+            return Err(RobotError::Parse {
+                path: origin.into(),
+                message: format!("joint {:?}: {what} {written:?} must be finite numbers", joint.name),
+            });
+        }
+    }
+    Ok(())
+}
+
 impl UrdfModel {
     /// Reads a URDF file. Meshes and `package://` paths are not touched.
     ///
@@ -284,12 +318,14 @@ impl UrdfModel {
     /// Parses URDF text; `origin` names it in messages.
     ///
     /// # Errors
-    /// [`RobotError::Parse`], [`RobotError::TwoParents`].
+    /// [`RobotError::Parse`] (also for a joint number that is not finite, naming the joint),
+    /// [`RobotError::TwoParents`].
     pub fn from_str(text: &str, origin: &str) -> Result<Self, RobotError> {
         let robot = urdf_rs::read_from_string(text)
             .map_err(|e| RobotError::Parse { path: origin.into(), message: e.to_string() })?;
         let mut parent_joint = HashMap::new();
         for joint in &robot.joints {
+            check_joint_numbers(joint, origin)?;
             if parent_joint.insert(joint.child.link.clone(), joint.clone()).is_some() {
                 return Err(RobotError::TwoParents { path: origin.into(), link: joint.child.link.clone() });
             }
@@ -406,7 +442,9 @@ impl UrdfModel {
             joints.push(MovableJoint {
                 name: joint.name.clone(),
                 kind,
-                axis: Unit::new_normalize(axis),
+                // Scaled first: the norm of an axis of 1e308 components is infinite, and
+                // normalising by it would leave a zero axis.
+                axis: Unit::new_normalize(axis / axis.amax()),
                 lower,
                 upper,
                 mimic,

@@ -107,18 +107,33 @@ impl Gray {
 
     /// Decodes PNG or TIFF bytes (8 or 16 bit; colour read as luminance).
     ///
+    /// The decoder's allocations, the reading of the header included, are bounded by its limit
+    /// of `16 * max_pixels` bytes (at least 1 MiB), before any pixel is decoded.
+    ///
     /// # Errors
     /// Undecodable data, or declared dimensions over `max_pixels`.
     pub fn decode(bytes: &[u8], role: ImageRole, max_pixels: u64) -> Result<Self, ImageError> {
         let decode_err = |message: String| ImageError::Decode { role, message };
-        let open = || {
-            image::ImageReader::new(std::io::Cursor::new(bytes))
+        let budget = max_pixels.saturating_mul(16).max(1 << 20);
+        let open = |size: Option<(u32, u32)>| {
+            let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
                 .with_guessed_format()
-                .map_err(|e| decode_err(e.to_string()))
+                .map_err(|e| decode_err(e.to_string()))?;
+            let mut limits = image::Limits::default();
+            limits.max_image_width = size.map(|s| s.0);
+            limits.max_image_height = size.map(|s| s.1);
+            limits.max_alloc = Some(budget);
+            reader.limits(limits);
+            Ok(reader)
         };
-        let reader = open()?;
+        let reader = open(None)?;
         match reader.format() {
-            Some(image::ImageFormat::Png | image::ImageFormat::Tiff) => {}
+            Some(image::ImageFormat::Png) => {}
+            Some(image::ImageFormat::Tiff) => {
+                if let Some(problem) = tiff_header_problem(bytes, budget / TIFF_BYTES_PER_VALUE) {
+                    return Err(decode_err(problem));
+                }
+            }
             Some(other) => {
                 return Err(decode_err(format!("{other:?} is not supported (PNG or TIFF)")));
             }
@@ -128,34 +143,23 @@ impl Gray {
         if u64::from(width) * u64::from(height) > max_pixels {
             return Err(ImageError::TooLarge { role, width, height, max_pixels });
         }
-        let mut reader = open()?;
-        let mut limits = image::Limits::default();
-        limits.max_image_width = Some(width);
-        limits.max_image_height = Some(height);
-        limits.max_alloc = Some(max_pixels.saturating_mul(16).max(1 << 20));
-        reader.limits(limits);
-        let decoded = reader.decode().map_err(|e| decode_err(e.to_string()))?;
+        let decoded = open(Some((width, height)))?.decode().map_err(|e| decode_err(e.to_string()))?;
+        Ok(Self::from_decoded(decoded))
+    }
+
+    /// The grey levels of a decoded image, in its own digital numbers.
+    fn from_decoded(decoded: image::DynamicImage) -> Self {
         let sixteen = matches!(
             decoded.color(),
             image::ColorType::L16 | image::ColorType::La16 | image::ColorType::Rgb16 | image::ColorType::Rgba16
         );
-        let (w, h) = (decoded.width() as usize, decoded.height() as usize);
+        let (width, height) = (decoded.width() as usize, decoded.height() as usize);
         if sixteen {
-            let luma = decoded.into_luma16();
-            Ok(Self {
-                width: w,
-                height: h,
-                data: luma.into_raw().into_iter().map(f32::from).collect(),
-                full_scale: 65535.0,
-            })
+            let data = decoded.into_luma16().into_raw().into_iter().map(f32::from).collect();
+            Self { width, height, data, full_scale: 65535.0 }
         } else {
-            let luma = decoded.into_luma8();
-            Ok(Self {
-                width: w,
-                height: h,
-                data: luma.into_raw().into_iter().map(f32::from).collect(),
-                full_scale: 255.0,
-            })
+            let data = decoded.into_luma8().into_raw().into_iter().map(f32::from).collect();
+            Self { width, height, data, full_scale: 255.0 }
         }
     }
 
@@ -185,6 +189,40 @@ impl Gray {
         img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png).expect("PNG encoding to memory");
         out
     }
+}
+
+/// The TIFF decoder reserves this many bytes for each value a tag of the header declares,
+/// before it reads them and before `image`'s limits apply to it; with four such tags the
+/// header may not take more than the budget of the whole decoding.
+const TIFF_BYTES_PER_VALUE: u64 = 4 * 32;
+
+/// Why the first directory of a TIFF file is refused before the decoder reads it: a tag that
+/// declares more than `max_values` values (a 600-byte file could otherwise make the decoder
+/// reserve 256 MiB). `None` when it is fine, or not a TIFF at all (the decoder then says why).
+fn tiff_header_problem(bytes: &[u8], max_values: u64) -> Option<String> {
+    let big = match bytes.get(..4)? {
+        b"II*\0" | b"MM\0*" => false,
+        b"II+\0" | b"MM\0+" => true,
+        _ => return None,
+    };
+    let uint = |at: u64, len: usize| -> Option<u64> {
+        let at = usize::try_from(at).ok()?;
+        let field = bytes.get(at..at.checked_add(len)?)?;
+        let fold = |v: u64, &b: &u8| v << 8 | u64::from(b);
+        Some(if bytes[0] == b'I' { field.iter().rev().fold(0, fold) } else { field.iter().fold(0, fold) })
+    };
+    // Classic TIFF: 2-byte entry count, 12-byte entries with a 4-byte count; BigTIFF: 8, 20, 8.
+    let (ifd, count_len, entry_len, value_count_len) =
+        if big { (uint(8, 8)?, 8, 20, 8) } else { (uint(4, 4)?, 2, 12, 4) };
+    let entries = uint(ifd, count_len)?;
+    for i in 0..entries.min(1 << 16) {
+        let at = ifd.checked_add(count_len as u64 + i * entry_len)?;
+        let (tag, count) = (uint(at, 2)?, uint(at + 4, value_count_len)?);
+        if count > max_values {
+            return Some(format!("TIFF tag {tag} declares {count} values, more than the {max_values} allowed"));
+        }
+    }
+    None
 }
 
 /// An 8-bit RGB image, row-major.
