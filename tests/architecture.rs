@@ -38,7 +38,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
             "vision",
         ],
     ),
-    ("api", &["numeric", "time", "spc", "inspect", "store", "settings", "app"]),
+    ("api", &["numeric", "time", "spc", "plan", "inspect", "store", "settings", "app"]),
 ];
 
 /// External crates and the only modules that may name them.
@@ -53,6 +53,7 @@ const CONFINED: &[(&str, &[&str])] = &[
     ("tokio", &["store", "app", "api", "main"]),
     ("image", &["vision"]),
     ("prometheus_client", &["api"]),
+    ("maud", &["api"]),
     ("indicatif", &["main", "replay"]),
 ];
 

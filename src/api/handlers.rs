@@ -35,6 +35,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/v1/inspections", post(post_inspection).get(list_inspections))
         .route("/v1/inspections/{id}", get(get_inspection))
         .route("/v1/inspections/{id}/images/{which}", get(get_image))
+        .merge(super::ui::routes())
         .fallback(|| async { ApiError::from(InspectError::NotFound("no such route".into())) })
         .method_not_allowed_fallback(|method: axum::http::Method| async move {
             ApiError::MethodNotAllowed(format!("{method} is not allowed on this route"))
@@ -237,7 +238,7 @@ fn csv_field(s: &str) -> String {
 
 /// The rows as CSV; `flags` are the process-control flags of each inspection (the `spc`
 /// column: the run rules it is involved in and the shifts that start at it).
-fn to_csv(rows: &[StoredInspection], flags: &BTreeMap<i64, String>) -> String {
+pub(super) fn to_csv(rows: &[StoredInspection], flags: &BTreeMap<i64, String>) -> String {
     let mut out = CSV_COLUMNS.join(",") + "\r\n";
     for r in rows {
         let num =
@@ -268,7 +269,7 @@ fn to_csv(rows: &[StoredInspection], flags: &BTreeMap<i64, String>) -> String {
     out
 }
 
-fn with_type(body: impl IntoResponse, content_type: &'static str) -> Response {
+pub(super) fn with_type(body: impl IntoResponse, content_type: &'static str) -> Response {
     let mut r = body.into_response();
     r.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
     r
@@ -320,7 +321,7 @@ async fn list_inspections(
 }
 
 /// An inspection id: canonical decimal digits only (`+1` or `01` are not ids).
-fn parse_id(id: &str) -> Result<i64, ApiError> {
+pub(super) fn parse_id(id: &str) -> Result<i64, ApiError> {
     let not_found = || ApiError::Inspect(InspectError::NotFound(format!("no inspection {id:?}")));
     let n = id.parse::<i64>().map_err(|_| not_found())?;
     if n.to_string() == id { Ok(n) } else { Err(not_found()) }

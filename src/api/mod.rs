@@ -6,6 +6,7 @@ pub mod handlers;
 mod metrics;
 mod spc;
 pub mod stats;
+mod ui;
 
 use crate::app::{InspectError, Inspector};
 use crate::settings::{Role, Token};

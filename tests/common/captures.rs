@@ -21,6 +21,19 @@ pub struct Captures {
 }
 
 impl Captures {
+    /// The flange pose of capture `k`'s joints moved by `offset_mm` in the base frame: to the
+    /// service a hole displaced by `offset_mm` (the truth of each part's deviation).
+    pub fn flange_pose(&self, k: usize, offset_mm: [f64; 3]) -> Value {
+        let robot =
+            Robot::load(&super::root().join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0").unwrap();
+        let joints = serde_json::from_value(self.joints[k].clone()).unwrap();
+        let frames = robot.frames(&holesight::robot::RobotPose::Joints(joints)).unwrap();
+        let pose =
+            nalgebra::Translation3::new(offset_mm[0], offset_mm[1], offset_mm[2]) * frames.base_from_flange.unwrap();
+        let (t, r) = (pose.translation.vector, pose.rotation.scaled_axis());
+        json!({"position_mm": [t.x, t.y, t.z], "rotation_vector": [r.x, r.y, r.z]})
+    }
+
     /// The meta part of a request for capture `k`.
     pub fn meta(&self, k: usize, request_id: &str, cell: &str, serial: &str) -> Vec<u8> {
         json!({"request_id": request_id, "cell": cell, "part_serial": serial, "feature": "PH001", "joints": self.joints[k]})

@@ -138,9 +138,29 @@ pub fn request_at(
     stream.write_all(head.as_bytes())?;
     // The server may answer and close before reading all of an oversize body.
     let _ = stream.write_all(body);
-    let mut raw = Vec::new();
-    let _ = stream.read_to_end(&mut raw);
+    let raw = read_response(&mut stream);
     parse(&raw).ok_or_else(|| std::io::Error::other("no complete HTTP response"))
+}
+
+/// Reads a response: to the end of its `Content-Length` when it has one (a server may keep
+/// the connection open after it), else to the end of the stream.
+fn read_response(stream: &mut TcpStream) -> Vec<u8> {
+    let mut raw = Vec::new();
+    let mut chunk = [0u8; 64 * 1024];
+    loop {
+        if let Some(end) = raw.windows(4).position(|w| w == b"\r\n\r\n") {
+            let head = String::from_utf8_lossy(&raw[..end]).to_lowercase();
+            let length =
+                head.lines().find_map(|l| l.strip_prefix("content-length:").and_then(|v| v.trim().parse().ok()));
+            if length.is_some_and(|n: usize| raw.len() >= end + 4 + n) {
+                return raw;
+            }
+        }
+        match stream.read(&mut chunk) {
+            Ok(0) | Err(_) => return raw,
+            Ok(n) => raw.extend_from_slice(&chunk[..n]),
+        }
+    }
 }
 
 fn parse(raw: &[u8]) -> Option<Response> {
