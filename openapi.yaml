@@ -21,6 +21,78 @@ paths:
       responses:
         '200': { description: ready, content: { application/json: { schema: { $ref: '#/components/schemas/Status' } } } }
         '503': { $ref: '#/components/responses/Problem' }
+  /:
+    get:
+      summary: To the pages (303 to /ui/).
+      responses:
+        '303': { description: see /ui/ }
+  /ui/:
+    get:
+      summary: 'Page: per feature the last verdict, counts today and in the period, Ppk with n, the statement, the tolerance used; per cell its last inspection; the open alerts.'
+      description: |
+        The pages are server-rendered HTML for people (quality engineers, cell operators), built
+        on the same functions as the JSON routes. With tokens configured, a page without the
+        viewer cookie answers 303 to /ui/login. Every value from a request or the history is
+        escaped. Errors are pages with the API's status.
+      parameters: [ { name: days, in: query, schema: { type: integer, minimum: 1, maximum: 3660, default: 7 } } ]
+      responses:
+        '200': { $ref: '#/components/responses/Page' }
+        '303': { description: to /ui/login }
+  /ui/login:
+    get:
+      summary: 'Page: the sign-in form (a viewer or admin token).'
+      responses:
+        '200': { $ref: '#/components/responses/Page' }
+    post:
+      summary: Checks the token and keeps it in an HttpOnly, SameSite=Strict cookie.
+      requestBody:
+        content: { application/x-www-form-urlencoded: { schema: { type: object, properties: { token: { type: string } } } } }
+      responses:
+        '303': { description: signed in, to /ui/ (Set-Cookie holesight_token) }
+        '401': { $ref: '#/components/responses/Page' }
+        '403': { $ref: '#/components/responses/Page' }
+  /ui/inspections:
+    get:
+      summary: 'Page: the history with the filters of GET /v1/inspections (feature, part_serial, cell, verdict, since, until), 100 rows a page, keyset cursor, a link to the CSV of the rows shown.'
+      responses:
+        '200': { $ref: '#/components/responses/Page' }
+        '400': { $ref: '#/components/responses/Page' }
+        '303': { description: to /ui/login }
+  /ui/inspections.csv:
+    get:
+      summary: The rows of a history page as the CSV of GET /v1/inspections (same filters and cursor).
+      responses:
+        '200': { description: CSV, content: { text/csv: { schema: { type: string } } } }
+        '400': { $ref: '#/components/responses/Page' }
+        '303': { description: to /ui/login }
+  /ui/inspections/{id}:
+    get:
+      summary: 'Page: one inspection: provenance, checks against each tolerance, the refusal, measurement and deviations, the overlay.'
+      responses:
+        '200': { $ref: '#/components/responses/Page' }
+        '404': { $ref: '#/components/responses/Page' }
+        '303': { description: to /ui/login }
+  /ui/inspections/{id}/images/{which}:
+    get:
+      summary: The images of GET /v1/inspections/{id}/images/{which} with the pages' access.
+      responses:
+        '200': { description: the image, content: { image/png: { schema: { type: string, format: binary } }, image/tiff: { schema: { type: string, format: binary } } } }
+        '404': { $ref: '#/components/responses/Page' }
+        '303': { description: to /ui/login }
+  /ui/features/{id}:
+    get:
+      summary: 'Page: the control charts of each characteristic (limits, tolerance lines, violations, calibration and software changes), capability with intervals, the statements, the nominal geometry.'
+      parameters: [ { name: days, in: query, schema: { type: integer, minimum: 1, maximum: 3660, default: 7 } } ]
+      responses:
+        '200': { $ref: '#/components/responses/Page' }
+        '404': { $ref: '#/components/responses/Page' }
+        '303': { description: to /ui/login }
+  /ui/parts/{serial}:
+    get:
+      summary: 'Page: every feature of one part serial, and the map of its holes (nominal positions, deviation arrows coloured by the share of tolerance used).'
+      responses:
+        '200': { $ref: '#/components/responses/Page' }
+        '303': { description: to /ui/login }
   /metrics:
     get:
       summary: Prometheus text format (requests, latencies, inspection outcomes).
@@ -229,6 +301,9 @@ components:
   securitySchemes:
     bearer: { type: http, scheme: bearer, description: 'tokens from the configuration; roles cell (POST), viewer (GET), admin (all)' }
   responses:
+    Page:
+      description: An HTML page.
+      content: { text/html: { schema: { type: string } } }
     Problem:
       description: An RFC 9457 problem document.
       content: { application/problem+json: { schema: { $ref: '#/components/schemas/Problem' } } }

@@ -381,12 +381,13 @@ async fn every_path_of_openapi_yaml_is_served() {
     let paths = spec["paths"].as_object().unwrap();
     assert!(paths.len() >= 8, "{paths:?}");
     for (path, methods) in paths {
-        let concrete = path.replace("{id}", "1").replace("{which}", "laser");
+        let concrete = path.replace("{id}", "1").replace("{which}", "laser").replace("{serial}", "S1");
         for method in methods.as_object().unwrap().keys() {
             let request =
                 Request::builder().method(method.to_uppercase().as_str()).uri(&concrete).body(Body::empty()).unwrap();
             let r = call(&app.router, request).await;
-            let fallback = r.status == StatusCode::NOT_FOUND && r.json()["detail"] == "no such route";
+            let detail = serde_json::from_slice::<Value>(&r.body).map(|v| v["detail"].clone()).unwrap_or_default();
+            let fallback = r.status == StatusCode::NOT_FOUND && detail == "no such route";
             assert!(!fallback && r.status != StatusCode::METHOD_NOT_ALLOWED, "{method} {path}: {}", r.status);
         }
     }

@@ -111,11 +111,16 @@ fn feature(browser: &Browser, client: &Client, base: &str) {
     assert!(spc["violations"].as_array().unwrap().iter().any(|v| v["rule"] == "we-1"), "the seeded outlier: {spc}");
     browser.open(&format!("{base}/ui/features/PH001"));
     let chart = "svg.chart[data-characteristic=dev_x_mm]";
-    let shown = browser.eval(&format!("return document.querySelectorAll('{chart} circle.point').length;"));
+    let shown = browser.eval(&format!("return document.querySelectorAll('{chart} > circle.point').length;"));
     assert_eq!(shown.as_u64(), Some(points as u64));
-    let marked = browser.eval(&format!("return document.querySelectorAll('{chart} circle.violation').length;"));
+    let marked = browser.eval(&format!("return document.querySelectorAll('{chart} > circle.violation').length;"));
     assert!(marked.as_u64().unwrap() >= 1, "the violation is marked");
+    let drawn = browser
+        .eval(&format!("return document.querySelector('{chart} > circle.violation').getBoundingClientRect().width;"));
+    assert!(drawn.as_f64().unwrap() > 0.0, "the ring is drawn, not only in the document");
     screenshot(browser, "feature");
+    browser.eval(&format!("document.querySelector('{chart}').scrollIntoView(); return null;"));
+    screenshot(browser, "feature-chart");
 }
 
 fn hostile_serial(browser: &Browser, base: &str) {

@@ -55,7 +55,7 @@ pub(crate) fn control_chart(c: &CharacteristicSpc, violations: &[ViolationView],
         svg.chart data-characteristic=(c.characteristic.name()) viewBox={ "0 0 " (WIDTH) " " (HEIGHT) } width=(WIDTH) height=(HEIGHT) {
             style { ".center{stroke:#1f6feb}.control{stroke:#cf222e;stroke-dasharray:6 4}.spec{stroke:#bf8700}.event{stroke:#8250df;stroke-dasharray:2 3}" }
             @for (v, class, label) in &lines {
-                line class=(class) x1=(MARGIN) x2=(WIDTH - 20.0) y1=(y(*v)) y2=(y(*v)) stroke-width="1";
+                line class=(class) x1=(MARGIN) x2=(WIDTH - 20.0) y1=(y(*v)) y2=(y(*v)) stroke-width="1" {}
                 text x="4" y=(y(*v) + 4.0) font-size="11" { (label) " " (format!("{v:.4}")) }
             }
             @for e in events {
@@ -63,7 +63,7 @@ pub(crate) fn control_chart(c: &CharacteristicSpc, violations: &[ViolationView],
                     title { (e.kind) " change: " (e.from) " → " (e.to) }
                 }
             }
-            path d=(path) fill="none" stroke="#57606a" stroke-width="1";
+            path d=(path) fill="none" stroke="#57606a" stroke-width="1" {}
             @for (i, p) in c.points.iter().enumerate() {
                 circle.point cx=(format!("{:.1}", x(i))) cy=(format!("{:.1}", y(p.value))) r="3" fill="#24292f" {
                     title { (p.part_serial.as_deref().unwrap_or("")) " " (format!("{:.4}", p.value)) }
@@ -71,7 +71,7 @@ pub(crate) fn control_chart(c: &CharacteristicSpc, violations: &[ViolationView],
             }
             @for i in &flagged {
                 @if let Some(p) = c.points.get(*i) {
-                    circle.violation cx=(format!("{:.1}", x(*i))) cy=(format!("{:.1}", y(p.value))) r="7" fill="none" stroke="#cf222e" stroke-width="2";
+                    circle.violation cx=(format!("{:.1}", x(*i))) cy=(format!("{:.1}", y(p.value))) r="7" fill="none" stroke="#cf222e" stroke-width="2" {}
                 }
             }
         }
@@ -104,31 +104,35 @@ fn used_colour(used: Option<f64>) -> &'static str {
     }
 }
 
-/// The part's holes on the base frame's x-y plane: nominal positions, and each measured
-/// centre's deviation as an arrow, scaled so that the longest is 40 px.
+/// Pixels of the position tolerance's radius on the hole map: an arrow that reaches the dashed
+/// circle uses the whole tolerance.
+const ZONE_PX: f64 = 30.0;
+
+/// The part's holes on the base frame's x-y plane: nominal positions, each hole's position
+/// tolerance zone (dashed, [`ZONE_PX`]) and its measured centre's deviation as an arrow on the
+/// zone's scale, coloured by the share of the tolerance used.
 pub(crate) fn hole_map(holes: &[(&Feature, Option<&StoredInspection>)], used: &[Option<f64>]) -> Markup {
-    let (w, h, m) = (640.0, 420.0, 40.0);
-    let xs = holes.iter().map(|(f, _)| f.center_mm[0]);
-    let ys = holes.iter().map(|(f, _)| f.center_mm[1]);
+    let (w, h, m) = (640.0, 420.0, 60.0);
     let range =
         |v: &mut dyn Iterator<Item = f64>| v.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
-    let (x_range, y_range) = (range(&mut xs.clone()), range(&mut ys.clone()));
-    let deviation = |f: &Feature, r: &StoredInspection| {
-        r.record.numbers.map(|n| (n.center_in_base_mm[0] - f.center_mm[0], n.center_in_base_mm[1] - f.center_mm[1]))
+    let x_range = range(&mut holes.iter().map(|(f, _)| f.center_mm[0]));
+    let y_range = range(&mut holes.iter().map(|(f, _)| f.center_mm[1]));
+    let arrow = |f: &Feature, r: &StoredInspection| {
+        let (n, t) = (r.record.numbers?, f.tolerance.as_ref()?);
+        let gain = ZONE_PX / (t.position_mm / 2.0);
+        Some(((n.center_in_base_mm[0] - f.center_mm[0]) * gain, (n.center_in_base_mm[1] - f.center_mm[1]) * gain))
     };
-    let longest =
-        holes.iter().filter_map(|(f, r)| deviation(f, (*r)?)).map(|(dx, dy)| dx.hypot(dy)).fold(0.0, f64::max);
-    let gain = if longest > 0.0 { 40.0 / longest } else { 0.0 };
     html! {
         svg #holemap viewBox={ "0 0 " (w) " " (h) } width=(w) height=(h) {
-            text x="8" y="16" font-size="11" { "base x → , y ↑; arrows ×" (format!("{gain:.0}")) " px/mm" }
+            text x="8" y="16" font-size="11" { "base x →, y ↑; an arrow reaching the dashed circle uses the whole position tolerance" }
             @for ((f, r), u) in holes.iter().zip(used) {
                 @let (cx, cy) = (scale(f.center_mm[0], x_range, (m, w - m)), scale(f.center_mm[1], y_range, (h - m, m)));
-                circle cx=(format!("{cx:.1}")) cy=(format!("{cy:.1}")) r="9" fill="none" stroke=(used_colour(*u)) stroke-width="2";
-                text x=(cx + 12.0) y=(cy - 10.0) font-size="12" { (f.id) }
-                @if let Some((dx, dy)) = r.and_then(|r| deviation(f, r)) {
-                    line x1=(format!("{cx:.1}")) y1=(format!("{cy:.1}")) x2=(format!("{:.1}", cx + dx * gain)) y2=(format!("{:.1}", cy - dy * gain))
-                        stroke=(used_colour(*u)) stroke-width="2.5";
+                circle cx=(format!("{cx:.1}")) cy=(format!("{cy:.1}")) r=(ZONE_PX) fill="none" stroke="#afb8c1" stroke-dasharray="3 3" {}
+                circle cx=(format!("{cx:.1}")) cy=(format!("{cy:.1}")) r="6" fill="none" stroke=(used_colour(*u)) stroke-width="2" {}
+                text x=(cx + 8.0) y=(cy - 8.0) font-size="12" { (f.id) }
+                @if let Some((dx, dy)) = r.and_then(|r| arrow(f, r)) {
+                    line.deviation x1=(format!("{cx:.1}")) y1=(format!("{cy:.1}")) x2=(format!("{:.1}", cx + dx)) y2=(format!("{:.1}", cy - dy))
+                        stroke=(used_colour(*u)) stroke-width="2.5" {}
                 }
             }
         }

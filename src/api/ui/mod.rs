@@ -185,7 +185,7 @@ main { padding: 1em; max-width: 1240px; margin: auto; }
 table { border-collapse: collapse; background: #fff; width: 100%; margin: .5em 0 1.2em; }
 th, td { border-bottom: 1px solid #dde1e6; padding: .3em .5em; text-align: left; vertical-align: top; }
 th { background: #eef1f4; font-weight: 600; }
-td.num { text-align: right; font-variant-numeric: tabular-nums; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
 .pass { color: #1a7f37; font-weight: 600; } .fail { color: #cf222e; font-weight: 600; }
 .error { color: #9a6700; font-weight: 600; }
 .refusal { background: #fff4e5; border-left: 4px solid #d4a72c; padding: .5em .8em; }

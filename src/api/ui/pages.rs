@@ -70,13 +70,14 @@ async fn overview_row(state: &AppState, f: &Feature, period: &Period) -> Result<
     let inspector = &state.inspector;
     let today = Period { days: Some(1) }.window();
     let (_, _, counts_today) = inspector.feature_rows(&f.id, &today).await?;
-    let (_, _, counts) = inspector.feature_rows(&f.id, &period.window()).await?;
+    let (_, measured, counts) = inspector.feature_rows(&f.id, &period.window()).await?;
     let last = inspector.history(&Filter { feature: Some(f.id.clone()), ..Filter::default() }, 1).await?;
     let spc = inspector.spc(&f.id, &period.window(), &SpcQuery::default()).await?;
     let position = spc.characteristics.iter().find(|c| c.characteristic == Characteristic::TruePosition);
     let capability = position.and_then(|c| c.capability.as_ref());
     let said = spc.statements.iter().find(|s| s.kind != "stable").or(spc.statements.first());
-    let used = last.first().and_then(|r| tolerance_used(f, r));
+    // The last measured part: a refusal uses no tolerance.
+    let used = measured.last().and_then(|r| tolerance_used(f, r));
     Ok(html! {
         tr class=(used_class(used)) {
             td { a href={ "/ui/features/" (f.id) } { (f.id) } }
@@ -115,7 +116,7 @@ pub(crate) async fn overview(
     let (violations, said) = state.inspector.alerts(&period.window(), 25).await?;
     let page = html! {
         h1 { "Overview" }
-        p { "Period: the last " (period.days()) " days. Counts are pass / fail / error; the row's colour is the share of the tolerance the last inspection used." }
+        p { "Period: the last " (period.days()) " days. Counts are pass / fail / error; the row's colour is the share of the tolerance the last measured part used." }
         table #features {
             tr { th { "Feature" } th { "Last" } th { "Today" } th { "Period" } th { "Ppk of true position" } th { "Tolerance used" } th { "Statement" } }
             @for r in &rows { (r) }
@@ -238,6 +239,19 @@ fn history_table(rows: &[StoredInspection]) -> Markup {
     }
 }
 
+/// The viewer's filters and at most `limit` rows of the history under them.
+async fn history_rows(
+    state: &AppState,
+    headers: &HeaderMap,
+    query: Result<Query<HistoryQuery>, axum::extract::rejection::QueryRejection>,
+    limit: i64,
+) -> Result<(HistoryQuery, Vec<StoredInspection>), super::PageError> {
+    viewer(state, headers)?;
+    let Query(q) = query.map_err(|e| bad_query(e.body_text()))?;
+    let rows = state.inspector.history(&q.filter()?, limit).await?;
+    Ok((q, rows))
+}
+
 /// `/ui/inspections`: the filtered history, a hundred rows a page (keyset), and the CSV of
 /// exactly the rows shown.
 pub(crate) async fn history(
@@ -245,9 +259,7 @@ pub(crate) async fn history(
     headers: HeaderMap,
     query: Result<Query<HistoryQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Page {
-    viewer(&state, &headers)?;
-    let Query(q) = query.map_err(|e| bad_query(e.body_text()))?;
-    let rows = state.inspector.history(&q.filter()?, PAGE_ROWS + 1).await?;
+    let (q, rows) = history_rows(&state, &headers, query, PAGE_ROWS + 1).await?;
     let more = rows.len() as i64 > PAGE_ROWS;
     let rows = &rows[..rows.len().min(PAGE_ROWS as usize)];
     let filters = q.query_string();
@@ -273,9 +285,7 @@ pub(crate) async fn history_csv(
     headers: HeaderMap,
     query: Result<Query<HistoryQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Page {
-    viewer(&state, &headers)?;
-    let Query(q) = query.map_err(|e| bad_query(e.body_text()))?;
-    let rows = state.inspector.history(&q.filter()?, PAGE_ROWS).await?;
+    let (_, rows) = history_rows(&state, &headers, query, PAGE_ROWS).await?;
     let flags = state.inspector.spc_flags(&rows).await?;
     Ok(with_type(to_csv(&rows, &flags), "text/csv; charset=utf-8"))
 }
