@@ -100,6 +100,22 @@ fn kill_and_restart(config: &Path, db: &Path, shared: &Shared, mut server: Serve
     server
 }
 
+/// Files a crash could have left (an image without its row and a temporary file, an hour
+/// old), and an image without its row written just now; returns (old, young).
+fn plant_orphans(images: &Path) -> (Vec<std::path::PathBuf>, std::path::PathBuf) {
+    let hour_ago = std::time::SystemTime::now() - Duration::from_secs(3600);
+    let file = |name: &str, sha_of: &[u8], modified: std::time::SystemTime| {
+        let sha = holesight::store::sha256_hex(&[sha_of]);
+        let path = images.join(&sha[..2]).join(name.replace("SHA", &sha));
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, sha_of).unwrap();
+        std::fs::File::options().append(true).open(&path).unwrap().set_modified(modified).unwrap();
+        path
+    };
+    let old = vec![file("SHA.img", b"orphan", hour_ago), file(".incoming-crashed.tmp", b"half", hour_ago)];
+    (old, file("SHA.img", b"young orphan", std::time::SystemTime::now()))
+}
+
 /// Every file of the image folder: (file name, bytes).
 fn image_files(images: &Path) -> Vec<(String, Vec<u8>)> {
     let mut files = Vec::new();
@@ -167,7 +183,13 @@ fn acknowledged_inspections_survive_sigkill_exactly_once() {
     // A clean stop, and a last start once the in-flight window has passed: its sweep runs.
     std::thread::sleep(Duration::from_secs(REQUEST_TIMEOUT_S) + Duration::from_millis(500));
     server.stop();
+    let (old, young) = plant_orphans(&images);
     let server = Server::start(&config, &db);
+    for p in &old {
+        assert!(!p.exists(), "{} is older than the window and no row refers to it: swept", p.display());
+    }
+    assert!(young.exists(), "a file younger than the window is kept (a live request may still refer to it)");
+    std::fs::remove_file(&young).unwrap();
     check_stored(&db, &images, &acked, &abandoned);
     for (_, body) in acked.iter().step_by(7) {
         let id = serde_json::from_slice::<serde_json::Value>(body).unwrap()["id"].as_i64().unwrap();

@@ -95,6 +95,8 @@ struct App {
 }
 
 async fn app(name: &str, setup: Setup) -> App {
+    // Rendered before any test's clock starts (the tests below wait for measurements to begin).
+    let _ = captures();
     let root = common::root();
     let dir = common::temp_dir(&format!("inspector-{name}"));
     let store = Arc::new(SqliteStore::open(&dir.join("h.db"), OpenMode::Migrate).await.unwrap());
@@ -231,10 +233,13 @@ async fn beyond_two_requests_per_worker_a_request_is_refused_before_its_body_is_
         })
         .collect();
     held.until_entered(1).await;
-    while app.inspector.in_flight() < 1 {
+    for _ in 0..2000 {
+        if app.inspector.admitted() == 2 {
+            break;
+        }
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(app.inspector.admitted(), 2, "both admitted");
     // A body without its led part would be a 400 once read: the 503 says it was not.
     let c = captures();
     let refused = call(&app.router, post_parts(&[("laser", &c.laser[1]), ("meta", &meta("r2", 1))])).await;

@@ -275,6 +275,11 @@ impl Inspector {
             .map_err(|_| InspectError::Busy { workers: self.parts.limits.workers.get() })
     }
 
+    /// Inspection requests admitted now (see [`Inspector::admit`]).
+    pub fn admitted(&self) -> usize {
+        ADMITTED_PER_WORKER * self.parts.limits.workers.get() - self.admission.available_permits()
+    }
+
     /// The time limit of one request (the front end's body reading has it too).
     pub fn request_timeout(&self) -> Duration {
         self.parts.limits.request_timeout
@@ -316,7 +321,9 @@ impl Inspector {
     fn note_storage(&self, outcome: &Result<Inspection, InspectError>) {
         let Ok(mut fault) = self.storage_fault.lock() else { return };
         match outcome {
-            Ok(_) => *fault = None,
+            // A replayed answer wrote nothing: it says nothing of the storage.
+            Ok(i) if !i.replayed => *fault = None,
+            Ok(_) => {}
             Err(InspectError::Unavailable(what)) => *fault = Some((std::time::Instant::now(), what.clone())),
             Err(_) => {}
         }

@@ -147,7 +147,13 @@ impl ImageStore {
             let mut removed_here = 0;
             for f in std::fs::read_dir(&dir)? {
                 let f = f?;
-                let age = as_of.duration_since(f.metadata()?.modified()?).unwrap_or(Duration::ZERO);
+                // A temporary file renamed meanwhile by a live write is no error.
+                let modified = match f.metadata().and_then(|m| m.modified()) {
+                    Ok(t) => t,
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+                    Err(e) => return Err(e),
+                };
+                let age = as_of.duration_since(modified).unwrap_or(Duration::ZERO);
                 if !remove(&f.file_name().to_string_lossy(), age) {
                     continue;
                 }

@@ -89,11 +89,23 @@ impl StoreError {
     /// retried later, and the service is not ready meanwhile; anything else is a defect.
     pub fn is_resource_fault(&self) -> bool {
         match self {
-            StoreError::Io(e) => e.kind() != std::io::ErrorKind::InvalidInput,
+            StoreError::Io(e) => io_resource_fault(e),
             StoreError::Database(e) => database_resource_fault(e),
             _ => false,
         }
     }
+}
+
+/// The I/O errors of a resource that may come back: a full disk or quota, a folder not
+/// writable, read-only, gone or not a folder, an I/O error of the device, a timeout.
+fn io_resource_fault(e: &std::io::Error) -> bool {
+    use std::io::ErrorKind as K;
+    // ENOSPC, EDQUOT, EIO, ENOTDIR, EROFS, EACCES, EPERM by number too.
+    matches!(e.raw_os_error(), Some(28 | 122 | 5 | 20 | 30 | 13 | 1))
+        || matches!(
+            e.kind(),
+            K::PermissionDenied | K::NotFound | K::TimedOut | K::StorageFull | K::ReadOnlyFilesystem | K::NotADirectory
+        )
 }
 
 /// SQLite's primary result codes (the low byte of the extended code) and PostgreSQL's SQLSTATE
@@ -102,10 +114,13 @@ impl StoreError {
 fn database_resource_fault(e: &sqlx::Error) -> bool {
     match e {
         sqlx::Error::Io(_) | sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed => true,
-        sqlx::Error::Database(d) => d.code().is_some_and(|code| match code.parse::<i32>() {
-            Ok(sqlite) => matches!(sqlite & 0xff, 5 | 6 | 8 | 10 | 13 | 14),
-            Err(_) => code.starts_with("08") || code.starts_with("53") || code.starts_with("57P"),
-        }),
+        // SQLite's codes are numbers, PostgreSQL's SQLSTATEs five characters (often digits too).
+        sqlx::Error::Database(d) => {
+            d.code().is_some_and(|code| match d.try_downcast_ref::<sqlx::sqlite::SqliteError>() {
+                Some(_) => code.parse::<i32>().is_ok_and(|c| matches!(c & 0xff, 5 | 6 | 8 | 10 | 13 | 14)),
+                None => code.starts_with("08") || code.starts_with("53") || code.starts_with("57P"),
+            })
+        }
         _ => false,
     }
 }

@@ -66,7 +66,15 @@ impl IntoResponse for PageError {
             PageError::Login => Redirect::to("/ui/login").into_response(),
             PageError::Api(e) => {
                 let detail = e.to_string();
-                let status = e.into_response().status();
+                let api = e.into_response();
+                let status = api.status();
+                // As the JSON answer: a 5xx says no more than "internal error" (details go to the log).
+                let detail = if status.is_server_error() && status != StatusCode::SERVICE_UNAVAILABLE {
+                    "internal error".to_string()
+                } else {
+                    detail
+                };
+                let retry_after = api.headers().get(header::RETRY_AFTER).cloned();
                 let body = layout(
                     "Not shown",
                     html! {
@@ -75,7 +83,11 @@ impl IntoResponse for PageError {
                         p { a href="/ui/" { "Overview" } }
                     },
                 );
-                (status, body).into_response()
+                let mut response = (status, body).into_response();
+                if let Some(after) = retry_after {
+                    response.headers_mut().insert(header::RETRY_AFTER, after);
+                }
+                response
             }
         }
     }

@@ -30,6 +30,9 @@ pub(crate) struct Period {
     days: Option<u32>,
 }
 
+/// The period as extracted: a malformed `?days=` is refused as a page, not as axum's text.
+pub(crate) type PeriodQuery = Result<Query<Period>, axum::extract::rejection::QueryRejection>;
+
 impl Period {
     fn days(&self) -> u32 {
         self.days.unwrap_or(7).clamp(1, 3660)
@@ -85,7 +88,7 @@ async fn overview_row(state: &AppState, f: &Feature, period: &Period) -> Result<
             td.num { (counts_today.pass) " / " (counts_today.fail) " / " (counts_today.error) }
             td.num { (counts.pass) " / " (counts.fail) " / " (counts.error) }
             td.num {
-                @match capability.and_then(|c| c.ppk.as_ref().or(c.cpk.as_ref())) {
+                @match capability.and_then(|c| c.ppk.as_ref()) {
                     Some(e) => { (format!("{:.2}", e.value)) " (n = " (capability.map_or(0, |c| c.n)) ")" }
                     None => "–",
                 }
@@ -98,12 +101,9 @@ async fn overview_row(state: &AppState, f: &Feature, period: &Period) -> Result<
 
 /// `/ui/`: per feature the last verdict, counts, capability, the statement, the tolerance used;
 /// per cell its last inspection; the open alerts.
-pub(crate) async fn overview(
-    State(state): State<Arc<AppState>>,
-    headers: HeaderMap,
-    Query(period): Query<Period>,
-) -> Page {
+pub(crate) async fn overview(State(state): State<Arc<AppState>>, headers: HeaderMap, period: PeriodQuery) -> Page {
     viewer(&state, &headers)?;
+    let Query(period) = period.map_err(|e| bad_query(e.body_text()))?;
     let mut rows = Vec::new();
     for f in &state.inspector.plan().features {
         rows.push(overview_row(&state, f, &period).await?);
@@ -118,10 +118,11 @@ pub(crate) async fn overview(
         h1 { "Overview" }
         p { "Period: the last " (period.days()) " days. Counts are pass / fail / error; the row's colour is the share of the tolerance the last measured part used." }
         table #features {
-            tr { th { "Feature" } th { "Last" } th { "Today" } th { "Period" } th { "Ppk of true position" } th { "Tolerance used" } th { "Statement" } }
+            tr { th { "Feature" } th { "Last" } th { "Last 24 h" } th { "Period" } th { "Ppk of true position" } th { "Tolerance used" } th { "Statement" } }
             @for r in &rows { (r) }
         }
         h2 { "Cells" }
+        p { "Among the last 1000 inspections." }
         table #cells {
             tr { th { "Cell" } th { "Last inspection" } th { "At (UTC)" } }
             @for (cell, r) in &cells {
@@ -263,7 +264,8 @@ pub(crate) async fn history(
     let more = rows.len() as i64 > PAGE_ROWS;
     let rows = &rows[..rows.len().min(PAGE_ROWS as usize)];
     let filters = q.query_string();
-    let csv_cursor = q.cursor.map(|c| format!("&cursor={c}")).unwrap_or_default();
+    // Pinned to the rows shown: inspections stored after the page was made are not in it.
+    let csv_cursor = rows.first().map(|r| format!("&cursor={}", r.id + 1)).unwrap_or_default();
     let page = html! {
         h1 { "History" }
         (history_form(&state, &q))
@@ -391,9 +393,10 @@ pub(crate) async fn feature(
     State(state): State<Arc<AppState>>,
     headers: HeaderMap,
     Path(id): Path<String>,
-    Query(period): Query<Period>,
+    period: PeriodQuery,
 ) -> Page {
     viewer(&state, &headers)?;
+    let Query(period) = period.map_err(|e| bad_query(e.body_text()))?;
     let f = state
         .inspector
         .plan()
