@@ -81,7 +81,12 @@ fn history(browser: &Browser, client: &Client, base: &str) {
     let errors = client.get("/v1/inspections?verdict=error").json()["items"].as_array().unwrap().len() as i64;
     assert_eq!((rows(browser), errors), (1, 1), "the filter click shows the refused capture only");
     let csv = browser.eval("return document.querySelector('#csv').getAttribute('href');");
-    assert_eq!(csv, "/ui/inspections.csv?verdict=error");
+    let refused_row = client.get("/v1/inspections?verdict=error").json()["items"][0]["id"].as_i64().unwrap();
+    assert_eq!(
+        csv,
+        format!("/ui/inspections.csv?verdict=error&cursor={}", refused_row + 1).as_str(),
+        "pinned to the rows shown"
+    );
 }
 
 fn inspection(browser: &Browser, base: &str, refused: i64) {
