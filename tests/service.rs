@@ -598,7 +598,7 @@ fn a_database_of_a_newer_schema_is_refused_at_start_up() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("has schema version 99, newer than this build knows (4)"), "{stderr}");
+    assert!(stderr.contains("has schema version 99, newer than this build knows (5)"), "{stderr}");
 }
 
 #[test]

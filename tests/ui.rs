@@ -68,6 +68,10 @@ fn overview(browser: &Browser, client: &Client) {
     );
     assert_eq!(row[3], expected.as_str(), "PH001's counts in the period: {row}");
     assert_eq!(row[2], expected.as_str(), "all of them today: {row}");
+    let cells =
+        browser.eval("return [...document.querySelectorAll('#cells tr')].slice(1).map(r => r.cells[1].textContent);");
+    let newest = client.get("/v1/inspections?limit=1").json()["items"][0]["id"].as_i64().unwrap();
+    assert_eq!(cells, json!([format!("#{newest} PH001")]), "the one cell and its newest inspection");
     screenshot(browser, "overview");
 }
 
@@ -128,6 +132,26 @@ fn feature(browser: &Browser, client: &Client, base: &str) {
     screenshot(browser, "feature-chart");
 }
 
+/// The hole map of the outlier part: its arrow is its in-plane deviation, on the scale where
+/// the dashed zone (30 px) is the position tolerance's radius (0.1 mm).
+fn part_map(browser: &Browser, client: &Client, base: &str) {
+    let serial = format!("P-{OUTLIER:03}");
+    let row = &client.get(&format!("/v1/inspections?part_serial={serial}")).json()["items"][0];
+    let d = &row["deviations"];
+    let (dev_x, dev_y) = (d["dx_mm"].as_f64().unwrap(), d["dy_mm"].as_f64().unwrap());
+    browser.open(&format!("{base}/ui/parts/{serial}"));
+    let arrow = browser.eval(
+        "const l = document.querySelector('#holemap line.deviation'); \
+         return ['x1', 'y1', 'x2', 'y2'].map(a => Number(l.getAttribute(a)));",
+    );
+    let a: Vec<f64> = arrow.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let px_per_mm = 30.0 / 0.1;
+    assert!((a[2] - a[0] - dev_x * px_per_mm).abs() < 0.11, "x: {arrow} for dev_x {dev_x}");
+    assert!((a[1] - a[3] - dev_y * px_per_mm).abs() < 0.11, "y up: {arrow} for dev_y {dev_y}");
+    assert!(dev_x > 0.07, "the 80 µm outlier: {row}");
+    screenshot(browser, "part-map");
+}
+
 fn hostile_serial(browser: &Browser, base: &str) {
     let path: String = HOSTILE_SERIAL.bytes().map(|b| format!("%{b:02X}")).collect();
     browser.open(&format!("{base}/ui/parts/{path}"));
@@ -158,5 +182,6 @@ fn the_pages_in_a_browser_show_what_the_api_returns() {
     history(&browser, &client, &base);
     inspection(&browser, &base, refused);
     feature(&browser, &client, &base);
+    part_map(&browser, &client, &base);
     hostile_serial(&browser, &base);
 }

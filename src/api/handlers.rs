@@ -393,9 +393,7 @@ async fn feature_stats(
     let Query(q) = query.map_err(|e| bad_query(e.body_text()))?;
     let window = window(q.since.as_deref(), q.until.as_deref())?;
     let (feature, rows, counts) = state.inspector.feature_rows(&id, &window).await?;
-    let measured: Vec<(&StoredInspection, &Numbers)> =
-        rows.iter().filter_map(|r| r.record.numbers.as_ref().map(|n| (r, n))).collect();
-    let col = |c: Characteristic| measured.iter().map(|(_, n)| c.value(n)).collect::<Vec<f64>>();
+    let col = |c: Characteristic| rows.iter().map(|r| c.value(&r.numbers)).collect::<Vec<f64>>();
     let deviations: BTreeMap<&str, Option<MeanStd>> =
         Characteristic::ALL.iter().map(|&c| (c.name(), mean_std(&col(c)))).collect();
     // Pp/Ppk of the characteristics with an upper limit in every plan, against the limits the
@@ -409,12 +407,13 @@ async fn feature_stats(
             })
             .collect()
     });
-    let chart: Vec<ChartPoint> = measured
+    let chart: Vec<ChartPoint> = rows
         .iter()
+        .map(|r| (r, &r.numbers))
         .map(|(r, n)| ChartPoint {
-            id: r.id,
-            created_at: r.record.created_at.to_stored(),
-            part_serial: r.record.part_serial.clone(),
+            id: r.inspection_id,
+            created_at: r.created_at.to_stored(),
+            part_serial: r.part_serial.clone(),
             dev_x_mm: n.dev_x_mm,
             dev_y_mm: n.dev_y_mm,
             true_position_mm: n.true_position_mm,
@@ -430,7 +429,7 @@ async fn feature_stats(
         "pass": counts.pass,
         "fail": counts.fail,
         "error": counts.error,
-        "n": measured.len(),
+        "n": rows.len(),
         "min_n": super::stats::MIN_N,
         "sigma": "overall sample standard deviation (n - 1) of the last valid inspection per part_serial and feature: the indices are Pp / Ppk",
         "deviations": deviations,

@@ -23,8 +23,8 @@ use crate::measure::{ErrorKind, MeasureError, MeasureOptions, Method, QualityGat
 use crate::plan::{Feature, FeaturePlan};
 use crate::robot::{Robot, RobotFrames};
 use crate::store::{
-    BaselineRange, Filter, IdRange, ImageStore, InspectionRecord, InspectionStore, Numbers, StoreError, StoredBaseline,
-    StoredInspection, TimeWindow, VerdictCounts,
+    BaselineRange, Filter, IdRange, ImageStore, InspectionRecord, InspectionStore, Measured, Numbers, StoreError,
+    StoredBaseline, StoredInspection, TimeWindow, VerdictCounts,
 };
 use crate::time::UtcTime;
 use bytes::Bytes;
@@ -479,7 +479,7 @@ impl Inspector {
         &self,
         feature: &str,
         window: &TimeWindow,
-    ) -> Result<(Feature, Vec<StoredInspection>, VerdictCounts), InspectError> {
+    ) -> Result<(Feature, Vec<Measured>, VerdictCounts), InspectError> {
         let f = self
             .parts
             .plan
@@ -518,16 +518,28 @@ impl Inspector {
         window: &TimeWindow,
         recent: usize,
     ) -> Result<(Vec<process::ViolationView>, Vec<statements::Statement>), InspectError> {
-        let (mut violations, mut said) = (Vec::new(), Vec::new());
+        let mut analyses = Vec::new();
         for f in &self.parts.plan.features {
-            let spc = self.spc(&f.id, window, &SpcQuery::default()).await?;
-            let (v, s) = process::open_alerts(&spc, recent);
-            violations.extend(v);
-            said.extend(s);
+            analyses.push(self.spc(&f.id, window, &SpcQuery::default()).await?);
         }
-        violations.sort_by_key(|v| std::cmp::Reverse(v.last_at));
-        said.sort_by_key(|s| std::cmp::Reverse(s.latest_at));
-        Ok((violations, said))
+        Ok(process::alerts_of(&analyses, recent))
+    }
+
+    /// The counts of every verdict of a feature in a window.
+    ///
+    /// # Errors
+    /// [`InspectError::NotFound`] for a feature not in the plan; storage errors.
+    pub async fn counts(&self, feature: &str, window: &TimeWindow) -> Result<VerdictCounts, InspectError> {
+        self.plan_feature(feature)?;
+        Ok(self.parts.store.counts(feature, window, IdRange::default()).await?)
+    }
+
+    /// Per cell its newest inspection, by cell name.
+    ///
+    /// # Errors
+    /// Storage errors.
+    pub async fn last_per_cell(&self) -> Result<Vec<StoredInspection>, InspectError> {
+        Ok(self.parts.store.last_per_cell().await?)
     }
 
     /// Per inspection of `rows`, its run-rule and shift flags (the default analysis of each

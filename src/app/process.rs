@@ -11,8 +11,8 @@ use crate::spc::charts::{self, Chart, Limits};
 use crate::spc::gauge;
 use crate::spc::rules::{self, Rule};
 use crate::store::{
-    BaselineRange, Filter, FrozenLimits, IdRange, InspectionStore, NewBaseline, Numbers, StoreError, StoredBaseline,
-    StoredInspection, TimeWindow,
+    BaselineRange, Filter, FrozenLimits, IdRange, InspectionStore, Measured, NewBaseline, Numbers, StoreError,
+    StoredBaseline, StoredInspection, TimeWindow,
 };
 use crate::time::UtcTime;
 use crate::wire::GaugeStudyJson;
@@ -137,38 +137,12 @@ pub(crate) fn time_text<S: Serializer>(t: &UtcTime, s: S) -> Result<S::Ok, S::Er
 }
 
 /// One measured part as the charts see it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Point {
-    /// The inspection.
-    pub inspection_id: i64,
-    /// When it was received.
-    pub created_at: UtcTime,
-    /// The part.
-    pub part_serial: Option<String>,
-    /// The calibration it was measured with.
-    pub calibration_hash: String,
-    /// The software that measured it.
-    pub software_version: String,
-    /// The results.
-    pub numbers: Numbers,
-}
+pub use crate::store::Measured as Point;
 
 /// The production points of a feature: measured rows that are not of a master, in the order
 /// given (the store's time order).
-pub fn production_points(feature: &Feature, rows: &[StoredInspection]) -> Vec<Point> {
-    rows.iter()
-        .filter(|r| feature.master(r.record.part_serial.as_deref()).is_none())
-        .filter_map(|r| {
-            Some(Point {
-                inspection_id: r.id,
-                created_at: r.record.created_at,
-                part_serial: r.record.part_serial.clone(),
-                calibration_hash: r.record.calibration_hash.clone(),
-                software_version: r.record.software_version.clone(),
-                numbers: r.record.numbers?,
-            })
-        })
-        .collect()
+pub fn production_points(feature: &Feature, rows: &[Measured]) -> Vec<Point> {
+    rows.iter().filter(|r| feature.master(r.part_serial.as_deref()).is_none()).cloned().collect()
 }
 
 /// What to analyse.
@@ -833,6 +807,19 @@ pub fn open_alerts(spc: &FeatureSpc, recent: usize) -> (Vec<ViolationView>, Vec<
     (violations, statements)
 }
 
+/// The open alerts of several features' analyses ([`open_alerts`]), newest first.
+pub fn alerts_of(analyses: &[FeatureSpc], recent: usize) -> (Vec<ViolationView>, Vec<Statement>) {
+    let (mut violations, mut said) = (Vec::new(), Vec::new());
+    for spc in analyses {
+        let (v, s) = open_alerts(spc, recent);
+        violations.extend(v);
+        said.extend(s);
+    }
+    violations.sort_by_key(|v| std::cmp::Reverse(v.last_at));
+    said.sort_by_key(|s| std::cmp::Reverse(s.latest_at));
+    (violations, said)
+}
+
 /// Per inspection, the rules it is involved in and the shifts that start at it, in words for
 /// a CSV column (`we-4 dev_x_mm; shift dev_y_mm`).
 pub fn flags(spc: &FeatureSpc) -> std::collections::BTreeMap<i64, String> {
@@ -1018,7 +1005,8 @@ mod tests {
         assert!((d.reference_mm - 5.002).abs() < 1e-12 && (d.tolerance_mm - 0.1).abs() < 1e-12, "{d:?}");
         assert!(g.note.as_deref().is_some_and(|n| n.contains("fewer than the 25")), "{:?}", g.note);
         // The master's inspections are not production points.
-        let p = production_points(&f, &rows);
+        let measured: Vec<Measured> = rows.iter().filter_map(StoredInspection::measured).collect();
+        let p = production_points(&f, &measured);
         assert_eq!(p.iter().map(|p| p.inspection_id).collect::<Vec<_>>(), [50]);
     }
 }

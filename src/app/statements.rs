@@ -193,33 +193,77 @@ fn standardised(values: &[f64], start: usize, target: Option<f64>, sigma: f64) -
         .collect()
 }
 
+/// Fewest parts a new level must hold to be a shift: a level of one or two parts is an
+/// outlier (the run rules flag it, Western Electric 1), and its step out and its step back
+/// are no shift.
+const MIN_LEVEL_PARTS: usize = 3;
+
 /// The steps of `values`: the CUSUM of the standardised values (against the baseline's
 /// centre when one is set, self-starting otherwise), restarted after each signal from its
-/// change point; each level is the mean of the values between its change points.
+/// change point; each level is the mean of the values between its change points. Levels
+/// shorter than [`MIN_LEVEL_PARTS`] are outliers: they are left out of the levels, and a step
+/// that is then smaller than σ is no step.
 fn steps(values: &[f64], frozen_center: Option<f64>, sigma: f64) -> Vec<Step> {
-    let mut out: Vec<Step> = Vec::new();
+    let mut found: Vec<(usize, usize)> = Vec::new();
     let (mut start, mut search) = (0, 0);
     // Each signal moves the search on by at least one point: at most n rounds.
     while search < values.len() {
-        let target = if out.is_empty() { frozen_center } else { None };
+        let target = if found.is_empty() { frozen_center } else { None };
         let z = standardised(values, start, target, sigma);
         let Some(s) = change::first_shift(&z[search - start..], 0.0, 1.0) else { break };
         let (since, signalled_at) = (search + s.since, search + s.signalled_at);
-        out.push(Step { since, signalled_at, before: 0.0, after: 0.0 });
+        found.push((since, signalled_at));
         (start, search) = (since, signalled_at + 1);
     }
-    // The levels: the means between the change points (the baseline's centre before the first).
-    let mean = |r: std::ops::Range<usize>| values[r.clone()].iter().sum::<f64>() / r.len().max(1) as f64;
-    let mut bounds: Vec<usize> = out.iter().map(|s| s.since).collect();
-    bounds.push(values.len());
-    let mut before = frozen_center.unwrap_or_else(|| mean(0..bounds[0].max(1)));
-    for (k, step) in out.iter_mut().enumerate() {
-        step.before = before;
-        step.after = mean(step.since..bounds[k + 1].max(step.since + 1));
-        before = step.after;
-    }
+    let mut outliers: Vec<std::ops::Range<usize>> = Vec::new();
+    let mut out = loop {
+        let levelled = levels(values, frozen_center, &found, &outliers);
+        let end = |k: usize| levelled.get(k + 1).map_or(values.len(), |n| n.since);
+        if let Some(k) = (0..levelled.len()).find(|&k| end(k) - levelled[k].since < MIN_LEVEL_PARTS) {
+            outliers.push(levelled[k].since..end(k));
+            found.remove(k);
+        } else if let Some(k) = levelled.iter().position(|s| (s.after - s.before).abs() < sigma) {
+            found.remove(k);
+        } else {
+            break levelled;
+        }
+    };
     // The most recent ones are told.
     out.drain(..out.len().saturating_sub(MAX_SHIFTS));
+    out
+}
+
+/// The levels around the change points `found` (since, signalled at): the means between them
+/// without the `outliers`' points, the baseline's centre before the first when one is set.
+fn levels(
+    values: &[f64],
+    frozen_center: Option<f64>,
+    found: &[(usize, usize)],
+    outliers: &[std::ops::Range<usize>],
+) -> Vec<Step> {
+    // Prefix sums and counts of the points kept: each mean in O(1).
+    let mut kept = vec![true; values.len()];
+    for o in outliers {
+        kept[o.clone()].fill(false);
+    }
+    let (mut sum, mut count) = (vec![0.0; values.len() + 1], vec![0usize; values.len() + 1]);
+    for (i, v) in values.iter().enumerate() {
+        sum[i + 1] = sum[i] + if kept[i] { *v } else { 0.0 };
+        count[i + 1] = count[i] + usize::from(kept[i]);
+    }
+    let mean = |r: std::ops::Range<usize>| match count[r.end] - count[r.start] {
+        0 => values[r.clone()].iter().sum::<f64>() / r.len().max(1) as f64,
+        n => (sum[r.end] - sum[r.start]) / n as f64,
+    };
+    let mut bounds: Vec<usize> = found.iter().map(|s| s.0).collect();
+    bounds.push(values.len());
+    let mut before = frozen_center.unwrap_or_else(|| mean(0..bounds[0].max(1)));
+    let mut out = Vec::new();
+    for (k, &(since, signalled_at)) in found.iter().enumerate() {
+        let after = mean(since..bounds[k + 1].max(since + 1));
+        out.push(Step { since, signalled_at, before, after });
+        before = after;
+    }
     out
 }
 
@@ -472,6 +516,28 @@ pub(crate) mod tests {
         assert!(s.text.contains("coincides with a calibration change at inspection 220 (old → new)"), "{}", s.text);
         // The same step without a change of calibration names nothing.
         assert!(said(&v, None)[0].coincides_with.is_none());
+    }
+
+    #[test]
+    fn an_outlier_is_no_shift_but_a_level_that_holds_is() {
+        // One part 40σ out among stable ones, mid-way and as the latest part.
+        let mut v = noise(11, 40, 0.002);
+        v[17] += 0.08;
+        let s = said(&v, None);
+        assert_eq!((s.len(), s[0].kind), (1, "stable"), "{s:#?}");
+        let mut v = noise(12, 40, 0.002);
+        v[39] += 0.08;
+        assert_eq!(said(&v, None)[0].kind, "stable");
+        // Two parts out is still an outlier; the same step held by three parts is a shift.
+        let mut v = noise(13, 40, 0.002);
+        v[20] += 0.08;
+        v[21] += 0.08;
+        assert_eq!(said(&v, None)[0].kind, "stable");
+        for x in &mut v[20..23] {
+            *x = 0.08;
+        }
+        let s = said(&v, None);
+        assert!(s.iter().any(|s| s.kind == "shift" && s.since_inspection_id == Some(120)), "{s:#?}");
     }
 
     #[test]

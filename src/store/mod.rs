@@ -208,6 +208,38 @@ pub struct StoredInspection {
     pub record: InspectionRecord,
 }
 
+impl StoredInspection {
+    /// Its measurement as statistics read it; `None` for a refusal.
+    pub fn measured(&self) -> Option<Measured> {
+        Some(Measured {
+            inspection_id: self.id,
+            created_at: self.record.created_at,
+            part_serial: self.record.part_serial.clone(),
+            calibration_hash: self.record.calibration_hash.clone(),
+            software_version: self.record.software_version.clone(),
+            numbers: self.record.numbers?,
+        })
+    }
+}
+
+/// A measured inspection (pass or fail) as statistics read it: its numbers and what tells
+/// parts, calibrations and software apart, without its bodies.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Measured {
+    /// The inspection.
+    pub inspection_id: i64,
+    /// When it was received.
+    pub created_at: UtcTime,
+    /// The part.
+    pub part_serial: Option<String>,
+    /// The calibration it was measured with.
+    pub calibration_hash: String,
+    /// The software that measured it.
+    pub software_version: String,
+    /// The results.
+    pub numbers: Numbers,
+}
+
 /// A calibration as stored: the files' text.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct StoredCalibration {
@@ -438,7 +470,19 @@ pub trait InspectionStore: Send + Sync {
         feature: &str,
         window: &TimeWindow,
         ids: IdRange,
-    ) -> Result<(Vec<StoredInspection>, VerdictCounts), StoreError>;
+    ) -> Result<(Vec<Measured>, VerdictCounts), StoreError>;
+
+    /// The counts of every verdict of a feature in the window and the id range.
+    ///
+    /// # Errors
+    /// Database errors; [`StoreError::Corrupt`] for an unknown verdict.
+    async fn counts(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<VerdictCounts, StoreError>;
+
+    /// Per cell its newest inspection, by cell name.
+    ///
+    /// # Errors
+    /// As [`InspectionStore::list`].
+    async fn last_per_cell(&self) -> Result<Vec<StoredInspection>, StoreError>;
 
     /// Stores a baseline; it supersedes the feature's baseline in force.
     ///

@@ -4,8 +4,8 @@
 //! backend can share its text.
 
 use super::{
-    BaselineRange, Filter, FrozenLimits, IdRange, InspectionRecord, InspectionStore, NewBaseline, Numbers, RenderBody,
-    RequestKey, StoreError, StoredBaseline, StoredCalibration, StoredInspection, TimeWindow, VerdictCounts,
+    BaselineRange, Filter, FrozenLimits, IdRange, InspectionRecord, InspectionStore, Measured, NewBaseline, Numbers,
+    RenderBody, RequestKey, StoreError, StoredBaseline, StoredCalibration, StoredInspection, TimeWindow, VerdictCounts,
 };
 use crate::time::UtcTime;
 use sqlx::Row;
@@ -42,6 +42,11 @@ const COLUMNS: &str = "id, cell, request_id, content_hash, created_at, feature, 
     center_x_base_mm, center_y_base_mm, center_z_base_mm, diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, \
     true_position_mm, diameter_dev_mm, normal_dev_deg";
 
+/// What statistics read of a row ([`Measured`]): not the bodies (kilobytes a row).
+const MEASURED_COLUMNS: &str = "id, created_at, part_serial, calibration_hash, software_version, \
+    center_x_base_mm, center_y_base_mm, center_z_base_mm, diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, \
+    true_position_mm, diameter_dev_mm, normal_dev_deg";
+
 /// Reads one column, naming the row and column when it cannot be read.
 fn column<'r, T: sqlx::Decode<'r, sqlx::Sqlite> + sqlx::Type<sqlx::Sqlite>>(
     row: &'r SqliteRow,
@@ -73,6 +78,23 @@ fn numbers_of(row: &SqliteRow, id: i64) -> Result<Option<Numbers>, StoreError> {
         diameter_dev_mm: column(row, id, "diameter_dev_mm")?,
         normal_dev_deg: column(row, id, "normal_dev_deg")?,
     }))
+}
+
+fn measured_of(row: &SqliteRow) -> Result<Measured, StoreError> {
+    let id: i64 = column(row, 0, "id")?;
+    let text = |name: &'static str| column::<String>(row, id, name);
+    Ok(Measured {
+        inspection_id: id,
+        created_at: parsed(id, "created_at", &text("created_at")?, UtcTime::from_stored)?,
+        part_serial: column(row, id, "part_serial")?,
+        calibration_hash: text("calibration_hash")?,
+        software_version: text("software_version")?,
+        numbers: numbers_of(row, id)?.ok_or(StoreError::Corrupt {
+            id,
+            column: "center_x_base_mm",
+            message: "a measured inspection without its numbers".into(),
+        })?,
+    })
 }
 
 fn inspection_of(row: &SqliteRow) -> Result<StoredInspection, StoreError> {
@@ -134,6 +156,11 @@ impl Clauses {
         }
     }
 
+    /// The query with its text values bound.
+    fn query(&self) -> sqlx::query::Query<'_, sqlx::Sqlite, sqlx::sqlite::SqliteArguments<'_>> {
+        self.binds.iter().fold(sqlx::query(&self.sql), |q, b| q.bind(b))
+    }
+
     fn window(&mut self, prefix: &str, w: &TimeWindow) {
         self.text(&format!(" AND {prefix}created_at >= ?"), w.since.map(|t| t.to_stored()).as_deref());
         self.text(&format!(" AND {prefix}created_at < ?"), w.until.map(|t| t.to_stored()).as_deref());
@@ -164,7 +191,11 @@ impl SqliteStore {
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Full)
             .foreign_keys(true)
-            .busy_timeout(BUSY_TIMEOUT);
+            .busy_timeout(BUSY_TIMEOUT)
+            // A page cache of 32 MiB a connection (SQLite's default is 2 MiB): the statistics
+            // of a feature read thousands of rows, each a few pages with its bodies, and every
+            // page missed is a pread through the kernel.
+            .pragma("cache_size", "-32768");
         if mode == OpenMode::ReadOnly {
             options = options.pragma("query_only", "ON");
         }
@@ -330,10 +361,7 @@ impl InspectionStore for SqliteStore {
             c.sql.push_str(" AND id < ?");
         }
         c.sql.push_str(" ORDER BY id DESC LIMIT ?");
-        let mut q = sqlx::query(&c.sql);
-        for b in &c.binds {
-            q = q.bind(b);
-        }
+        let mut q = c.query();
         if let Some(id) = f.before_id {
             q = q.bind(id);
         }
@@ -346,28 +374,25 @@ impl InspectionStore for SqliteStore {
         feature: &str,
         window: &TimeWindow,
         ids: IdRange,
-    ) -> Result<(Vec<StoredInspection>, VerdictCounts), StoreError> {
-        // The inner query repeats the window and the ids: "the last inspection of a part
-        // within them".
+    ) -> Result<(Vec<Measured>, VerdictCounts), StoreError> {
+        // "The last inspection of a part within the window and the ids": one grouping pass
+        // over the feature's index (a correlated subquery per row took 113 s on 20 000 rows).
         let mut c = Clauses {
-            sql: format!("SELECT {COLUMNS} FROM inspections i WHERE feature = ? AND verdict <> 'error'"),
+            sql: format!(
+                "SELECT {MEASURED_COLUMNS} FROM inspections WHERE id IN \
+                 (SELECT MAX(id) FROM inspections WHERE feature = ? AND verdict <> 'error'"
+            ),
             binds: vec![feature.to_string()],
         };
-        c.window("i.", window);
-        c.ids("i.", ids);
-        c.sql.push_str(
-            " AND id = (SELECT MAX(id) FROM inspections j WHERE j.feature = i.feature AND j.verdict <> 'error' \
-             AND COALESCE(j.part_serial, '#' || j.id) = COALESCE(i.part_serial, '#' || i.id)",
-        );
-        c.window("j.", window);
-        c.ids("j.", ids);
-        c.sql.push_str(") ORDER BY created_at, id");
-        let mut q = sqlx::query(&c.sql);
-        for b in &c.binds {
-            q = q.bind(b);
-        }
-        let rows = q.fetch_all(&self.pool).await?;
+        c.window("", window);
+        c.ids("", ids);
+        c.sql.push_str(" GROUP BY COALESCE(part_serial, '#' || id)) ORDER BY created_at, id");
+        let rows = c.query().fetch_all(&self.pool).await?;
+        let measured = rows.iter().map(measured_of).collect::<Result<_, _>>()?;
+        Ok((measured, self.counts(feature, window, ids).await?))
+    }
 
+    async fn counts(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<VerdictCounts, StoreError> {
         let mut k = Clauses {
             sql: "SELECT verdict, COUNT(*) AS n FROM inspections WHERE feature = ?".into(),
             binds: vec![feature.to_string()],
@@ -375,17 +400,20 @@ impl InspectionStore for SqliteStore {
         k.window("", window);
         k.ids("", ids);
         k.sql.push_str(" GROUP BY verdict");
-        let mut q = sqlx::query(&k.sql);
-        for b in &k.binds {
-            q = q.bind(b);
-        }
         let mut counts = VerdictCounts::default();
-        for r in q.fetch_all(&self.pool).await? {
+        for r in k.query().fetch_all(&self.pool).await? {
             let verdict: String = r.try_get("verdict")?;
             let verdict = parsed(0, "verdict", &verdict, str::parse)?;
             counts.add(verdict, r.try_get("n")?);
         }
-        Ok((inspections_of(&rows)?, counts))
+        Ok(counts)
+    }
+
+    async fn last_per_cell(&self) -> Result<Vec<StoredInspection>, StoreError> {
+        let sql = format!(
+            "SELECT {COLUMNS} FROM inspections WHERE id IN (SELECT MAX(id) FROM inspections GROUP BY cell) ORDER BY cell"
+        );
+        inspections_of(&sqlx::query(&sql).fetch_all(&self.pool).await?)
     }
 
     async fn set_baseline(&self, b: &NewBaseline) -> Result<StoredBaseline, StoreError> {

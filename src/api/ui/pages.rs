@@ -2,7 +2,8 @@
 //! routes do, and renders what it got; every value from a request or the history is escaped
 //! by maud.
 
-use super::{Page, charts, layout, viewer};
+use super::charts::{self, Used};
+use super::{Page, layout, viewer};
 use crate::api::AppState;
 use crate::api::handlers::{bad_query, parse_id, to_csv, window, with_type};
 use crate::app::ImageKind;
@@ -59,30 +60,41 @@ fn tolerance_used(feature: &Feature, row: &StoredInspection) -> Option<f64> {
     Some((n.true_position_mm / t.position_mm).max(n.diameter_dev_mm.abs() / t.diameter_mm))
 }
 
-fn used_class(used: Option<f64>) -> &'static str {
-    match used {
-        Some(u) if u < 0.5 => "used-low",
-        Some(u) if u < 0.8 => "used-mid",
-        Some(_) => "used-high",
-        None => "",
+/// How many of a characteristic's newest points count as "open" for an alert on the overview.
+const RECENT_POINTS: usize = 25;
+
+/// The newest measured inspection of a feature (a refusal uses no tolerance), given its newest.
+async fn last_measured(
+    state: &AppState,
+    feature: &str,
+    last: Option<&StoredInspection>,
+) -> Result<Option<StoredInspection>, crate::app::InspectError> {
+    if last.is_none_or(|r| r.record.numbers.is_some()) {
+        return Ok(last.cloned());
     }
+    let of = |verdict| Filter { feature: Some(feature.to_string()), verdict, ..Filter::default() };
+    let pass = state.inspector.history(&of(Some(Verdict::Pass)), 1).await?.pop();
+    let fail = state.inspector.history(&of(Some(Verdict::Fail)), 1).await?.pop();
+    Ok(pass.into_iter().chain(fail).max_by_key(|r| r.id))
 }
 
-/// One feature's line of the overview.
-async fn overview_row(state: &AppState, f: &Feature, period: &Period) -> Result<Markup, crate::app::InspectError> {
+/// One feature's line of the overview, from its analysis over the period.
+async fn overview_row(
+    state: &AppState,
+    f: &Feature,
+    period: &Period,
+    spc: &crate::app::process::FeatureSpc,
+) -> Result<Markup, crate::app::InspectError> {
     let inspector = &state.inspector;
-    let today = Period { days: Some(1) }.window();
-    let (_, _, counts_today) = inspector.feature_rows(&f.id, &today).await?;
-    let (_, measured, counts) = inspector.feature_rows(&f.id, &period.window()).await?;
+    let counts_today = inspector.counts(&f.id, &Period { days: Some(1) }.window()).await?;
+    let counts = inspector.counts(&f.id, &period.window()).await?;
     let last = inspector.history(&Filter { feature: Some(f.id.clone()), ..Filter::default() }, 1).await?;
-    let spc = inspector.spc(&f.id, &period.window(), &SpcQuery::default()).await?;
     let position = spc.characteristics.iter().find(|c| c.characteristic == Characteristic::TruePosition);
     let capability = position.and_then(|c| c.capability.as_ref());
     let said = spc.statements.iter().find(|s| s.kind != "stable").or(spc.statements.first());
-    // The last measured part: a refusal uses no tolerance.
-    let used = measured.last().and_then(|r| tolerance_used(f, r));
+    let used = last_measured(state, &f.id, last.first()).await?.and_then(|r| tolerance_used(f, &r));
     Ok(html! {
-        tr class=(used_class(used)) {
+        tr class=(Used(used).class()) {
             td { a href={ "/ui/features/" (f.id) } { (f.id) } }
             td { @if let Some(r) = last.first() { a href={ "/ui/inspections/" (r.id) } { (verdict_cell(r.record.verdict)) } } @else { "–" } }
             td.num { (counts_today.pass) " / " (counts_today.fail) " / " (counts_today.error) }
@@ -93,27 +105,25 @@ async fn overview_row(state: &AppState, f: &Feature, period: &Period) -> Result<
                     None => "–",
                 }
             }
-            td.num { @match used { Some(u) => (format!("{:.0} %", 100.0 * u)), None => "–" } }
+            td.num { (Used(used)) }
             td { @if let Some(s) = said { (s.text) } }
         }
     })
 }
 
 /// `/ui/`: per feature the last verdict, counts, capability, the statement, the tolerance used;
-/// per cell its last inspection; the open alerts.
+/// per cell its last inspection; the open alerts. Each feature is analysed once.
 pub(crate) async fn overview(State(state): State<Arc<AppState>>, headers: HeaderMap, period: PeriodQuery) -> Page {
     viewer(&state, &headers)?;
     let Query(period) = period.map_err(|e| bad_query(e.body_text()))?;
-    let mut rows = Vec::new();
+    let (mut rows, mut analyses) = (Vec::new(), Vec::new());
     for f in &state.inspector.plan().features {
-        rows.push(overview_row(&state, f, &period).await?);
+        let spc = state.inspector.spc(&f.id, &period.window(), &SpcQuery::default()).await?;
+        rows.push(overview_row(&state, f, &period, &spc).await?);
+        analyses.push(spc);
     }
-    let recent = state.inspector.history(&Filter::default(), 1000).await?;
-    let mut cells: BTreeMap<&str, &StoredInspection> = BTreeMap::new();
-    for r in &recent {
-        cells.entry(r.record.key.cell.as_str()).or_insert(r);
-    }
-    let (violations, said) = state.inspector.alerts(&period.window(), 25).await?;
+    let cells = state.inspector.last_per_cell().await?;
+    let (violations, said) = crate::app::process::alerts_of(&analyses, RECENT_POINTS);
     let page = html! {
         h1 { "Overview" }
         p { "Period: the last " (period.days()) " days. Counts are pass / fail / error; the row's colour is the share of the tolerance the last measured part used." }
@@ -122,14 +132,14 @@ pub(crate) async fn overview(State(state): State<Arc<AppState>>, headers: Header
             @for r in &rows { (r) }
         }
         h2 { "Cells" }
-        p { "Among the last 1000 inspections." }
         table #cells {
             tr { th { "Cell" } th { "Last inspection" } th { "At (UTC)" } }
-            @for (cell, r) in &cells {
-                tr { td { (cell) } td { a href={ "/ui/inspections/" (r.id) } { "#" (r.id) " " (r.record.feature) } } td { (r.record.created_at.to_stored()) } }
+            @for r in &cells {
+                tr { td { (r.record.key.cell) } td { a href={ "/ui/inspections/" (r.id) } { "#" (r.id) " " (r.record.feature) } } td { (r.record.created_at.to_stored()) } }
             }
         }
         h2 { "Open alerts" }
+        p { "Rule violations among each characteristic's last " (RECENT_POINTS) " points, drifts and shifts in force." }
         @if violations.is_empty() && said.is_empty() { p { "None." } }
         ul #alerts {
             @for v in &violations { li { a href={ "/ui/features/" (v.feature) } { (v.feature) } " " (v.characteristic.name()) ": " (v.description) } }
@@ -447,7 +457,7 @@ pub(crate) async fn part(State(state): State<Arc<AppState>>, headers: HeaderMap,
         table #part {
             tr { th { "Feature" } th { "Inspection" } th { "Verdict" } th { "True position, mm" } th { "Diameter dev., mm" } th { "Tolerance used" } }
             @for ((f, r), u) in holes.iter().zip(&used) {
-                tr class=(used_class(*u)) {
+                tr class=(Used(*u).class()) {
                     td { a href={ "/ui/features/" (f.id) } { (f.id) } }
                     @match r {
                         Some(r) => {
@@ -455,7 +465,7 @@ pub(crate) async fn part(State(state): State<Arc<AppState>>, headers: HeaderMap,
                             td { (verdict_cell(r.record.verdict)) }
                             td.num { @if let Some(n) = &r.record.numbers { (mm(n.true_position_mm)) } }
                             td.num { @if let Some(n) = &r.record.numbers { (mm(n.diameter_dev_mm)) } }
-                            td.num { @if let Some(u) = u { (format!("{:.0} %", 100.0 * u)) } }
+                            td.num { @if u.is_some() { (Used(*u)) } }
                         }
                         None => { td colspan="5" { "not inspected" } }
                     }
