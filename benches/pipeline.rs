@@ -1,5 +1,7 @@
 //! Benchmarks (not tests, not in CI): the measurement on 1300 x 1030 captures, decode
-//! reported apart, on one core; and forward kinematics. Medians over repeated runs.
+//! reported apart, on one core: the independent Mitsuba renders of `../shared/datasets/`
+//! (what users feed it: noisy, physically based) stage by stage, then this crate's own
+//! seeded renders; and forward kinematics. Medians over repeated runs.
 //!
 //! `cargo bench --bench pipeline` (release profile).
 
@@ -27,8 +29,60 @@ fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, f64) {
     (median_of(samples), p90)
 }
 
+/// Per capture of a dataset: decode of both PNGs and the measurement with its stages, medians
+/// of `RUNS`; then the medians over the captures.
+fn mitsuba(dir: &Path) {
+    use holesight::dataset::DatasetDir;
+    const RUNS: usize = 15;
+    let Ok(set) = DatasetDir::open(dir) else {
+        println!("(no dataset at {}: skipped)", dir.display());
+        return;
+    };
+    let calib = SensorCalibration::load(&set.path(&set.dataset.sensor)).unwrap();
+    println!("{} ({} captures, {RUNS} runs each), ms:", set.dataset.name, set.dataset.captures.len());
+    println!("  capture    decode  measure |  laser   hole    rim  plane    fit");
+    let mut rows: Vec<[f64; 7]> = Vec::new();
+    for c in &set.dataset.captures {
+        let (laser_png, led_png) =
+            (std::fs::read(set.path(&c.laser_image)).unwrap(), std::fs::read(set.path(&c.led_image)).unwrap());
+        let decode = || {
+            (
+                Gray::decode(&laser_png, ImageRole::Laser, 1 << 26).unwrap(),
+                Gray::decode(&led_png, ImageRole::Led, 1 << 26).unwrap(),
+            )
+        };
+        let (decode_s, _) = time(RUNS, decode);
+        let (laser, led) = decode();
+        let options = MeasureOptions::default();
+        let runs: Vec<_> = (0..RUNS).map(|_| measure(&calib, &laser, &led, &options).unwrap().timings).collect();
+        let med = |f: fn(&holesight::measure::Timings) -> f64| median_of(runs.iter().map(f).collect());
+        let row = [
+            decode_s * 1e3,
+            med(|t| t.total_ms),
+            med(|t| t.laser_ms),
+            med(|t| t.hole_ms),
+            med(|t| t.rim_ms),
+            med(|t| t.plane_ms),
+            med(|t| t.fit_ms),
+        ];
+        println!(
+            "  {:9} {:7.2} {:8.2} | {:6.2} {:6.2} {:6.2} {:6.2} {:6.2}",
+            c.id, row[0], row[1], row[2], row[3], row[4], row[5], row[6]
+        );
+        rows.push(row);
+    }
+    let m: Vec<f64> = (0..7).map(|k| median_of(rows.iter().map(|r| r[k]).collect())).collect();
+    println!(
+        "  median    {:7.2} {:8.2} | {:6.2} {:6.2} {:6.2} {:6.2} {:6.2}",
+        m[0], m[1], m[2], m[3], m[4], m[5], m[6]
+    );
+}
+
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for set in ["sensor", "robot"] {
+        mitsuba(&root.join("../shared/datasets/sample-mitsuba").join(set));
+    }
     let calib = SensorCalibration::load(&root.join("calib/sensor.toml")).unwrap();
     let cases = seeded_plate_set(&calib, 8, 7);
     println!("measurement of 1300 x 1030 captures, one core ({} captures, 30 runs each):", cases.len());

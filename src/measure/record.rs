@@ -40,8 +40,12 @@ pub fn measure_capture(
     max_pixels: u64,
 ) -> Result<Captured, MeasureError> {
     let started = std::time::Instant::now();
-    let laser = Gray::decode(laser, ImageRole::Laser, max_pixels)?;
-    let led = Gray::decode(led, ImageRole::Led, max_pixels)?;
+    // The two decodes are independent: side by side where a core is free (rayon's pool).
+    let (laser, led) = rayon::join(
+        || Gray::decode(laser, ImageRole::Laser, max_pixels),
+        || Gray::decode(led, ImageRole::Led, max_pixels),
+    );
+    let (laser, led) = (laser?, led?);
     let decode_ms = started.elapsed().as_secs_f64() * 1000.0;
     let mut measurement = measure(calib, &laser, &led, options)?;
     measurement.timings.decode_ms = decode_ms;
