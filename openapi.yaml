@@ -135,7 +135,8 @@ paths:
         Capability: Cp/Cpk from the within σ, Pp/Ppk from the overall σ, 95 % intervals
         (chi-square, Bissell), one-sided for true position and the normal's angle; null below 5
         values, a note below 25. Statements: `shift` (a two-sided CUSUM, k 0.5σ, h 10σ: about one
-        false statement in 70 000 parts; a 2σ step is signalled after about 7), `drift`
+        false statement in 70 000 parts; a 2σ step is signalled after about 7; a level that does
+        not hold for 3 parts is an outlier, not a shift), `drift`
         (Theil-Sen over the last 250 parts, Mann-Kendall p < 0.001, told from a step by BIC), then
         `oscillation` (Nelson 4) or `stable`.
       security: [ { bearer: [] } ]
@@ -240,6 +241,7 @@ paths:
         '503': { $ref: '#/components/responses/Problem' }
     get:
       summary: History, newest first, keyset pagination; CSV with Accept text/csv or format=csv.
+      description: Each filter given narrows the rows; a blank or whitespace-only value (as a form sends it) is no filter.
       security: [ { bearer: [] } ]
       parameters:
         - { name: feature, in: query, schema: { type: string } }

@@ -80,6 +80,12 @@ fn history(browser: &Browser, client: &Client, base: &str) {
     let rows = |b: &Browser| b.eval("return document.querySelectorAll('#history tr').length - 1;").as_i64().unwrap();
     let all = client.get("/v1/inspections?limit=1000").json()["items"].as_array().unwrap().len() as i64;
     assert_eq!(rows(browser), all);
+    let paged = client.get("/ui/inspections?limit=5");
+    assert!(
+        paged.status == 400 && paged.text().contains("limit and format are for /v1/inspections"),
+        "{}",
+        paged.text()
+    );
     screenshot(browser, "history");
     browser.navigate_by("document.querySelector('select[name=verdict]').value = 'error'; document.querySelector('form.filters button').click();");
     let errors = client.get("/v1/inspections?verdict=error").json()["items"].as_array().unwrap().len() as i64;

@@ -186,19 +186,45 @@ async fn read_parts(
     Ok(InspectionRequest { laser: laser?, led: led?, meta_json: meta? })
 }
 
-/// Query of the history.
+/// The history's query, as the API and the pages take it: the filters (a blank field, as a
+/// form sends it, is no filter), the cursor, and the API's page size and format.
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct ListQuery {
-    feature: Option<String>,
-    part_serial: Option<String>,
-    cell: Option<String>,
-    verdict: Option<String>,
-    since: Option<String>,
-    until: Option<String>,
-    limit: Option<i64>,
-    cursor: Option<i64>,
-    format: Option<String>,
+pub(crate) struct HistoryQuery {
+    pub(crate) feature: Option<String>,
+    pub(crate) part_serial: Option<String>,
+    pub(crate) cell: Option<String>,
+    pub(crate) verdict: Option<String>,
+    pub(crate) since: Option<String>,
+    pub(crate) until: Option<String>,
+    pub(crate) cursor: Option<i64>,
+    pub(crate) limit: Option<i64>,
+    pub(crate) format: Option<String>,
+}
+
+impl HistoryQuery {
+    /// A field's value, trimmed; blank is none.
+    pub(crate) fn given(v: &Option<String>) -> Option<String> {
+        v.as_ref().map(|s| s.trim().to_string()).filter(|s| !s.is_empty())
+    }
+
+    /// The store's filter of these fields and the cursor.
+    ///
+    /// # Errors
+    /// A bad query naming a verdict or time that does not parse.
+    pub(crate) fn filter(&self) -> Result<Filter, ApiError> {
+        let verdict = Self::given(&self.verdict)
+            .map(|v| v.parse::<Verdict>().map_err(|e| bad_query(format!("verdict={e}"))))
+            .transpose()?;
+        Ok(Filter {
+            feature: Self::given(&self.feature),
+            part_serial: Self::given(&self.part_serial),
+            cell: Self::given(&self.cell),
+            verdict,
+            window: window(Self::given(&self.since).as_deref(), Self::given(&self.until).as_deref())?,
+            before_id: self.cursor,
+        })
+    }
 }
 
 pub(super) fn bad_query(detail: impl Into<String>) -> ApiError {
@@ -278,15 +304,11 @@ pub(super) fn with_type(body: impl IntoResponse, content_type: &'static str) -> 
 async fn list_inspections(
     State(state): State<Arc<AppState>>,
     headers: HeaderMap,
-    query: Result<Query<ListQuery>, axum::extract::rejection::QueryRejection>,
+    query: Result<Query<HistoryQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Result<Response, ApiError> {
     state.authorize(&headers, Role::Viewer)?;
     let Query(q) = query.map_err(|e| bad_query(e.body_text()))?;
-    let verdict = q
-        .verdict
-        .as_deref()
-        .map(|v| v.parse::<Verdict>().map_err(|e| bad_query(format!("verdict={e}"))))
-        .transpose()?;
+    let filter = q.filter()?;
     let limit = q.limit.unwrap_or(50);
     if !(1..=1000).contains(&limit) {
         return Err(bad_query(format!("limit={limit} is not within 1..=1000")));
@@ -294,14 +316,6 @@ async fn list_inspections(
     if let Some(f) = q.format.as_deref().filter(|f| *f != "csv" && *f != "json") {
         return Err(bad_query(format!("format={f:?} is not csv or json")));
     }
-    let filter = Filter {
-        feature: q.feature,
-        part_serial: q.part_serial,
-        cell: q.cell,
-        verdict,
-        window: window(q.since.as_deref(), q.until.as_deref())?,
-        before_id: q.cursor,
-    };
     let rows = state.inspector.history(&filter, limit + 1).await?;
     let more = rows.len() as i64 > limit;
     let rows = &rows[..rows.len().min(limit as usize)];

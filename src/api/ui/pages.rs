@@ -5,7 +5,7 @@
 use super::charts::{self, Used};
 use super::{Page, layout, viewer};
 use crate::api::AppState;
-use crate::api::handlers::{bad_query, parse_id, to_csv, window, with_type};
+use crate::api::handlers::{HistoryQuery, bad_query, parse_id, to_csv, with_type};
 use crate::app::ImageKind;
 use crate::app::process::{Characteristic, SpcQuery};
 use crate::inspect::Verdict;
@@ -149,52 +149,18 @@ pub(crate) async fn overview(State(state): State<Arc<AppState>>, headers: Header
     Ok(layout("Overview", page).into_response())
 }
 
-/// The history's filters, as the API takes them.
-#[derive(Debug, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub(crate) struct HistoryQuery {
-    feature: Option<String>,
-    part_serial: Option<String>,
-    cell: Option<String>,
-    verdict: Option<String>,
-    since: Option<String>,
-    until: Option<String>,
-    cursor: Option<i64>,
-}
-
-impl HistoryQuery {
-    /// Empty fields of the form are no filter.
-    fn given(v: &Option<String>) -> Option<String> {
-        v.as_ref().map(|s| s.trim().to_string()).filter(|s| !s.is_empty())
-    }
-
-    fn filter(&self) -> Result<Filter, crate::api::ApiError> {
-        let verdict = Self::given(&self.verdict)
-            .map(|v| v.parse::<Verdict>().map_err(|e| bad_query(format!("verdict={e}"))))
-            .transpose()?;
-        Ok(Filter {
-            feature: Self::given(&self.feature),
-            part_serial: Self::given(&self.part_serial),
-            cell: Self::given(&self.cell),
-            verdict,
-            window: window(Self::given(&self.since).as_deref(), Self::given(&self.until).as_deref())?,
-            before_id: self.cursor,
-        })
-    }
-
-    /// The query string of these filters (without the cursor), encoded.
-    fn query_string(&self) -> String {
-        let fields = [
-            ("feature", &self.feature),
-            ("part_serial", &self.part_serial),
-            ("cell", &self.cell),
-            ("verdict", &self.verdict),
-            ("since", &self.since),
-            ("until", &self.until),
-        ];
-        let given = fields.iter().filter_map(|(k, v)| Self::given(v).map(|v| (*k, v)));
-        given.map(|(k, v)| format!("{k}={}", encode(&v))).collect::<Vec<_>>().join("&")
-    }
+/// The query string of a history query's filters (without the cursor), encoded.
+fn query_string(q: &HistoryQuery) -> String {
+    let fields = [
+        ("feature", &q.feature),
+        ("part_serial", &q.part_serial),
+        ("cell", &q.cell),
+        ("verdict", &q.verdict),
+        ("since", &q.since),
+        ("until", &q.until),
+    ];
+    let given = fields.iter().filter_map(|(k, v)| HistoryQuery::given(v).map(|v| (*k, v)));
+    given.map(|(k, v)| format!("{k}={}", encode(&v))).collect::<Vec<_>>().join("&")
 }
 
 /// Percent-encodes a query value.
@@ -259,6 +225,9 @@ async fn history_rows(
 ) -> Result<(HistoryQuery, Vec<StoredInspection>), super::PageError> {
     viewer(state, headers)?;
     let Query(q) = query.map_err(|e| bad_query(e.body_text()))?;
+    if q.limit.is_some() || q.format.is_some() {
+        return Err(bad_query("limit and format are for /v1/inspections: a page shows 100 rows").into());
+    }
     let rows = state.inspector.history(&q.filter()?, limit).await?;
     Ok((q, rows))
 }
@@ -273,7 +242,7 @@ pub(crate) async fn history(
     let (q, rows) = history_rows(&state, &headers, query, PAGE_ROWS + 1).await?;
     let more = rows.len() as i64 > PAGE_ROWS;
     let rows = &rows[..rows.len().min(PAGE_ROWS as usize)];
-    let filters = q.query_string();
+    let filters = query_string(&q);
     // Pinned to the rows shown: inspections stored after the page was made are not in it.
     let csv_cursor = rows.first().map(|r| format!("&cursor={}", r.id + 1)).unwrap_or_default();
     let page = html! {
