@@ -14,6 +14,14 @@ use holesight::vision::{Gray, ImageRole};
 use std::path::Path;
 use std::time::Instant;
 
+/// Both images of a capture, one after the other on this core.
+fn decode_pair(laser_png: &[u8], led_png: &[u8]) -> (Gray, Gray) {
+    (
+        Gray::decode(laser_png, ImageRole::Laser, 1 << 26).unwrap(),
+        Gray::decode(led_png, ImageRole::Led, 1 << 26).unwrap(),
+    )
+}
+
 fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, f64) {
     let mut samples = Vec::with_capacity(runs);
     for _ in 0..runs {
@@ -45,12 +53,7 @@ fn mitsuba(dir: &Path) {
     for c in &set.dataset.captures {
         let (laser_png, led_png) =
             (std::fs::read(set.path(&c.laser_image)).unwrap(), std::fs::read(set.path(&c.led_image)).unwrap());
-        let decode = || {
-            (
-                Gray::decode(&laser_png, ImageRole::Laser, 1 << 26).unwrap(),
-                Gray::decode(&led_png, ImageRole::Led, 1 << 26).unwrap(),
-            )
-        };
+        let decode = || decode_pair(&laser_png, &led_png);
         let (decode_s, _) = time(RUNS, decode);
         let (laser, led) = decode();
         let options = MeasureOptions::default();
@@ -91,12 +94,7 @@ fn main() {
     for case in &cases {
         let r = case.render(&calib);
         let (laser_png, led_png) = (r.laser.to_png_8bit(), r.led.to_png_8bit());
-        let (decode, _) = time(30, || {
-            (
-                Gray::decode(&laser_png, ImageRole::Laser, 1 << 26).unwrap(),
-                Gray::decode(&led_png, ImageRole::Led, 1 << 26).unwrap(),
-            )
-        });
+        let (decode, _) = time(30, || decode_pair(&laser_png, &led_png));
         let options = MeasureOptions::default();
         let (m, p90) = time(30, || measure(&calib, &r.laser, &r.led, &options).unwrap());
         println!(

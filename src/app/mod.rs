@@ -480,13 +480,9 @@ impl Inspector {
         feature: &str,
         window: &TimeWindow,
     ) -> Result<(Feature, Vec<Measured>, VerdictCounts), InspectError> {
-        let f = self
-            .parts
-            .plan
-            .feature(feature)
-            .cloned()
-            .ok_or_else(|| InspectError::NotFound(format!("no feature {feature:?}")))?;
-        let (rows, counts) = self.parts.store.for_stats(feature, window, IdRange::default()).await?;
+        let f = self.plan_feature(feature)?.clone();
+        let rows = self.parts.store.for_stats(feature, window, IdRange::default()).await?;
+        let counts = self.parts.store.counts(feature, window, IdRange::default()).await?;
         Ok((f, rows, counts))
     }
 
@@ -577,7 +573,7 @@ impl Inspector {
         set_by: &str,
     ) -> Result<StoredBaseline, InspectError> {
         let f = self.plan_feature(feature)?;
-        let (rows, _) = self.parts.store.for_stats(feature, &range.window, range.ids()).await?;
+        let rows = self.parts.store.for_stats(feature, &range.window, range.ids()).await?;
         let points = process::production_points(f, &rows);
         let baseline = process::baseline_of(f, &points, range, set_by, UtcTime::now())
             .map_err(|e| InspectError::bad(BadRequestKind::BadQuery, format!("baseline: {e}")))?;

@@ -853,7 +853,7 @@ pub async fn feature_spc(
     window: &TimeWindow,
     query: &SpcQuery,
 ) -> Result<FeatureSpc, StoreError> {
-    let (rows, _) = store.for_stats(&feature.id, window, IdRange::default()).await?;
+    let rows = store.for_stats(&feature.id, window, IdRange::default()).await?;
     let baseline = store.baseline(&feature.id).await?;
     let mut master_rows = Vec::new();
     for m in &feature.masters {

@@ -460,17 +460,12 @@ pub trait InspectionStore: Send + Sync {
     async fn list(&self, filter: &Filter, limit: i64) -> Result<Vec<StoredInspection>, StoreError>;
 
     /// For statistics of a feature: per part serial the last measured inspection (pass or
-    /// fail) in the window and the id range, in time order; and the counts of every verdict in
-    /// them.
+    /// fail) in the window and the id range, in time order (the counts of every verdict are
+    /// [`InspectionStore::counts`], for the callers that show them).
     ///
     /// # Errors
     /// As [`InspectionStore::list`].
-    async fn for_stats(
-        &self,
-        feature: &str,
-        window: &TimeWindow,
-        ids: IdRange,
-    ) -> Result<(Vec<Measured>, VerdictCounts), StoreError>;
+    async fn for_stats(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<Vec<Measured>, StoreError>;
 
     /// The counts of every verdict of a feature in the window and the id range.
     ///

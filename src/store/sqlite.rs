@@ -369,12 +369,7 @@ impl InspectionStore for SqliteStore {
         inspections_of(&rows)
     }
 
-    async fn for_stats(
-        &self,
-        feature: &str,
-        window: &TimeWindow,
-        ids: IdRange,
-    ) -> Result<(Vec<Measured>, VerdictCounts), StoreError> {
+    async fn for_stats(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<Vec<Measured>, StoreError> {
         // "The last inspection of a part within the window and the ids": one grouping pass
         // over the feature's index (a correlated subquery per row took 113 s on 20 000 rows).
         let mut c = Clauses {
@@ -387,9 +382,7 @@ impl InspectionStore for SqliteStore {
         c.window("", window);
         c.ids("", ids);
         c.sql.push_str(" GROUP BY COALESCE(part_serial, '#' || id)) ORDER BY created_at, id");
-        let rows = c.query().fetch_all(&self.pool).await?;
-        let measured = rows.iter().map(measured_of).collect::<Result<_, _>>()?;
-        Ok((measured, self.counts(feature, window, ids).await?))
+        c.query().fetch_all(&self.pool).await?.iter().map(measured_of).collect()
     }
 
     async fn counts(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<VerdictCounts, StoreError> {
@@ -580,7 +573,8 @@ mod tests {
         assert!(matches!(refused, Err(StoreError::Body(_))), "{refused:?}");
         assert_eq!(store.by_key(&r2.key).await.unwrap(), None, "rolled back");
         let window = TimeWindow { since: Some(UtcTime::parse_rfc3339("2026-12-16T08:00:00Z").unwrap()), until: None };
-        let (rows, counts) = store.for_stats("PH001", &window, IdRange::default()).await.unwrap();
+        let rows = store.for_stats("PH001", &window, IdRange::default()).await.unwrap();
+        let counts = store.counts("PH001", &window, IdRange::default()).await.unwrap();
         assert_eq!((rows.len(), counts), (1, VerdictCounts { pass: 1, fail: 0, error: 0 }));
     }
 
