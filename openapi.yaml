@@ -17,7 +17,7 @@ paths:
         '200': { description: alive, content: { application/json: { schema: { $ref: '#/components/schemas/Status' } } } }
   /readyz:
     get:
-      summary: Readiness (database answers, image folder takes a probe file, no storage fault in the last 5 s; calibration and plan loaded).
+      summary: Readiness (database answers, image folder takes a probe file, no storage fault in the last 5 s; calibration and plan loaded), naming the database engine and where the images are.
       responses:
         '200': { description: ready, content: { application/json: { schema: { $ref: '#/components/schemas/Status' } } } }
         '503': { $ref: '#/components/responses/Problem' }
@@ -316,6 +316,8 @@ components:
       properties:
         status: { type: string }
         features: { type: integer }
+        database: { type: string, enum: [sqlite, postgresql], description: the database engine of the history }
+        images: { type: string, description: 'where the images are: an image folder, or the database''s images table' }
     Problem:
       type: object
       additionalProperties: false

@@ -459,7 +459,7 @@ fn main() {
     let captures = render_captures(&dir.join("ds"));
     let body_mib = inspection_body(&captures[0], "c", "r").1.len() as f64 / (1024.0 * 1024.0);
     let config = http::config_file(&dir, &format!("workers = {}\nmax_body_mib = 64\n", args.workers));
-    let server = http::Server::start(&config, &dir.join("load.db"));
+    let server = http::Server::start(&config, dir.join("load.db"));
     warm_up(&server, &captures);
     let rss_idle_mib = proc_status_mib(server.pid(), "VmRSS").unwrap_or(f64::NAN);
     println!("machine: {}", machine());

@@ -36,7 +36,7 @@ fn main() {
     let laser = std::fs::read(dir.join("ds").join(&c.laser_image)).unwrap();
     let led = std::fs::read(dir.join("ds").join(&c.led_image)).unwrap();
     let config = http::config_file(&dir, "workers = 4\nmax_body_mib = 32\n");
-    let server = http::Server::start(&config, &dir.join("bench.db"));
+    let server = http::Server::start(&config, dir.join("bench.db"));
     let post = |k: usize| {
         let meta = serde_json::json!({"request_id": format!("bench-{k}"), "cell": "bench", "part_serial": format!("B{k}"), "feature": "PH003", "joints": c.joints}).to_string();
         let (ct, body) = http::multipart(&[("laser", &laser), ("led", &led), ("meta", meta.as_bytes())]);

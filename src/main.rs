@@ -9,9 +9,10 @@ use holesight::dataset::Frame;
 use holesight::measure::record::{DEFAULT_MAX_PIXELS, frames_at, measure_capture};
 use holesight::measure::{MeasureOptions, Method};
 use holesight::robot::{LinkNames, PoseConventions, Robot, RobotPose};
-use holesight::settings::{Overrides, Settings};
+use holesight::settings::{DatabaseLocation, Overrides, Settings};
 use holesight::store::{
-    ImageStore, InspectionStore, StoredCalibration,
+    ImageStore, Images, InspectionStore, PgStore, StoredCalibration,
+    postgres::shown_url,
     sqlite::{OpenMode, SqliteStore},
 };
 use holesight::wire::MeasurementRecord;
@@ -55,6 +56,45 @@ enum Command {
     /// rule violations, capability and the statements (drift, shift, oscillation, stable), as
     /// `GET /v1/features/{id}/spc` answers them. Reads the database read-only.
     Spc(SpcArgs),
+    /// The database: migrate its schema, or copy a history from one database to another.
+    #[command(subcommand)]
+    Db(DbCommand),
+}
+
+#[derive(Subcommand)]
+enum DbCommand {
+    /// Create or migrate a database to this build's schema (as `serve` does at start-up) and
+    /// print its version.
+    Migrate(DbMigrateArgs),
+    /// Copy every inspection with its calibration and images from one database to another
+    /// (e.g. a cell's SQLite file into the plant's PostgreSQL database), then verify each row
+    /// and image in the target. Inspections already in the target (by cell and request_id)
+    /// are not copied again; a target that holds one with other content stops the copy.
+    Copy(DbCopyArgs),
+}
+
+#[derive(Args)]
+struct DbMigrateArgs {
+    /// The database: a SQLite file, a `sqlite:` URL or a `postgres://` URL.
+    #[arg(long)]
+    database: String,
+}
+
+#[derive(Args)]
+struct DbCopyArgs {
+    /// The source: a SQLite file, a `sqlite:` URL or a `postgres://` URL (read-only).
+    #[arg(long)]
+    from: String,
+    /// The target, created or migrated when needed.
+    #[arg(long)]
+    to: String,
+    /// Image folder of the source (default: `images/` beside a SQLite file; PostgreSQL's
+    /// images table).
+    #[arg(long)]
+    from_images: Option<PathBuf>,
+    /// Image folder of the target (the same defaults).
+    #[arg(long)]
+    to_images: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -780,22 +820,20 @@ fn run_serve(args: &ServeArgs) -> Result<ExitCode> {
 }
 
 async fn serve(settings: Settings, loaded: Loaded) -> Result<()> {
-    let database = settings.database_location.sqlite_path();
-    let store = SqliteStore::open(database, OpenMode::Migrate).await?;
+    let (store, images) =
+        open_history(&settings.database_location, settings.images_dir.as_deref(), OpenMode::Migrate).await?;
     let calibration_hash = holesight::store::sha256_hex(&[
         loaded.calibration.sensor_toml.as_bytes(),
         &[0],
         loaded.calibration.urdf.as_bytes(),
     ]);
     store.put_calibration(&calibration_hash, &loaded.calibration).await?;
-    let images = ImageStore::open(&settings.images_dir)
-        .with_context(|| format!("image folder {}", settings.images_dir.display()))?;
     let inspector = Arc::new(Inspector::new(InspectorParts {
         calib: loaded.calib,
         robot: loaded.robot,
         plan: loaded.plan,
         calibration_hash,
-        store: Arc::new(store),
+        store,
         images,
         limits: Limits {
             workers: settings.workers,
@@ -814,7 +852,8 @@ async fn serve(settings: Settings, loaded: Loaded) -> Result<()> {
     let listener =
         tokio::net::TcpListener::bind(settings.bind).await.with_context(|| format!("binding {}", settings.bind))?;
     let local = listener.local_addr()?;
-    let pruning = tokio::spawn(prune_images(Arc::clone(&inspector), settings.image_retention, settings.prune_interval));
+    let retention = (settings.image_retention, settings.inspection_retention);
+    let pruning = tokio::spawn(upkeep(Arc::clone(&inspector), retention, settings.prune_interval));
     let state = Arc::new(holesight::api::AppState {
         inspector: Arc::clone(&inspector),
         tokens: settings.tokens.clone(),
@@ -833,15 +872,63 @@ async fn serve(settings: Settings, loaded: Loaded) -> Result<()> {
 }
 
 /// Deletes images older than the retention, at start-up and then on an interval.
-async fn prune_images(inspector: Arc<Inspector>, keep: std::time::Duration, every: std::time::Duration) {
+/// The history's upkeep, now and then every `every`: partitions ahead, retention.
+async fn upkeep(
+    inspector: Arc<Inspector>,
+    (image_keep, inspection_keep): (std::time::Duration, Option<std::time::Duration>),
+    every: std::time::Duration,
+) {
     let mut tick = tokio::time::interval(every);
     loop {
         tick.tick().await;
-        match inspector.prune_images(keep).await {
-            Ok(n) => tracing::info!(removed = n, "image retention"),
-            Err(e) => tracing::error!(error = %e, "image retention"),
+        match inspector.upkeep(image_keep, inspection_keep).await {
+            Ok((images, inspections)) => tracing::info!(images, inspections, "upkeep: removed after retention"),
+            Err(e) => tracing::error!(error = %e, "upkeep"),
         }
     }
+}
+
+/// Opens the history and its images: a SQLite file with its image folder, or a PostgreSQL
+/// database with its images in the database unless a (shared) folder is named.
+async fn open_history(
+    location: &DatabaseLocation,
+    images_dir: Option<&Path>,
+    mode: OpenMode,
+) -> Result<(Arc<dyn InspectionStore>, Images)> {
+    let folder = |dir: &Path| {
+        let images = match mode {
+            OpenMode::Migrate => ImageStore::open(dir),
+            OpenMode::ReadOnly => ImageStore::existing(dir),
+        };
+        images.map(Images::Folder).with_context(|| format!("image folder {}", dir.display()))
+    };
+    match location {
+        DatabaseLocation::Sqlite(path) => {
+            let store = SqliteStore::open(path, mode).await?;
+            let images = folder(images_dir.unwrap_or(&path.parent().unwrap_or(Path::new("")).join("images")))?;
+            Ok((Arc::new(store), images))
+        }
+        DatabaseLocation::Postgres(url) => {
+            let store = open_postgres(url, mode).await?;
+            let images = match images_dir {
+                Some(dir) => folder(dir)?,
+                None => Images::Database(store.clone()),
+            };
+            Ok((Arc::new(store), images))
+        }
+    }
+}
+
+/// Opens the history without its images (for the commands that read numbers only).
+async fn open_store(location: &DatabaseLocation, mode: OpenMode) -> Result<Arc<dyn InspectionStore>> {
+    Ok(match location {
+        DatabaseLocation::Sqlite(path) => Arc::new(SqliteStore::open(path, mode).await?),
+        DatabaseLocation::Postgres(url) => Arc::new(open_postgres(url, mode).await?),
+    })
+}
+
+async fn open_postgres(url: &str, mode: OpenMode) -> Result<PgStore> {
+    PgStore::open(url, mode).await.with_context(|| format!("database {}", shown_url(url)))
 }
 
 async fn shutdown_signal() {
@@ -865,19 +952,18 @@ fn run_export(args: &ExportArgs) -> Result<ExitCode> {
     let overrides = Overrides { bind: None, database: args.database.clone() };
     let mut settings = Settings::load(args.config.as_deref(), &overrides)?;
     if let Some(images) = &args.images {
-        settings.images_dir = images.clone();
+        settings.images_dir = Some(images.clone());
     }
     let filter = holesight::store::Filter {
         feature: args.feature.clone(),
         window: window_of(&args.since, &args.until)?,
         ..Default::default()
     };
-    let database = settings.database_location.sqlite_path();
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let summary = runtime.block_on(async {
-        let store = SqliteStore::open(database, OpenMode::ReadOnly).await?;
-        let images = ImageStore::existing(&settings.images_dir)?;
-        let summary = holesight::app::export::export(&store, &images, &filter, &settings.links, &args.dir).await;
+        let (store, images) =
+            open_history(&settings.database_location, settings.images_dir.as_deref(), OpenMode::ReadOnly).await?;
+        let summary = holesight::app::export::export(&*store, &images, &filter, &settings.links, &args.dir).await;
         store.close().await;
         Ok::<_, anyhow::Error>(summary?)
     })?;
@@ -913,8 +999,8 @@ fn run_spc(args: &SpcArgs) -> Result<ExitCode> {
     let window = window_of(&args.since, &args.until)?;
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
     let spc = runtime.block_on(async {
-        let store = SqliteStore::open(settings.database_location.sqlite_path(), OpenMode::ReadOnly).await?;
-        let spc = process::feature_spc(&store, feature, &window, &query).await;
+        let store = open_store(&settings.database_location, OpenMode::ReadOnly).await?;
+        let spc = process::feature_spc(&*store, feature, &window, &query).await;
         store.close().await;
         Ok::<_, anyhow::Error>(spc?)
     })?;
@@ -923,6 +1009,65 @@ fn run_spc(args: &SpcArgs) -> Result<ExitCode> {
     } else {
         print!("{}", spc_text::render(&spc, args.last));
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A database given on the command line.
+fn database_arg(flag: &str, text: &str) -> Result<DatabaseLocation> {
+    DatabaseLocation::parse(text).map_err(|e| anyhow::anyhow!("{flag}: {e}"))
+}
+
+fn run_db_migrate(args: &DbMigrateArgs) -> Result<ExitCode> {
+    let location = database_arg("--database", &args.database)?;
+    let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let version = runtime.block_on(async {
+        let store = open_store(&location, OpenMode::Migrate).await?;
+        let version = store.schema_version().await;
+        store.close().await;
+        Ok::<_, anyhow::Error>(version?)
+    })?;
+    println!("database at schema version {version}");
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run_db_copy(args: &DbCopyArgs) -> Result<ExitCode> {
+    let (from, to) = (database_arg("--from", &args.from)?, database_arg("--to", &args.to)?);
+    if from == to {
+        bail!("--from and --to are the same database");
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let summary = runtime.block_on(async {
+        let (source, source_images) = open_history(&from, args.from_images.as_deref(), OpenMode::ReadOnly).await?;
+        let (target, target_images) = open_history(&to, args.to_images.as_deref(), OpenMode::Migrate).await?;
+        let progress = |n: usize| {
+            if n % 1000 == 0 {
+                eprintln!("{n} inspections");
+            }
+        };
+        let summary =
+            holesight::app::copy::copy((&*source, &source_images), (&*target, &target_images), &progress).await;
+        source.close().await;
+        target.close().await;
+        Ok::<_, anyhow::Error>(summary?)
+    })?;
+    let s = &summary;
+    println!(
+        "{} inspections in the source: {} copied, {} already in the target; {} calibrations, {} images copied{}",
+        s.inspections,
+        s.copied,
+        s.present,
+        s.calibrations,
+        s.images,
+        if s.images_gone > 0 {
+            format!(", {} images no longer kept by the source", s.images_gone)
+        } else {
+            String::new()
+        }
+    );
+    println!(
+        "verified: {} inspections (record and body) and {} images (sha256) in the target",
+        s.verified_inspections, s.verified_images
+    );
     Ok(ExitCode::SUCCESS)
 }
 
@@ -1014,14 +1159,32 @@ fn main() -> ExitCode {
         Command::Serve(args) => run_serve(args),
         Command::Export(args) => run_export(args),
         Command::Spc(args) => run_spc(args),
+        Command::Db(DbCommand::Migrate(args)) => run_db_migrate(args),
+        Command::Db(DbCommand::Copy(args)) => run_db_copy(args),
         Command::Calibrate(CalibrateCommand::Sensor(args)) => run_calibrate_sensor(args),
         Command::Calibrate(CalibrateCommand::Robot(args)) => run_calibrate_robot(args),
     };
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", causes(&e));
             ExitCode::from(2)
         }
     }
+}
+
+/// An error and its causes, each said once (a cause whose text its error already quotes, as
+/// sqlx's and the store's do, is not repeated).
+fn causes(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !out.contains(&text) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&text);
+        }
+    }
+    out
 }

@@ -93,11 +93,13 @@ impl std::fmt::Debug for Token {
     }
 }
 
-/// Where the database is. Only SQLite is supported.
+/// Where the database is.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum DatabaseLocation {
     /// A SQLite file, from a path or a `sqlite:` / `sqlite://` URL.
     Sqlite(PathBuf),
+    /// A PostgreSQL database, by its `postgres://` (or `postgresql://`) URL as given.
+    Postgres(String),
 }
 
 impl DatabaseLocation {
@@ -106,13 +108,17 @@ impl DatabaseLocation {
     /// taken for a path.
     ///
     /// # Errors
-    /// A sentence saying what is wrong: PostgreSQL (`postgres://`, `postgresql://`) is not
-    /// supported yet; an unknown URL scheme; an empty path; an in-memory database (it would be
+    /// A sentence saying what is wrong: a PostgreSQL URL without `//` and a host; an unknown
+    /// URL scheme; an empty path; an in-memory database (it would be
     /// lost, and every connection would see its own); URL query parameters.
     pub fn parse(text: &str) -> Result<Self, String> {
         let lower = text.to_ascii_lowercase();
         if lower.starts_with("postgres:") || lower.starts_with("postgresql:") {
-            return Err("PostgreSQL is not supported yet; give a SQLite file".into());
+            let rest = text.split_once(':').map_or("", |(_, r)| r);
+            return match rest.strip_prefix("//") {
+                Some(r) if !r.is_empty() => Ok(DatabaseLocation::Postgres(text.to_string())),
+                _ => Err("a PostgreSQL database is a URL like postgres://user@host:5432/holesight".into()),
+            };
         }
         let path = if let Some(rest) =
             strip_prefix_ignore_case(text, "sqlite://").or_else(|| strip_prefix_ignore_case(text, "sqlite:"))
@@ -135,10 +141,11 @@ impl DatabaseLocation {
         Ok(DatabaseLocation::Sqlite(PathBuf::from(path)))
     }
 
-    /// The SQLite file.
-    pub fn sqlite_path(&self) -> &Path {
+    /// The SQLite file; `None` for PostgreSQL.
+    pub fn sqlite_path(&self) -> Option<&Path> {
         match self {
-            DatabaseLocation::Sqlite(p) => p,
+            DatabaseLocation::Sqlite(p) => Some(p),
+            DatabaseLocation::Postgres(_) => None,
         }
     }
 }
@@ -288,12 +295,14 @@ pub enum SettingsError {
 pub struct SettingsFile {
     /// `bind`: address and port.
     pub bind: Option<String>,
-    /// `database`: SQLite file or `sqlite:` URL.
+    /// `database`: SQLite file, `sqlite:` URL or `postgres://` URL.
     pub database: Option<String>,
     /// `images_dir`: folder of the images.
     pub images_dir: Option<PathBuf>,
     /// `image_retention_days`: days images are kept.
     pub image_retention_days: Option<f64>,
+    /// `inspection_retention_days`: days inspections are kept (default: for ever).
+    pub inspection_retention_days: Option<f64>,
     /// `sensor`: sensor calibration file.
     pub sensor: Option<PathBuf>,
     /// `urdf`: robot URDF file.
@@ -347,17 +356,22 @@ impl PartialEq for Origins {
 pub struct Settings {
     /// Address to bind (`bind`, `HOLESIGHT_BIND`, `--bind`); loopback unless there are tokens.
     pub bind: SocketAddr,
-    /// The database as given (`database`, `HOLESIGHT_DATABASE`, `--database`): a path or a
-    /// `sqlite:` URL.
+    /// The database as given (`database`, `HOLESIGHT_DATABASE`, `--database`): a path, a
+    /// `sqlite:` URL or a `postgres://` URL.
     pub database: String,
     /// Where the database is, read from [`Settings::database`].
     pub database_location: DatabaseLocation,
     /// Folder of the content-addressed images (`images_dir`, `HOLESIGHT_IMAGES`); default:
-    /// `images/` beside the database file.
-    pub images_dir: PathBuf,
+    /// `images/` beside a SQLite file. `None`: in the PostgreSQL database (its default, since
+    /// instances share no disk); a folder given with PostgreSQL must be shared by every
+    /// instance.
+    pub images_dir: Option<PathBuf>,
     /// How long images are kept (`image_retention_days`, default 90; more than 0 and at most
     /// [`MAX_IMAGE_RETENTION_DAYS`]: images cannot be kept forever, only for a long time).
     pub image_retention: Duration,
+    /// How long inspections are kept (`inspection_retention_days`; default `None`: for ever).
+    /// PostgreSQL drops whole months, SQLite deletes rows.
+    pub inspection_retention: Option<Duration>,
     /// Sensor calibration file (`sensor`).
     pub sensor: PathBuf,
     /// Robot URDF file (`urdf`).
@@ -652,20 +666,28 @@ impl Settings {
         let images_dir = match (env("HOLESIGHT_IMAGES"), file.images_dir) {
             (Some(v), _) => {
                 l.origins.0.insert("images_dir", Origin::Env("HOLESIGHT_IMAGES"));
-                path_given("images_dir", (PathBuf::from(v), Origin::Env("HOLESIGHT_IMAGES")))?
+                Some(path_given("images_dir", (PathBuf::from(v), Origin::Env("HOLESIGHT_IMAGES")))?)
             }
             (None, Some(v)) => {
                 l.origins.0.insert("images_dir", file_origin.clone());
-                path_given("images_dir", (v, file_origin.clone()))?
+                Some(path_given("images_dir", (v, file_origin.clone()))?)
             }
-            (None, None) => match database_location.sqlite_path().parent() {
-                Some(dir) => dir.join("images"),
-                None => PathBuf::from("images"),
-            },
+            (None, None) => database_location
+                .sqlite_path()
+                .map(|db| db.parent().map_or_else(|| PathBuf::from("images"), |dir| dir.join("images"))),
         };
 
         let retention = l.file("image_retention_days", DEFAULT_IMAGE_RETENTION_DAYS, file.image_retention_days);
         let image_retention = positive_seconds("image_retention_days", retention, MAX_IMAGE_RETENTION_DAYS, "days")?;
+        let inspection_retention = match file.inspection_retention_days {
+            Some(days) => Some(positive_seconds(
+                "inspection_retention_days",
+                (days, file_origin.clone()),
+                MAX_IMAGE_RETENTION_DAYS,
+                "days",
+            )?),
+            None => None,
+        };
 
         let sensor = path_given("sensor", l.file("sensor", DEFAULT_SENSOR.into(), file.sensor))?;
         let urdf = path_given("urdf", l.file("urdf", DEFAULT_URDF.into(), file.urdf))?;
@@ -726,6 +748,7 @@ impl Settings {
             database_location,
             images_dir,
             image_retention,
+            inspection_retention,
             sensor,
             urdf,
             features,
@@ -815,7 +838,7 @@ mod tests {
         let s = Settings::default();
         assert_eq!(s.bind, "127.0.0.1:8080".parse().unwrap());
         assert_eq!(s.database_location, DatabaseLocation::Sqlite("data/holesight.db".into()));
-        assert_eq!(s.images_dir, PathBuf::from("data/images"));
+        assert_eq!(s.images_dir, Some(PathBuf::from("data/images")));
         assert_eq!(s.image_retention, Duration::from_secs(90 * 86_400));
         assert_eq!(s.links, LinkNames::default());
         assert_eq!(s.links.flange_link, "tool0");
@@ -933,22 +956,29 @@ mod tests {
     }
 
     #[test]
-    fn a_postgres_or_unknown_url_is_refused_never_taken_for_a_path() {
+    fn a_postgres_url_is_postgres_and_an_unknown_url_is_refused_never_taken_for_a_path() {
+        for url in ["postgres://holesight:secret@db/holesight", "postgresql://db/holesight", "POSTGRES://db/holesight"]
+        {
+            let s = from_file(&format!("database = {url:?}")).unwrap();
+            assert_eq!(s.database_location, DatabaseLocation::Postgres(url.into()));
+            assert_eq!(s.images_dir, None, "images go into the database: instances share no disk");
+        }
+        let shared = from_file("database = \"postgres://db/h\"\nimages_dir = \"/mnt/shared\"").unwrap();
+        assert_eq!(shared.images_dir, Some(PathBuf::from("/mnt/shared")), "a shared folder when named");
         for (url, problem) in [
-            ("postgres://holesight:secret@db/holesight", "PostgreSQL is not supported yet"),
-            ("postgresql://db/holesight", "PostgreSQL is not supported yet"),
-            ("POSTGRES://db/holesight", "PostgreSQL is not supported yet"),
+            ("postgres:holesight", "a PostgreSQL database is a URL like postgres://"),
             ("mysql://db/holesight", "unknown database URL scheme \"mysql\""),
             ("file:///data/holesight.db", "unknown database URL scheme \"file\""),
         ] {
             let text = format!("database = {url:?}");
             let e = refusal(&text);
             assert!(e.starts_with("database = ") && e.contains("in holesight.toml: ") && e.contains(problem), "{e}");
-            assert!(!e.contains("secret"), "a password is never shown: {e}");
         }
-        let from_flag = Overrides { database: Some("postgres://db/x".into()), ..Overrides::default() };
+        let e = refusal("database = \"postgres:secret\"");
+        assert!(!e.contains("secret"), "a password is never shown: {e}");
+        let from_flag = Overrides { database: Some("postgres:x".into()), ..Overrides::default() };
         let e = Settings::from_sources(None, &no_env, &from_flag).unwrap_err().to_string();
-        assert!(e.contains("from --database: PostgreSQL is not supported yet"), "{e}");
+        assert!(e.contains("from --database: a PostgreSQL database is a URL"), "{e}");
     }
 
     #[test]
@@ -967,8 +997,11 @@ mod tests {
             assert!(DatabaseLocation::parse(bad).is_err(), "{bad}");
         }
         let s = from_file("database = \"sqlite:///srv/h.db\"").unwrap();
-        assert_eq!((s.database.as_str(), s.images_dir.as_path()), ("sqlite:///srv/h.db", Path::new("/srv/images")));
-        assert_eq!(from_file("database = \"h.db\"").unwrap().images_dir, PathBuf::from("images"));
+        assert_eq!(
+            (s.database.as_str(), s.images_dir.as_deref()),
+            ("sqlite:///srv/h.db", Some(Path::new("/srv/images")))
+        );
+        assert_eq!(from_file("database = \"h.db\"").unwrap().images_dir, Some(PathBuf::from("images")));
     }
 
     #[test]
@@ -1062,7 +1095,7 @@ mod tests {
         let file = "bind = \"127.0.0.1:1\"\ndatabase = \"file.db\"\nimages_dir = \"file-images\"";
         let s = from_file(file).unwrap();
         assert_eq!(
-            (s.bind.port(), s.database.as_str(), s.images_dir.as_path()),
+            (s.bind.port(), s.database.as_str(), s.images_dir.as_deref().unwrap()),
             (1, "file.db", Path::new("file-images"))
         );
         assert_eq!(s.origin_of("bind"), Origin::File(FILE.into()));
@@ -1074,7 +1107,7 @@ mod tests {
         };
         let s = Settings::from_sources(Some((FILE, file)), &env, &Overrides::default()).unwrap();
         assert_eq!(
-            (s.bind.port(), s.database.as_str(), s.images_dir.as_path()),
+            (s.bind.port(), s.database.as_str(), s.images_dir.as_deref().unwrap()),
             (2, "env/env.db", Path::new("env-images"))
         );
         let flags = Overrides { bind: Some("127.0.0.1:3".into()), database: Some("flag.db".into()) };
@@ -1087,7 +1120,7 @@ mod tests {
         // Without an images folder anywhere, it follows the database from wherever that came.
         let s = Settings::from_sources(None, &|v: &str| (v == "HOLESIGHT_DATABASE").then(|| "env/x.db".into()), &flags)
             .unwrap();
-        assert_eq!(s.images_dir, PathBuf::from("images"), "flag.db has no folder");
+        assert_eq!(s.images_dir, Some(PathBuf::from("images")), "flag.db has no folder");
     }
 
     #[test]

@@ -198,13 +198,30 @@ fn bad_settings_are_refused_at_start_up_naming_the_setting() {
     }
     let here = dir.join("cwd");
     std::fs::create_dir_all(&here).unwrap();
+    // A PostgreSQL URL is a connection (here to a port where nothing listens), never a path.
+    let config = dir.join("absolute.toml");
+    let calib = common::root().join("calib");
+    std::fs::write(
+        &config,
+        format!(
+            "sensor = {:?}\nurdf = {:?}\nfeatures = {:?}\n",
+            calib.join("sensor.toml"),
+            calib.join("robot.urdf"),
+            calib.join("features.toml")
+        ),
+    )
+    .unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_holesight"))
-        .args(["serve", "--bind", "127.0.0.1:0", "--database", "postgres://holesight@127.0.0.1:5432/holesight"])
+        .args(["serve", "--bind", "127.0.0.1:0", "--database", "postgres://holesight:secret@127.0.0.1:1/holesight"])
+        .arg("--config")
+        .arg(&config)
         .current_dir(&here)
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("postgres"), "{}", String::from_utf8_lossy(&out.stderr));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("error: database postgres://holesight:…@127.0.0.1:1/holesight: "), "{stderr}");
+    assert!(stderr.contains("refused") && !stderr.contains("secret"), "{stderr}");
     assert_eq!(std::fs::read_dir(&here).unwrap().count(), 0, "a URL is never taken for a path");
 }
 

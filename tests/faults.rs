@@ -66,7 +66,7 @@ fn temporary_files(images: &Path) -> Vec<PathBuf> {
 }
 
 fn start(dir: &Path, images: &Path, extra: &str) -> Client {
-    Client::start(dir, &dir.join("h.db"), &format!("images_dir = {:?}\n{extra}", images.display().to_string()))
+    Client::start(dir, dir.join("h.db"), &format!("images_dir = {:?}\n{extra}", images.display().to_string()))
 }
 
 #[test]

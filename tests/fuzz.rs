@@ -958,7 +958,7 @@ async fn fuzz_app(name: &str) -> axum::Router {
         plan: FeaturePlan::load(&root.join("calib/features.toml")).unwrap(),
         calibration_hash: "cal".into(),
         store,
-        images: ImageStore::open(&dir.join("images")).unwrap(),
+        images: holesight::store::Images::Folder(ImageStore::open(&dir.join("images")).unwrap()),
         limits: Limits {
             workers: NonZeroUsize::new(2).unwrap(),
             request_timeout: Duration::from_secs(60),

@@ -397,7 +397,7 @@ fn over_a_thousand_malformed_requests_of_over_thirty_kinds_change_nothing() {
     let c = ph001();
     let dir = common::temp_dir("hostile");
     let log = dir.join("server.log");
-    let client = Client::start_logged(&dir, &dir.join("h.db"), "", &log);
+    let client = Client::start_logged(&dir, dir.join("h.db"), "", &log);
     let meta: Value = serde_json::from_slice(&c.meta(0, "r-good", "c1", "S1")).unwrap();
     let stored =
         client.post(&[("laser", &c.laser[0]), ("led", &c.led[0]), ("meta", &meta.to_string().into_bytes())], CELL);

@@ -14,7 +14,7 @@ use holesight::measure::{MeasureError, QualityGates};
 use holesight::plan::FeaturePlan;
 use holesight::robot::Robot;
 use holesight::store::sqlite::{OpenMode, SqliteStore};
-use holesight::store::{ImageStore, InspectionStore, StoredCalibration};
+use holesight::store::{ImageStore, Images, InspectionStore, StoredCalibration};
 use http_body_util::BodyExt;
 use serde_json::{Value, json};
 use std::num::NonZeroUsize;
@@ -112,7 +112,7 @@ async fn app(name: &str, setup: Setup) -> App {
         plan: FeaturePlan::load(&root.join("calib/features.toml")).unwrap(),
         calibration_hash: "cal".into(),
         store: store.clone(),
-        images: ImageStore::open(&images_dir).unwrap(),
+        images: Images::Folder(ImageStore::open(&images_dir).unwrap()),
         limits: Limits {
             workers: NonZeroUsize::new(setup.workers).unwrap(),
             request_timeout: setup.timeout,
@@ -403,7 +403,7 @@ async fn export_refuses_an_inspection_it_cannot_read_back_instead_of_dropping_it
     use holesight::app::export::{ExportError, export};
     let app = app("export", Setup::default()).await;
     let id = call(&app.router, post("r1", 0)).await.json()["id"].as_i64().unwrap();
-    let images = ImageStore::existing(&app.images_dir).unwrap();
+    let images = Images::Folder(ImageStore::existing(&app.images_dir).unwrap());
     let links = holesight::robot::LinkNames::default();
     let out = app.images_dir.parent().unwrap().join("export");
     let summary = export(app.store.as_ref(), &images, &Default::default(), &links, &out).await.unwrap();

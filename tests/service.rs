@@ -1,11 +1,14 @@
 //! The inspection service end to end: the real server on 127.0.0.1 with an ephemeral port and
-//! a fresh SQLite file, synthetic gauge-block captures (some holes displaced or resized so
-//! that they fail) posted over real HTTP, every response validated against `openapi.yaml`.
+//! a fresh database of each backend (a SQLite file; a database of a throwaway PostgreSQL
+//! cluster), synthetic gauge-block captures (some holes displaced or resized so that they
+//! fail) posted over real HTTP, every response validated against `openapi.yaml`. The same
+//! test bodies run on both backends.
 
 mod common;
 
 use common::client::{CELL, Client, VIEWER};
 use common::http::{Response, Server, config_file};
+use common::postgres::{Backend, TestDb};
 use holesight::dataset::{Capture, DatasetDir};
 use holesight::plan::FeaturePlan;
 use holesight::robot::Robot;
@@ -14,8 +17,13 @@ use serde_json::{Value, json};
 use std::path::Path;
 
 /// PH001 from 5 poses (for statistics), the other holes from 1; PH003 displaced 0.3 mm in
-/// its plane (fails position), PH005 0.1 mm larger (fails diameter).
-fn dataset(dir: &Path) -> DatasetDir {
+/// its plane (fails position), PH005 0.1 mm larger (fails diameter). Rendered once per run.
+fn dataset() -> DatasetDir {
+    static DATASET: std::sync::OnceLock<DatasetDir> = std::sync::OnceLock::new();
+    DATASET.get_or_init(|| render_dataset(&common::temp_dir("service-dataset"))).clone()
+}
+
+fn render_dataset(dir: &Path) -> DatasetDir {
     let root = common::root();
     let urdf = std::fs::read_to_string(root.join("calib/robot.urdf")).unwrap();
     let robot = Robot::load(&root.join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0").unwrap();
@@ -51,8 +59,8 @@ fn images(ds: &DatasetDir, c: &Capture) -> (Vec<u8>, Vec<u8>) {
     (common::read(&ds.path(&c.laser_image)), common::read(&ds.path(&c.led_image)))
 }
 
-fn start(dir: &Path, db: &Path) -> Client {
-    Client::start(dir, db, "")
+fn start(dir: &Path, db: &TestDb) -> Client {
+    Client::start(dir, &db.arg, "")
 }
 
 fn count(client: &Client) -> usize {
@@ -66,7 +74,7 @@ fn count(client: &Client) -> usize {
 struct Fixture {
     dir: std::path::PathBuf,
     ds: DatasetDir,
-    db: std::path::PathBuf,
+    db: TestDb,
     client: Client,
     /// Ids of the posted captures, in dataset order.
     ids: Vec<i64>,
@@ -78,9 +86,8 @@ struct Fixture {
 
 const MEASURED: usize = 12;
 
-fn post_everything(dir: &Path) -> Fixture {
-    let ds = dataset(dir);
-    let db = dir.join("data/holesight.db");
+fn post_everything(dir: &Path, db: TestDb) -> Fixture {
+    let ds = dataset();
     let client = start(dir, &db);
     assert_eq!(ds.dataset.captures.len(), MEASURED);
     let mut ids = Vec::new();
@@ -120,9 +127,19 @@ fn section(failures: &mut Vec<String>, name: &str, f: impl FnOnce()) {
 }
 
 #[test]
-fn the_service_end_to_end() {
-    let dir = common::temp_dir("service");
-    let fx = post_everything(&dir);
+fn the_service_end_to_end_on_sqlite() {
+    end_to_end(Backend::Sqlite);
+}
+
+#[test]
+fn the_service_end_to_end_on_postgres() {
+    end_to_end(Backend::Postgres);
+}
+
+fn end_to_end(backend: Backend) {
+    let dir = common::temp_dir(&format!("service-{backend:?}"));
+    let Some(db) = backend.fresh(&dir, "holesight") else { return };
+    let fx = post_everything(&dir, db);
     let mut failures = Vec::new();
     section(&mut failures, "measured and judged", || measured_and_judged(&fx));
     section(&mut failures, "a refused capture", || refused_capture(&fx));
@@ -461,7 +478,7 @@ fn export_replays_the_same_numbers(fx: &Fixture) {
     let export = fx.dir.join("export");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_holesight"))
         .args(["export", "--feature", "PH001", "--database"])
-        .arg(&fx.db)
+        .arg(&fx.db.arg)
         .arg(&export)
         .current_dir(common::root())
         .output()
@@ -490,7 +507,9 @@ fn restart_keeps_everything(fx: Fixture) {
     let before = fx.client.get("/v1/inspections?limit=1000").body;
     let one = fx.client.get(&format!("/v1/inspections/{}", fx.ids[3])).body;
     fx.client.server.stop();
-    assert!(!fx.db.with_extension("db-wal").exists(), "a clean stop closes the database (no WAL left behind)");
+    if let Some(file) = &fx.db.file {
+        assert!(!file.with_extension("db-wal").exists(), "a clean stop closes the database (no WAL left behind)");
+    }
     let client = start(&fx.dir, &fx.db);
     assert_eq!(client.get("/v1/inspections?limit=1000").body, before);
     assert_eq!(client.get(&format!("/v1/inspections/{}", fx.ids[3])).body, one);
@@ -528,7 +547,7 @@ fn send_and_stall(client: &Client, start: &[u8], wait: std::time::Duration) -> (
 #[test]
 fn a_connection_that_stops_in_its_headers_is_closed() {
     let dir = common::temp_dir("slowloris");
-    let client = Client::start(&dir, &dir.join("h.db"), "");
+    let client = Client::start(&dir, dir.join("h.db"), "");
     let start = b"POST /v1/inspections HTTP/1.1\r\nHost: x\r\nContent-Ty";
     let (answer, waited) = send_and_stall(&client, start, std::time::Duration::from_secs(60));
     assert!(answer.is_some(), "the connection was not closed within 60 s");
@@ -541,7 +560,7 @@ fn a_connection_that_stops_in_its_headers_is_closed() {
 #[test]
 fn a_client_that_stalls_its_body_gets_408_not_a_503() {
     let dir = common::temp_dir("stalled-body");
-    let client = Client::start(&dir, &dir.join("h.db"), "request_timeout_s = 1.0\n");
+    let client = Client::start(&dir, dir.join("h.db"), "request_timeout_s = 1.0\n");
     let head = "POST /v1/inspections HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer cell-secret\r\n\
                 Content-Type: multipart/form-data; boundary=b\r\nContent-Length: 100000\r\n\r\n--b\r\n";
     let (answer, waited) = send_and_stall(&client, head.as_bytes(), std::time::Duration::from_secs(20));
@@ -588,17 +607,37 @@ fn a_database_of_a_newer_schema_is_refused_at_start_up() {
             .unwrap();
         pool.close().await;
     });
+    refused_as_newer(&config, &db.display().to_string(), 5);
+}
+
+#[test]
+fn a_postgres_database_of_a_newer_schema_is_refused_at_start_up() {
+    let Some(cluster) = common::postgres::cluster() else { return };
+    let dir = common::temp_dir("newer-schema-pg");
+    let url = cluster.database("newer");
+    let config = config_file(&dir, "");
+    Server::start(&config, &url).stop();
+    cluster.psql(
+        &url,
+        "INSERT INTO _sqlx_migrations (version, description, success, checksum, execution_time) \
+         VALUES (99, 'future', true, '\\x00', 0)",
+    );
+    refused_as_newer(&config, &url, 1);
+}
+
+/// `serve` on a database a newer holesight migrated exits 2, naming both versions.
+fn refused_as_newer(config: &Path, database: &str, known: i64) {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_holesight"))
         .args(["serve", "--bind", "127.0.0.1:0", "--config"])
-        .arg(&config)
+        .arg(config)
         .arg("--database")
-        .arg(&db)
+        .arg(database)
         .current_dir(common::root())
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("has schema version 99, newer than this build knows (5)"), "{stderr}");
+    assert!(stderr.contains(&format!("has schema version 99, newer than this build knows ({known})")), "{stderr}");
 }
 
 #[test]

@@ -180,7 +180,7 @@ fn hostile_serial(browser: &Browser, base: &str) {
 fn the_pages_in_a_browser_show_what_the_api_returns() {
     let Some(browser) = Browser::start() else { return };
     let dir = common::temp_dir("ui");
-    let client = Client::start(&dir, &dir.join("h.db"), "");
+    let client = Client::start(&dir, dir.join("h.db"), "");
     let refused = seed(&client);
     let base = format!("http://{}", client.server.addr);
     login(&browser, &base);

@@ -68,8 +68,16 @@ async fn healthz() -> Json<serde_json::Value> {
 
 async fn readyz(State(state): State<Arc<AppState>>) -> Response {
     match state.inspector.ready().await {
-        Ok(()) => Json(serde_json::json!({"status": "ready", "features": state.inspector.plan().features.len()}))
-            .into_response(),
+        Ok(()) => {
+            let (database, images) = state.inspector.storage();
+            Json(serde_json::json!({
+                "status": "ready",
+                "features": state.inspector.plan().features.len(),
+                "database": database,
+                "images": images,
+            }))
+            .into_response()
+        }
         Err(e) => {
             tracing::warn!(error = %e, "not ready");
             let mut response = problem(

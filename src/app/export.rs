@@ -5,7 +5,7 @@
 use super::Meta;
 use crate::dataset::{Capture, DATASET_FORMAT, Dataset, DatasetDir, RobotRef};
 use crate::robot::{LinkNames, Robot, UrdfModel};
-use crate::store::{Filter, ImageStore, InspectionStore, StoreError, StoredCalibration, StoredInspection};
+use crate::store::{Filter, Images, InspectionStore, StoreError, StoredCalibration, StoredInspection};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -56,7 +56,7 @@ fn write(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
 /// calibration that is not stored, a file that cannot be written.
 pub async fn export(
     store: &dyn InspectionStore,
-    images: &ImageStore,
+    images: &Images,
     filter: &Filter,
     links: &LinkNames,
     out: &Path,
@@ -79,14 +79,14 @@ pub async fn export(
     for (hash, calibration) in &calibrations {
         let dir = if several { out.join(&hash[..12.min(hash.len())]) } else { out.to_path_buf() };
         let of_this: Vec<&StoredInspection> = rows.iter().filter(|r| &r.record.calibration_hash == hash).collect();
-        let n = export_one(images, calibration, hash, &of_this, links, &dir, &mut summary.images_gone)?;
+        let n = export_one(images, calibration, hash, &of_this, links, &dir, &mut summary.images_gone).await?;
         summary.datasets.push((dir, n));
     }
     Ok(summary)
 }
 
-fn export_one(
-    images: &ImageStore,
+async fn export_one(
+    images: &Images,
     calibration: &StoredCalibration,
     hash: &str,
     rows: &[&StoredInspection],
@@ -104,9 +104,10 @@ fn export_one(
         .map_err(|e| ExportError::Inspection { id: rows.first().map_or(0, |r| r.id), message: e.to_string() })?;
     let mut captures = Vec::new();
     for r in rows {
-        let read =
-            |sha: &str| images.get(sha).map_err(|e| ExportError::Inspection { id: r.id, message: e.to_string() });
-        let (Some(laser), Some(led)) = (read(&r.record.laser_sha256)?, read(&r.record.led_sha256)?) else {
+        let read = async |sha: &str| {
+            images.get(sha).await.map_err(|e| ExportError::Inspection { id: r.id, message: e.to_string() })
+        };
+        let (Some(laser), Some(led)) = (read(&r.record.laser_sha256).await?, read(&r.record.led_sha256).await?) else {
             images_gone.push(r.id);
             continue;
         };

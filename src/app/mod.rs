@@ -5,6 +5,7 @@
 //! with its body. Front ends keep to parsing their protocol and mapping [`InspectError`].
 
 pub mod body;
+pub mod copy;
 pub mod export;
 mod inflight;
 pub mod process;
@@ -23,7 +24,7 @@ use crate::measure::{ErrorKind, MeasureError, MeasureOptions, Method, QualityGat
 use crate::plan::{Feature, FeaturePlan};
 use crate::robot::{Robot, RobotFrames};
 use crate::store::{
-    BaselineRange, Filter, IdRange, ImageStore, InspectionRecord, InspectionStore, Measured, Numbers, StoreError,
+    BaselineRange, Filter, IdRange, Images, InspectionRecord, InspectionStore, Measured, Numbers, StoreError,
     StoredBaseline, StoredInspection, TimeWindow, VerdictCounts,
 };
 use crate::time::UtcTime;
@@ -206,7 +207,7 @@ pub struct InspectorParts {
     /// The history.
     pub store: Arc<dyn InspectionStore>,
     /// The image files.
-    pub images: ImageStore,
+    pub images: Images,
     /// Limits.
     pub limits: Limits,
     /// Quality gates of the measurement.
@@ -303,9 +304,8 @@ impl Inspector {
     pub async fn ready(&self) -> Result<(), InspectError> {
         let unavailable = |what: String| InspectError::Unavailable(what);
         self.parts.store.ready().await.map_err(|e| unavailable(e.to_string()))?;
-        let images = self.parts.images.clone();
-        let dir = images.dir().display().to_string();
-        blocking(move || images.probe()).await?.map_err(|e| unavailable(format!("image folder {dir}: {e}")))?;
+        let images = &self.parts.images;
+        images.probe().await.map_err(|e| unavailable(format!("{}: {e}", images.describe())))?;
         let fault = self.storage_fault.lock().map_err(|_| InspectError::Internal("fault state poisoned".into()))?;
         match fault.as_ref() {
             Some((at, what)) if at.elapsed() < STORAGE_FAULT_HOLD => Err(unavailable(format!(
@@ -427,12 +427,9 @@ impl Inspector {
 
     /// Both images, durably, before their row.
     async fn put_images(&self, request: &InspectionRequest, valid: &ValidRequest) -> Result<(), InspectError> {
-        let images = self.parts.images.clone();
         let files =
-            [(valid.laser_sha256.clone(), request.laser.clone()), (valid.led_sha256.clone(), request.led.clone())];
-        blocking(move || files.iter().try_for_each(|(sha, bytes)| images.put(sha, bytes)))
-            .await?
-            .map_err(|e| InspectError::from(StoreError::Io(e)))
+            vec![(valid.laser_sha256.clone(), request.laser.clone()), (valid.led_sha256.clone(), request.led.clone())];
+        Ok(self.parts.images.put_all(files).await?)
     }
 
     fn record(&self, valid: &ValidRequest, judged: &Judged) -> InspectionRecord {
@@ -628,20 +625,38 @@ impl Inspector {
     }
 
     async fn image_file(&self, id: i64, sha: &str) -> Result<Vec<u8>, InspectError> {
-        let (images, sha) = (self.parts.images.clone(), sha.to_string());
-        blocking(move || images.get(&sha))
+        self.parts
+            .images
+            .get(sha)
             .await?
-            .map_err(|e| InspectError::from(StoreError::Io(e)))?
             .ok_or_else(|| InspectError::NotFound(format!("the images of inspection {id} are no longer kept")))
     }
 
-    /// Deletes image files older than the retention; returns how many.
+    /// Where the history is: the database engine (`sqlite`, `postgresql`) and where the images
+    /// are.
+    pub fn storage(&self) -> (&'static str, String) {
+        (self.parts.store.backend(), self.parts.images.describe())
+    }
+
+    /// The history's upkeep, run at start-up and then every prune interval: makes the
+    /// database's partitions ahead (PostgreSQL), deletes images older than `image_keep` and,
+    /// when a retention of the history is set, inspections older than it. Returns how many
+    /// images and inspections went.
     ///
     /// # Errors
-    /// I/O errors.
-    pub async fn prune_images(&self, keep: Duration) -> Result<usize, InspectError> {
-        let images = self.parts.images.clone();
-        blocking(move || images.prune(keep)).await?.map_err(|e| InspectError::from(StoreError::Io(e)))
+    /// Storage errors.
+    pub async fn upkeep(
+        &self,
+        image_keep: Duration,
+        inspection_keep: Option<Duration>,
+    ) -> Result<(usize, usize), InspectError> {
+        self.parts.store.make_partitions(crate::time::UtcTime::now()).await?;
+        let images = self.parts.images.prune(image_keep).await?;
+        let inspections = match inspection_keep {
+            Some(keep) => self.parts.store.drop_expired(keep).await?,
+            None => 0,
+        };
+        Ok((images, inspections))
     }
 
     /// Deletes what a crash left in the image folder (see [`ImageStore::sweep_orphans`]):
@@ -651,12 +666,12 @@ impl Inspector {
     /// # Errors
     /// Storage errors.
     pub async fn sweep_orphans(&self) -> Result<usize, InspectError> {
+        if !self.parts.images.sweeps() {
+            return Ok(0);
+        }
         let as_of = std::time::SystemTime::now();
         let referenced = self.parts.store.referenced_images().await?;
-        let (images, window) = (self.parts.images.clone(), self.parts.limits.request_timeout);
-        blocking(move || images.sweep_orphans(&referenced, as_of, window))
-            .await?
-            .map_err(|e| InspectError::from(StoreError::Io(e)))
+        Ok(self.parts.images.sweep_orphans(referenced, as_of, self.parts.limits.request_timeout).await?)
     }
 
     /// Closes the history (a clean shutdown).

@@ -181,6 +181,126 @@ impl ImageStore {
     }
 }
 
+/// Where the images are: a folder (SQLite's default, or a folder the settings name as shared
+/// by every instance), or PostgreSQL's content-addressed `images` table. Every call is async;
+/// the folder's run on a blocking thread.
+#[derive(Clone)]
+pub enum Images {
+    /// Files in a folder.
+    Folder(ImageStore),
+    /// Rows of the PostgreSQL database the inspections are in.
+    Database(super::PgStore),
+}
+
+impl std::fmt::Debug for Images {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.describe())
+    }
+}
+
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> std::io::Result<T> + Send + 'static) -> std::io::Result<T> {
+    tokio::task::spawn_blocking(f).await.map_err(std::io::Error::other)?
+}
+
+impl Images {
+    /// Where they are, for messages: `image folder DIR` or `the database's images table`.
+    pub fn describe(&self) -> String {
+        match self {
+            Images::Folder(f) => format!("image folder {}", f.dir().display()),
+            Images::Database(_) => "the database's images table".into(),
+        }
+    }
+
+    /// Stores images (sha256 in hex, bytes) durably before the call returns.
+    ///
+    /// # Errors
+    /// I/O or database errors.
+    pub async fn put_all(&self, files: Vec<(String, bytes::Bytes)>) -> Result<(), super::StoreError> {
+        match self {
+            Images::Folder(f) => {
+                let f = f.clone();
+                Ok(blocking(move || files.iter().try_for_each(|(sha, bytes)| f.put(sha, bytes))).await?)
+            }
+            Images::Database(db) => {
+                for (sha, bytes) in &files {
+                    db.put_image(sha, bytes).await?;
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// Image bytes by sha256; `None` when not (or no longer) kept.
+    ///
+    /// # Errors
+    /// I/O or database errors.
+    pub async fn get(&self, sha: &str) -> Result<Option<Vec<u8>>, super::StoreError> {
+        match self {
+            Images::Folder(f) => {
+                let (f, sha) = (f.clone(), sha.to_string());
+                Ok(blocking(move || f.get(&sha)).await?)
+            }
+            Images::Database(db) => db.image(sha).await,
+        }
+    }
+
+    /// `Ok` when new images can be stored (the folder's probe; the database's is the store's
+    /// own readiness).
+    ///
+    /// # Errors
+    /// The probe's error.
+    pub async fn probe(&self) -> Result<(), super::StoreError> {
+        match self {
+            Images::Folder(f) => {
+                let f = f.clone();
+                Ok(blocking(move || f.probe()).await?)
+            }
+            Images::Database(_) => Ok(()),
+        }
+    }
+
+    /// Removes images older than `keep` (files by last use; the database's whole days, by
+    /// dropping their partitions); returns how many.
+    ///
+    /// # Errors
+    /// I/O or database errors.
+    pub async fn prune(&self, keep: Duration) -> Result<usize, super::StoreError> {
+        match self {
+            Images::Folder(f) => {
+                let f = f.clone();
+                Ok(blocking(move || f.prune(keep)).await?)
+            }
+            Images::Database(db) => db.prune_images(keep).await,
+        }
+    }
+
+    /// Removes what a crash left in a folder (see [`ImageStore::sweep_orphans`]). In the
+    /// database there is nothing to sweep: an image stored before a crash kept its row from
+    /// being written stays until its day's partition is dropped at retention.
+    ///
+    /// # Errors
+    /// I/O errors.
+    pub async fn sweep_orphans(
+        &self,
+        referenced: HashSet<String>,
+        as_of: SystemTime,
+        window: Duration,
+    ) -> Result<usize, super::StoreError> {
+        match self {
+            Images::Folder(f) => {
+                let f = f.clone();
+                Ok(blocking(move || f.sweep_orphans(&referenced, as_of, window)).await?)
+            }
+            Images::Database(_) => Ok(0),
+        }
+    }
+
+    /// Whether the orphan sweep needs the referenced hashes (only a folder does).
+    pub fn sweeps(&self) -> bool {
+        matches!(self, Images::Folder(_))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -5,9 +5,12 @@
 //! [`StoreError::Conflict`]). A second backend is a second implementation of the trait.
 
 pub mod images;
+pub mod postgres;
+mod sql;
 pub mod sqlite;
 
-pub use images::ImageStore;
+pub use images::{ImageStore, Images};
+pub use postgres::PgStore;
 pub use sqlite::SqliteStore;
 
 use crate::inspect::Verdict;
@@ -410,11 +413,20 @@ pub type RenderBody<'a> = &'a (dyn Fn(i64) -> Result<String, String> + Send + Sy
 /// The inspection history, whatever the database.
 #[async_trait::async_trait]
 pub trait InspectionStore: Send + Sync {
+    /// The database engine: `sqlite` or `postgresql`.
+    fn backend(&self) -> &'static str;
+
     /// `Ok` when the database answers.
     ///
     /// # Errors
     /// The database error.
     async fn ready(&self) -> Result<(), StoreError>;
+
+    /// The schema version (the newest migration applied).
+    ///
+    /// # Errors
+    /// The database error.
+    async fn schema_version(&self) -> Result<i64, StoreError>;
 
     /// The sha256 of every image a stored inspection refers to (for the orphan sweep).
     ///
@@ -459,6 +471,12 @@ pub trait InspectionStore: Send + Sync {
     /// As [`InspectionStore::by_key`]: an unreadable row fails the page, never drops from it.
     async fn list(&self, filter: &Filter, limit: i64) -> Result<Vec<StoredInspection>, StoreError>;
 
+    /// Inspections after an id, oldest first, at most `limit` (for copying a history).
+    ///
+    /// # Errors
+    /// As [`InspectionStore::list`].
+    async fn after(&self, id: i64, limit: i64) -> Result<Vec<StoredInspection>, StoreError>;
+
     /// For statistics of a feature: per part serial the last measured inspection (pass or
     /// fail) in the window and the id range, in time order (the counts of every verdict are
     /// [`InspectionStore::counts`], for the callers that show them).
@@ -497,6 +515,24 @@ pub trait InspectionStore: Send + Sync {
     /// # Errors
     /// Database errors.
     async fn clear_baseline(&self, feature: &str, at: UtcTime) -> Result<bool, StoreError>;
+
+    /// Makes room for inspections from `from` on: PostgreSQL's monthly partitions from that
+    /// month to a little ahead of now (run at start-up, by the service's upkeep and before a
+    /// copy). Nothing to do in SQLite.
+    ///
+    /// # Errors
+    /// Database errors.
+    async fn make_partitions(&self, from: UtcTime) -> Result<(), StoreError> {
+        let _ = from;
+        Ok(())
+    }
+
+    /// Removes the inspections older than `keep` (retention of the history, when configured);
+    /// returns how many. PostgreSQL drops whole months.
+    ///
+    /// # Errors
+    /// Database errors.
+    async fn drop_expired(&self, keep: std::time::Duration) -> Result<usize, StoreError>;
 
     /// Closes the connections (a clean shutdown: SQLite then checkpoints its WAL).
     async fn close(&self);

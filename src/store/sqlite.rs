@@ -1,11 +1,15 @@
 //! The [`InspectionStore`] in SQLite (sqlx, WAL, runtime-checked queries; migrations in
-//! `migrations/` embedded at build time). The SQL keeps to what SQLite and PostgreSQL both
-//! speak (`ON CONFLICT … DO NOTHING`, `RETURNING`, no untyped `? IS NULL`), so that a second
-//! backend can share its text.
+//! `migrations/sqlite/` embedded at build time). The query text is shared with PostgreSQL
+//! ([`super::sql`]); what is SQLite's own is the file, its pragmas and the schema check.
 
+use super::sql::{
+    BASELINE_CLEAR, BASELINE_INSERT, CALIBRATION_INSERT, COLUMNS, Clauses, Dialect, INSERT_COLUMNS, INSERT_VALUES,
+    LIMITS_INSERT, add_count, baseline_of, baseline_select, baseline_values, bind_values, inspections_of, limit_values,
+    measured_of, record_values,
+};
 use super::{
-    BaselineRange, Filter, FrozenLimits, IdRange, InspectionRecord, InspectionStore, Measured, NewBaseline, Numbers,
-    RenderBody, RequestKey, StoreError, StoredBaseline, StoredCalibration, StoredInspection, TimeWindow, VerdictCounts,
+    Filter, IdRange, InspectionRecord, InspectionStore, Measured, NewBaseline, RenderBody, RequestKey, StoreError,
+    StoredBaseline, StoredCalibration, StoredInspection, TimeWindow, VerdictCounts,
 };
 use crate::time::UtcTime;
 use sqlx::Row;
@@ -15,7 +19,7 @@ use sqlx::sqlite::{
 use std::path::Path;
 
 /// The migrations this build knows.
-pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
+pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations/sqlite");
 
 /// How long a statement waits for a lock another connection or process holds, and a request
 /// for a connection of the pool, before the store answers a resource fault (503).
@@ -37,134 +41,15 @@ pub struct SqliteStore {
     pool: SqlitePool,
 }
 
-const COLUMNS: &str = "id, cell, request_id, content_hash, created_at, feature, part_serial, verdict, \
-    response_json, meta_json, calibration_hash, tolerances_json, method, software_version, laser_sha256, led_sha256, \
-    center_x_base_mm, center_y_base_mm, center_z_base_mm, diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, \
-    true_position_mm, diameter_dev_mm, normal_dev_deg";
-
-/// What statistics read of a row ([`Measured`]): not the bodies (kilobytes a row).
-const MEASURED_COLUMNS: &str = "id, created_at, part_serial, calibration_hash, software_version, \
-    center_x_base_mm, center_y_base_mm, center_z_base_mm, diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, \
-    true_position_mm, diameter_dev_mm, normal_dev_deg";
-
-/// Reads one column, naming the row and column when it cannot be read.
-fn column<'r, T: sqlx::Decode<'r, sqlx::Sqlite> + sqlx::Type<sqlx::Sqlite>>(
-    row: &'r SqliteRow,
-    id: i64,
-    name: &'static str,
-) -> Result<T, StoreError> {
-    row.try_get(name).map_err(|e| StoreError::Corrupt { id, column: name, message: e.to_string() })
+/// Renders a template for SQLite.
+fn sql(template: &str) -> String {
+    Dialect::Sqlite.render(template)
 }
 
-/// Parses a text column into a domain value.
-fn parsed<T>(
-    id: i64,
-    name: &'static str,
-    text: &str,
-    parse: impl FnOnce(&str) -> Result<T, String>,
-) -> Result<T, StoreError> {
-    parse(text).map_err(|message| StoreError::Corrupt { id, column: name, message })
-}
-
-fn numbers_of(row: &SqliteRow, id: i64) -> Result<Option<Numbers>, StoreError> {
-    let Some(x) = column::<Option<f64>>(row, id, "center_x_base_mm")? else { return Ok(None) };
-    Ok(Some(Numbers {
-        center_in_base_mm: [x, column(row, id, "center_y_base_mm")?, column(row, id, "center_z_base_mm")?],
-        diameter_mm: column(row, id, "diameter_mm")?,
-        dev_x_mm: column(row, id, "dev_x_mm")?,
-        dev_y_mm: column(row, id, "dev_y_mm")?,
-        dev_normal_mm: column(row, id, "dev_normal_mm")?,
-        true_position_mm: column(row, id, "true_position_mm")?,
-        diameter_dev_mm: column(row, id, "diameter_dev_mm")?,
-        normal_dev_deg: column(row, id, "normal_dev_deg")?,
-    }))
-}
-
-fn measured_of(row: &SqliteRow) -> Result<Measured, StoreError> {
-    let id: i64 = column(row, 0, "id")?;
-    let text = |name: &'static str| column::<String>(row, id, name);
-    Ok(Measured {
-        inspection_id: id,
-        created_at: parsed(id, "created_at", &text("created_at")?, UtcTime::from_stored)?,
-        part_serial: column(row, id, "part_serial")?,
-        calibration_hash: text("calibration_hash")?,
-        software_version: text("software_version")?,
-        numbers: numbers_of(row, id)?.ok_or(StoreError::Corrupt {
-            id,
-            column: "center_x_base_mm",
-            message: "a measured inspection without its numbers".into(),
-        })?,
-    })
-}
-
-fn inspection_of(row: &SqliteRow) -> Result<StoredInspection, StoreError> {
-    let id: i64 = column(row, 0, "id")?;
-    let text = |name: &'static str| column::<String>(row, id, name);
-    let tolerances = match column::<Option<String>>(row, id, "tolerances_json")? {
-        Some(t) => Some(parsed(id, "tolerances_json", &t, |t| serde_json::from_str(t).map_err(|e| e.to_string()))?),
-        None => None,
-    };
-    Ok(StoredInspection {
-        id,
-        response_json: text("response_json")?,
-        record: InspectionRecord {
-            key: RequestKey { cell: text("cell")?, request_id: text("request_id")? },
-            content_hash: text("content_hash")?,
-            created_at: parsed(id, "created_at", &text("created_at")?, UtcTime::from_stored)?,
-            feature: text("feature")?,
-            part_serial: column(row, id, "part_serial")?,
-            verdict: parsed(id, "verdict", &text("verdict")?, str::parse)?,
-            meta_json: text("meta_json")?,
-            calibration_hash: text("calibration_hash")?,
-            tolerances,
-            method: parsed(id, "method", &text("method")?, str::parse)?,
-            software_version: text("software_version")?,
-            laser_sha256: text("laser_sha256")?,
-            led_sha256: text("led_sha256")?,
-            numbers: numbers_of(row, id)?,
-        },
-    })
-}
-
-fn inspections_of(rows: &[SqliteRow]) -> Result<Vec<StoredInspection>, StoreError> {
-    rows.iter().map(inspection_of).collect()
-}
-
-/// A query's text with its bound text values, built clause by clause so that no clause
-/// needs an untyped `? IS NULL`.
-struct Clauses {
-    sql: String,
-    binds: Vec<String>,
-}
-
-impl Clauses {
-    fn text(&mut self, clause: &str, value: Option<&str>) {
-        if let Some(v) = value {
-            self.sql.push_str(clause);
-            self.binds.push(v.to_string());
-        }
-    }
-
-    /// Id bounds, written into the text (integers need no binding, and a text bind would not
-    /// compare as a number in PostgreSQL).
-    fn ids(&mut self, prefix: &str, ids: IdRange) {
-        if let Some(from) = ids.from {
-            self.sql.push_str(&format!(" AND {prefix}id >= {from}"));
-        }
-        if let Some(to) = ids.to {
-            self.sql.push_str(&format!(" AND {prefix}id <= {to}"));
-        }
-    }
-
-    /// The query with its text values bound.
-    fn query(&self) -> sqlx::query::Query<'_, sqlx::Sqlite, sqlx::sqlite::SqliteArguments<'_>> {
-        self.binds.iter().fold(sqlx::query(&self.sql), |q, b| q.bind(b))
-    }
-
-    fn window(&mut self, prefix: &str, w: &TimeWindow) {
-        self.text(&format!(" AND {prefix}created_at >= ?"), w.since.map(|t| t.to_stored()).as_deref());
-        self.text(&format!(" AND {prefix}created_at < ?"), w.until.map(|t| t.to_stored()).as_deref());
-    }
+/// The query of [`Clauses`], with its values bound.
+async fn fetch(pool: &SqlitePool, c: &Clauses) -> Result<Vec<SqliteRow>, sqlx::Error> {
+    let text = sql(&c.sql);
+    bind_values!(sqlx::query(&text), &c.binds).fetch_all(pool).await
 }
 
 impl SqliteStore {
@@ -244,9 +129,17 @@ impl SqliteStore {
 
 #[async_trait::async_trait]
 impl InspectionStore for SqliteStore {
+    fn backend(&self) -> &'static str {
+        "sqlite"
+    }
+
     async fn ready(&self) -> Result<(), StoreError> {
         sqlx::query("SELECT 1").execute(&self.pool).await?;
         Ok(())
+    }
+
+    async fn schema_version(&self) -> Result<i64, StoreError> {
+        Ok(sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations").fetch_one(&self.pool).await?)
     }
 
     async fn referenced_images(&self) -> Result<std::collections::HashSet<String>, StoreError> {
@@ -258,16 +151,13 @@ impl InspectionStore for SqliteStore {
     }
 
     async fn put_calibration(&self, hash: &str, calibration: &StoredCalibration) -> Result<(), StoreError> {
-        sqlx::query(
-            "INSERT INTO calibrations (hash, sensor_toml, urdf, created_at) VALUES (?, ?, ?, ?) \
-             ON CONFLICT (hash) DO NOTHING",
-        )
-        .bind(hash)
-        .bind(&calibration.sensor_toml)
-        .bind(&calibration.urdf)
-        .bind(UtcTime::now().to_stored())
-        .execute(&self.pool)
-        .await?;
+        sqlx::query(&sql(CALIBRATION_INSERT))
+            .bind(hash)
+            .bind(&calibration.sensor_toml)
+            .bind(&calibration.urdf)
+            .bind(UtcTime::now().to_stored())
+            .execute(&self.pool)
+            .await?;
         Ok(())
     }
 
@@ -281,59 +171,23 @@ impl InspectionStore for SqliteStore {
     }
 
     async fn by_key(&self, key: &RequestKey) -> Result<Option<StoredInspection>, StoreError> {
-        let sql = format!("SELECT {COLUMNS} FROM inspections WHERE cell = ? AND request_id = ?");
-        let row = sqlx::query(&sql).bind(&key.cell).bind(&key.request_id).fetch_optional(&self.pool).await?;
-        row.as_ref().map(inspection_of).transpose()
+        let mut c = Clauses::new(format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1"));
+        c.text(" AND cell = ?", Some(&key.cell));
+        c.text(" AND request_id = ?", Some(&key.request_id));
+        Ok(inspections_of(&fetch(&self.pool, &c).await?)?.pop())
     }
 
     async fn get(&self, id: i64) -> Result<Option<StoredInspection>, StoreError> {
-        let sql = format!("SELECT {COLUMNS} FROM inspections WHERE id = ?");
-        let row = sqlx::query(&sql).bind(id).fetch_optional(&self.pool).await?;
-        row.as_ref().map(inspection_of).transpose()
+        let mut c = Clauses::new(format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1"));
+        c.int(" AND id = ?", Some(id));
+        Ok(inspections_of(&fetch(&self.pool, &c).await?)?.pop())
     }
 
     async fn insert(&self, new: &InspectionRecord, render: RenderBody<'_>) -> Result<StoredInspection, StoreError> {
-        let tolerances = new
-            .tolerances
-            .as_ref()
-            .map(serde_json::to_string)
-            .transpose()
-            .map_err(|e| StoreError::Body(format!("tolerances: {e}")))?;
-        let n = new.numbers;
+        let values = record_values(new, "")?;
         let mut tx = self.pool.begin().await?;
-        let inserted = sqlx::query(
-            "INSERT INTO inspections (cell, request_id, content_hash, created_at, feature, part_serial, verdict, \
-             response_json, meta_json, calibration_hash, tolerances_json, method, software_version, laser_sha256, \
-             led_sha256, center_x_base_mm, center_y_base_mm, center_z_base_mm, diameter_mm, dev_x_mm, dev_y_mm, \
-             dev_normal_mm, true_position_mm, diameter_dev_mm, normal_dev_deg) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, '', ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
-        )
-        .bind(&new.key.cell)
-        .bind(&new.key.request_id)
-        .bind(&new.content_hash)
-        .bind(new.created_at.to_stored())
-        .bind(&new.feature)
-        .bind(&new.part_serial)
-        .bind(new.verdict.name())
-        .bind(&new.meta_json)
-        .bind(&new.calibration_hash)
-        .bind(&tolerances)
-        .bind(new.method.name())
-        .bind(&new.software_version)
-        .bind(&new.laser_sha256)
-        .bind(&new.led_sha256)
-        .bind(n.map(|n| n.center_in_base_mm[0]))
-        .bind(n.map(|n| n.center_in_base_mm[1]))
-        .bind(n.map(|n| n.center_in_base_mm[2]))
-        .bind(n.map(|n| n.diameter_mm))
-        .bind(n.map(|n| n.dev_x_mm))
-        .bind(n.map(|n| n.dev_y_mm))
-        .bind(n.map(|n| n.dev_normal_mm))
-        .bind(n.map(|n| n.true_position_mm))
-        .bind(n.map(|n| n.diameter_dev_mm))
-        .bind(n.map(|n| n.normal_dev_deg))
-        .fetch_one(&mut *tx)
-        .await;
+        let text = sql(&format!("INSERT INTO inspections ({INSERT_COLUMNS}) VALUES ({INSERT_VALUES}) RETURNING id"));
+        let inserted = bind_values!(sqlx::query(&text), &values).fetch_one(&mut *tx).await;
         let id: i64 = match inserted {
             Ok(row) => row.try_get("id")?,
             Err(sqlx::Error::Database(e)) if e.is_unique_violation() => return Err(StoreError::Conflict),
@@ -351,172 +205,74 @@ impl InspectionStore for SqliteStore {
     }
 
     async fn list(&self, f: &Filter, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
-        let mut c = Clauses { sql: format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1"), binds: Vec::new() };
-        c.text(" AND feature = ?", f.feature.as_deref());
-        c.text(" AND part_serial = ?", f.part_serial.as_deref());
-        c.text(" AND cell = ?", f.cell.as_deref());
-        c.text(" AND verdict = ?", f.verdict.map(|v| v.name()));
-        c.window("", &f.window);
-        if f.before_id.is_some() {
-            c.sql.push_str(" AND id < ?");
-        }
-        c.sql.push_str(" ORDER BY id DESC LIMIT ?");
-        let mut q = c.query();
-        if let Some(id) = f.before_id {
-            q = q.bind(id);
-        }
-        let rows = q.bind(limit).fetch_all(&self.pool).await?;
-        inspections_of(&rows)
+        inspections_of(&fetch(&self.pool, &Clauses::list(f, limit)).await?)
+    }
+
+    async fn after(&self, id: i64, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
+        inspections_of(&fetch(&self.pool, &Clauses::after(id, limit)).await?)
     }
 
     async fn for_stats(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<Vec<Measured>, StoreError> {
-        // "The last inspection of a part within the window and the ids": one grouping pass
-        // over the feature's index (a correlated subquery per row took 113 s on 20 000 rows).
-        let mut c = Clauses {
-            sql: format!(
-                "SELECT {MEASURED_COLUMNS} FROM inspections WHERE id IN \
-                 (SELECT MAX(id) FROM inspections WHERE feature = ? AND verdict <> 'error'"
-            ),
-            binds: vec![feature.to_string()],
-        };
-        c.window("", window);
-        c.ids("", ids);
-        c.sql.push_str(" GROUP BY COALESCE(part_serial, '#' || id)) ORDER BY created_at, id");
-        c.query().fetch_all(&self.pool).await?.iter().map(measured_of).collect()
+        fetch(&self.pool, &Clauses::for_stats(feature, window, ids)).await?.iter().map(measured_of).collect()
     }
 
     async fn counts(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<VerdictCounts, StoreError> {
-        let mut k = Clauses {
-            sql: "SELECT verdict, COUNT(*) AS n FROM inspections WHERE feature = ?".into(),
-            binds: vec![feature.to_string()],
-        };
-        k.window("", window);
-        k.ids("", ids);
-        k.sql.push_str(" GROUP BY verdict");
         let mut counts = VerdictCounts::default();
-        for r in k.query().fetch_all(&self.pool).await? {
-            let verdict: String = r.try_get("verdict")?;
-            let verdict = parsed(0, "verdict", &verdict, str::parse)?;
-            counts.add(verdict, r.try_get("n")?);
+        for r in fetch(&self.pool, &Clauses::counts(feature, window, ids)).await? {
+            add_count(&mut counts, &r)?;
         }
         Ok(counts)
     }
 
     async fn last_per_cell(&self) -> Result<Vec<StoredInspection>, StoreError> {
-        let sql = format!(
+        let text = sql(&format!(
             "SELECT {COLUMNS} FROM inspections WHERE id IN (SELECT MAX(id) FROM inspections GROUP BY cell) ORDER BY cell"
-        );
-        inspections_of(&sqlx::query(&sql).fetch_all(&self.pool).await?)
+        ));
+        inspections_of(&sqlx::query(&text).fetch_all(&self.pool).await?)
     }
 
     async fn set_baseline(&self, b: &NewBaseline) -> Result<StoredBaseline, StoreError> {
-        let time = |t: Option<UtcTime>| t.map(|t| t.to_stored());
         let mut tx = self.pool.begin().await?;
-        let row = sqlx::query(
-            "INSERT INTO baselines (feature, from_id, to_id, since, until, subgroup_size, set_at, set_by) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
-        )
-        .bind(&b.feature)
-        .bind(b.range.from_id)
-        .bind(b.range.to_id)
-        .bind(time(b.range.window.since))
-        .bind(time(b.range.window.until))
-        .bind(b.subgroup_size)
-        .bind(b.set_at.to_stored())
-        .bind(&b.set_by)
-        .fetch_one(&mut *tx)
-        .await?;
+        let (insert, values) = (sql(BASELINE_INSERT), baseline_values(b));
+        let row = bind_values!(sqlx::query(&insert), &values).fetch_one(&mut *tx).await?;
         let id: i64 = row.try_get("id")?;
+        let insert = sql(LIMITS_INSERT);
         for l in &b.limits {
-            sqlx::query(
-                "INSERT INTO baseline_limits (baseline_id, characteristic, points, center, location_sigma, \
-                 location_lcl, location_ucl, spread_center, spread_lcl, spread_ucl, sigma_within) \
-                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            )
-            .bind(id)
-            .bind(&l.characteristic)
-            .bind(l.points)
-            .bind(l.center)
-            .bind(l.location_sigma)
-            .bind(l.location_lcl)
-            .bind(l.location_ucl)
-            .bind(l.spread_center)
-            .bind(l.spread_lcl)
-            .bind(l.spread_ucl)
-            .bind(l.sigma_within)
-            .execute(&mut *tx)
-            .await?;
+            let values = limit_values(id, l);
+            bind_values!(sqlx::query(&insert), &values).execute(&mut *tx).await?;
         }
         tx.commit().await?;
         Ok(StoredBaseline { id, baseline: b.clone() })
     }
 
     async fn baseline(&self, feature: &str) -> Result<Option<StoredBaseline>, StoreError> {
-        let Some(row) = sqlx::query(
-            "SELECT id, from_id, to_id, since, until, subgroup_size, set_at, set_by, cleared_at FROM baselines \
-             WHERE feature = ? ORDER BY id DESC LIMIT 1",
-        )
-        .bind(feature)
-        .fetch_optional(&self.pool)
-        .await?
-        else {
-            return Ok(None);
-        };
-        let id: i64 = row.try_get("id")?;
-        if row.try_get::<Option<String>, _>("cleared_at")?.is_some() {
-            return Ok(None);
-        }
-        let time = |name: &'static str| -> Result<Option<UtcTime>, StoreError> {
-            let text: Option<String> = row.try_get(name)?;
-            text.map(|t| parsed(id, name, &t, UtcTime::from_stored)).transpose()
-        };
-        let range = BaselineRange {
-            from_id: row.try_get("from_id")?,
-            to_id: row.try_get("to_id")?,
-            window: TimeWindow { since: time("since")?, until: time("until")? },
-        };
-        let set_at = time("set_at")?.ok_or(StoreError::Corrupt { id, column: "set_at", message: "NULL".into() })?;
+        let row = sqlx::query(&sql(&baseline_select())).bind(feature).fetch_optional(&self.pool).await?;
+        let Some(found) = row.as_ref().map(baseline_of).transpose()?.flatten() else { return Ok(None) };
         let limits = sqlx::query("SELECT * FROM baseline_limits WHERE baseline_id = ? ORDER BY characteristic")
-            .bind(id)
+            .bind(found.id)
             .fetch_all(&self.pool)
             .await?
             .iter()
-            .map(|r| {
-                Ok(FrozenLimits {
-                    characteristic: r.try_get("characteristic")?,
-                    points: r.try_get("points")?,
-                    center: r.try_get("center")?,
-                    location_sigma: r.try_get("location_sigma")?,
-                    location_lcl: r.try_get("location_lcl")?,
-                    location_ucl: r.try_get("location_ucl")?,
-                    spread_center: r.try_get("spread_center")?,
-                    spread_lcl: r.try_get("spread_lcl")?,
-                    spread_ucl: r.try_get("spread_ucl")?,
-                    sigma_within: r.try_get("sigma_within")?,
-                })
-            })
+            .map(super::sql::limits_of)
             .collect::<Result<Vec<_>, sqlx::Error>>()?;
-        let baseline = NewBaseline {
-            feature: feature.to_string(),
-            range,
-            subgroup_size: row.try_get("subgroup_size")?,
-            set_at,
-            set_by: row.try_get("set_by")?,
-            limits,
-        };
-        Ok(Some(StoredBaseline { id, baseline }))
+        Ok(Some(found.with(feature, limits)))
     }
 
     async fn clear_baseline(&self, feature: &str, at: UtcTime) -> Result<bool, StoreError> {
-        let done = sqlx::query(
-            "UPDATE baselines SET cleared_at = ? WHERE cleared_at IS NULL AND id = \
-             (SELECT MAX(id) FROM baselines WHERE feature = ?)",
-        )
-        .bind(at.to_stored())
-        .bind(feature)
-        .execute(&self.pool)
-        .await?;
+        let done = sqlx::query(&sql(BASELINE_CLEAR)).bind(at.to_stored()).bind(feature).execute(&self.pool).await?;
         Ok(done.rows_affected() > 0)
+    }
+
+    async fn drop_expired(&self, keep: std::time::Duration) -> Result<usize, StoreError> {
+        let keep_ms = i64::try_from(keep.as_millis()).unwrap_or(i64::MAX);
+        let Some(cutoff) = UtcTime::from_millis(UtcTime::now().as_millis().saturating_sub(keep_ms)) else {
+            return Ok(0);
+        };
+        let done = sqlx::query("DELETE FROM inspections WHERE created_at < ?")
+            .bind(cutoff.to_stored())
+            .execute(&self.pool)
+            .await?;
+        Ok(usize::try_from(done.rows_affected()).unwrap_or(usize::MAX))
     }
 
     async fn close(&self) {
@@ -529,6 +285,7 @@ mod tests {
     use super::*;
     use crate::inspect::Verdict;
     use crate::measure::Method;
+    use crate::store::{BaselineRange, FrozenLimits, Numbers};
 
     fn record(request_id: &str, verdict: Verdict, at: &str) -> InspectionRecord {
         InspectionRecord {

@@ -20,12 +20,12 @@ pub struct Client {
 impl Client {
     /// Starts the server with the cell, viewer and admin tokens, two workers and `extra`
     /// configuration lines.
-    pub fn start(dir: &Path, db: &Path, extra: &str) -> Client {
+    pub fn start(dir: &Path, db: impl AsRef<std::ffi::OsStr>, extra: &str) -> Client {
         Client { server: Server::start(&Self::config(dir, extra), db), spec: super::openapi::spec() }
     }
 
     /// As [`Client::start`], with the server's log written to `log`.
-    pub fn start_logged(dir: &Path, db: &Path, extra: &str, log: &Path) -> Client {
+    pub fn start_logged(dir: &Path, db: impl AsRef<std::ffi::OsStr>, extra: &str, log: &Path) -> Client {
         Client { server: Server::start_logged(&Self::config(dir, extra), db, log), spec: super::openapi::spec() }
     }
 

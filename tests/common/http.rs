@@ -46,16 +46,16 @@ pub struct Server {
 impl Server {
     /// Starts `holesight serve` with a config file and database, and waits until `/readyz`
     /// answers 200 (polling, bounded).
-    pub fn start(config: &Path, database: &Path) -> Server {
+    pub fn start(config: &Path, database: impl AsRef<std::ffi::OsStr>) -> Server {
         Self::start_with_stderr(config, database, Stdio::inherit())
     }
 
     /// As [`Server::start`], with the server's log (its stderr) written to `log`.
-    pub fn start_logged(config: &Path, database: &Path, log: &Path) -> Server {
+    pub fn start_logged(config: &Path, database: impl AsRef<std::ffi::OsStr>, log: &Path) -> Server {
         Self::start_with_stderr(config, database, std::fs::File::create(log).expect("log file").into())
     }
 
-    fn start_with_stderr(config: &Path, database: &Path, stderr: Stdio) -> Server {
+    fn start_with_stderr(config: &Path, database: impl AsRef<std::ffi::OsStr>, stderr: Stdio) -> Server {
         let mut child = Command::new(env!("CARGO_BIN_EXE_holesight"))
             .args(["serve", "--bind", "127.0.0.1:0", "--config"])
             .arg(config)

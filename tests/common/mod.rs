@@ -6,6 +6,7 @@ pub mod captures;
 pub mod client;
 pub mod http;
 pub mod openapi;
+pub mod postgres;
 
 use holesight::calib::SensorCalibration;
 use std::path::{Path, PathBuf};

@@ -1,0 +1,431 @@
+//! The [`InspectionStore`] in PostgreSQL, for a plant: many cells and several service
+//! instances on one database (sqlx, runtime-checked queries; migrations in
+//! `migrations/postgres/` embedded at build time; the query text shared with SQLite through
+//! [`super::sql`]).
+//!
+//! What is PostgreSQL's own:
+//! - `inspections` is range-partitioned by month on `created_at` (`inspections_YYYY_MM`, and a
+//!   default partition that catches what no month holds). The service creates the months
+//!   ahead ([`PgStore::make_partitions`]); retention drops whole months.
+//! - A unique key cannot span partitions, so the idempotency key (cell, request_id) is the
+//!   primary key of its own table, `request_keys`, written in the inspection's transaction:
+//!   two instances storing the same key at the same moment get one row and one
+//!   [`StoreError::Conflict`] (PostgreSQL waits for the first transaction, then refuses the
+//!   second).
+//! - `cells` keeps each cell's newest inspection (the overview's table), instead of a
+//!   grouping pass over every row.
+//! - Images are rows of `images`, content-addressed and range-partitioned by the day they were
+//!   stored (`images_YYYYMMDD`; the same bytes are stored once a day), so that every instance
+//!   reads every image and retention drops whole days.
+
+use super::sql::{
+    BASELINE_CLEAR, BASELINE_INSERT, CALIBRATION_INSERT, COLUMNS, Clauses, Dialect, INSERT_COLUMNS, INSERT_VALUES,
+    LIMITS_INSERT, Value, add_count, baseline_of, baseline_select, baseline_values, bind_values, inspections_of,
+    limit_values, measured_of, record_values,
+};
+use super::{
+    Filter, IdRange, InspectionRecord, InspectionStore, Measured, NewBaseline, RenderBody, RequestKey, StoreError,
+    StoredBaseline, StoredCalibration, StoredInspection, TimeWindow, VerdictCounts, sqlite::OpenMode,
+};
+use crate::time::UtcTime;
+use sqlx::Row;
+use sqlx::postgres::{PgConnectOptions, PgPool, PgPoolOptions, PgRow};
+use std::str::FromStr;
+use std::time::Duration;
+
+/// The migrations this build knows.
+pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations/postgres");
+
+/// Connections of one instance's pool. Each instance has its own pool and its own limits;
+/// PostgreSQL's `max_connections` (100 by default) must cover every instance's.
+pub const POOL_CONNECTIONS: u32 = 8;
+
+/// Months of inspection partitions kept ready ahead of the current one.
+pub const MONTHS_AHEAD: i32 = 2;
+
+/// Days of image partitions kept ready ahead of today.
+pub const DAYS_AHEAD: i32 = 7;
+
+/// The PostgreSQL store.
+#[derive(Clone)]
+pub struct PgStore {
+    pool: PgPool,
+}
+
+/// A database URL with its password hidden, for messages.
+pub fn shown_url(url: &str) -> String {
+    let Some((scheme, rest)) = url.split_once("://") else { return url.to_string() };
+    match rest.split_once('@') {
+        Some((user, host)) => match user.split_once(':') {
+            Some((name, _)) => format!("{scheme}://{name}:…@{host}"),
+            None => url.to_string(),
+        },
+        None => url.to_string(),
+    }
+}
+
+fn sql(template: &str) -> String {
+    Dialect::Postgres.render(template)
+}
+
+/// The query of [`Clauses`], with its values bound.
+async fn fetch(pool: &PgPool, c: &Clauses) -> Result<Vec<PgRow>, sqlx::Error> {
+    let text = sql(&c.sql);
+    bind_values!(sqlx::query(&text), &c.binds).fetch_all(pool).await
+}
+
+impl PgStore {
+    /// Connects to a database. [`OpenMode::Migrate`] migrates it (sqlx takes an advisory lock,
+    /// so that instances starting together migrate once) and makes the partitions of this
+    /// month and the next; [`OpenMode::ReadOnly`] opens every transaction read-only. A
+    /// database of a newer schema is refused in either mode.
+    ///
+    /// # Errors
+    /// [`StoreError::NewerSchema`], [`StoreError::OlderSchema`] (read-only), a URL that does
+    /// not parse, database errors (the server not reachable, authentication).
+    pub async fn open(url: &str, mode: OpenMode) -> Result<Self, StoreError> {
+        let shown = shown_url(url);
+        let mut options = PgConnectOptions::from_str(url)?.application_name("holesight");
+        if mode == OpenMode::ReadOnly {
+            options = options.options([("default_transaction_read_only", "on")]);
+        }
+        // One connection first, for its own error (the pool answers a refused connection with
+        // a timeout only).
+        sqlx::Connection::close(<sqlx::PgConnection as sqlx::Connection>::connect_with(&options).await?).await?;
+        let pool = PgPoolOptions::new()
+            .max_connections(POOL_CONNECTIONS)
+            .acquire_timeout(super::sqlite::BUSY_TIMEOUT)
+            .connect_with(options)
+            .await?;
+        let known = MIGRATOR.iter().map(|m| m.version).max().unwrap_or(0);
+        let has_table: bool =
+            sqlx::query_scalar("SELECT to_regclass('_sqlx_migrations') IS NOT NULL").fetch_one(&pool).await?;
+        let applied: Option<i64> = if has_table {
+            sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations").fetch_one(&pool).await?
+        } else {
+            None
+        };
+        let version = applied.unwrap_or(0);
+        if version > known {
+            pool.close().await;
+            return Err(StoreError::NewerSchema { path: shown, version, known });
+        }
+        let store = Self { pool };
+        match mode {
+            OpenMode::Migrate => {
+                MIGRATOR.run(&store.pool).await?;
+                store.make_partitions(UtcTime::now()).await?;
+            }
+            OpenMode::ReadOnly if version < known => {
+                store.pool.close().await;
+                return Err(StoreError::OlderSchema { path: shown, version, known });
+            }
+            OpenMode::ReadOnly => {}
+        }
+        Ok(store)
+    }
+
+    /// Makes the monthly inspection partitions from the month of `from` to [`MONTHS_AHEAD`]
+    /// after this one, and the daily image partitions from today to [`DAYS_AHEAD`] ahead;
+    /// those that exist are left as they are. Instances doing it at once take turns (an
+    /// advisory lock in the database).
+    ///
+    /// # Errors
+    /// Database errors, among them a month whose rows are already in the default partition.
+    pub async fn make_partitions(&self, from: UtcTime) -> Result<(), StoreError> {
+        let mut tx = self.pool.begin().await?;
+        sqlx::query(
+            "SELECT holesight_make_partitions(date_trunc('month', $1::timestamptz AT TIME ZONE 'UTC')::date, \
+             (date_trunc('month', now() AT TIME ZONE 'UTC') + make_interval(months => $2))::date, \
+             (now() AT TIME ZONE 'UTC')::date, (now() AT TIME ZONE 'UTC')::date + $3)",
+        )
+        .bind(from.to_stored())
+        .bind(MONTHS_AHEAD)
+        .bind(DAYS_AHEAD)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// Stores an image under its sha256 (once a day: the same bytes the same day are one row).
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn put_image(&self, sha: &str, bytes: &[u8]) -> Result<(), StoreError> {
+        sqlx::query(
+            "INSERT INTO images (sha256, day, bytes) VALUES ($1, (now() AT TIME ZONE 'UTC')::date, $2) \
+             ON CONFLICT (sha256, day) DO NOTHING",
+        )
+        .bind(sha)
+        .bind(bytes)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    /// Image bytes by sha256 (the newest day's copy); `None` when no longer kept.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn image(&self, sha: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        Ok(sqlx::query_scalar("SELECT bytes FROM images WHERE sha256 = $1 ORDER BY day DESC LIMIT 1")
+            .bind(sha)
+            .fetch_optional(&self.pool)
+            .await?)
+    }
+
+    /// The partitions of `parent` whose whole range ended `keep` or longer ago, by name.
+    async fn expired(&self, parent: &str, keep: Duration) -> Result<Vec<String>, StoreError> {
+        Ok(sqlx::query_scalar("SELECT name FROM holesight_partitions($1) WHERE upper_bound <= now() - $2::interval")
+            .bind(parent)
+            .bind(format!("{} seconds", keep.as_secs()))
+            .fetch_all(&self.pool)
+            .await?)
+    }
+
+    /// Drops the image days wholly older than `keep`; returns how many images went.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn prune_images(&self, keep: Duration) -> Result<usize, StoreError> {
+        let mut removed = 0usize;
+        for name in self.expired("images", keep).await? {
+            removed += self.drop_partition(&name).await?;
+        }
+        Ok(removed)
+    }
+
+    /// Drops the months of inspections wholly older than `keep` (and their request keys);
+    /// returns how many inspections went.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn drop_inspections(&self, keep: Duration) -> Result<usize, StoreError> {
+        let mut removed = 0usize;
+        for name in self.expired("inspections", keep).await? {
+            removed += self.drop_partition(&name).await?;
+        }
+        if removed > 0 {
+            sqlx::query("DELETE FROM request_keys WHERE created_at <= now() - $1::interval")
+                .bind(format!("{} seconds", keep.as_secs()))
+                .execute(&self.pool)
+                .await?;
+        }
+        Ok(removed)
+    }
+
+    /// Counts and drops one partition (named by [`PgStore::expired`], never by a user).
+    async fn drop_partition(&self, name: &str) -> Result<usize, StoreError> {
+        let mut tx = self.pool.begin().await?;
+        let quoted = format!("\"{}\"", name.replace('"', "\"\""));
+        let n: i64 = sqlx::query_scalar(&format!("SELECT COUNT(*) FROM {quoted}")).fetch_one(&mut *tx).await?;
+        sqlx::query(&format!("DROP TABLE {quoted}")).execute(&mut *tx).await?;
+        tx.commit().await?;
+        tracing::info!(partition = name, rows = n, "retention: partition dropped");
+        Ok(usize::try_from(n).unwrap_or(0))
+    }
+}
+
+#[async_trait::async_trait]
+impl InspectionStore for PgStore {
+    fn backend(&self) -> &'static str {
+        "postgresql"
+    }
+
+    async fn ready(&self) -> Result<(), StoreError> {
+        sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
+    }
+
+    async fn schema_version(&self) -> Result<i64, StoreError> {
+        Ok(sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations").fetch_one(&self.pool).await?)
+    }
+
+    async fn referenced_images(&self) -> Result<std::collections::HashSet<String>, StoreError> {
+        let shas: Vec<String> =
+            sqlx::query_scalar("SELECT laser_sha256 FROM inspections UNION SELECT led_sha256 FROM inspections")
+                .fetch_all(&self.pool)
+                .await?;
+        Ok(shas.into_iter().collect())
+    }
+
+    async fn put_calibration(&self, hash: &str, calibration: &StoredCalibration) -> Result<(), StoreError> {
+        sqlx::query(&sql(CALIBRATION_INSERT))
+            .bind(hash)
+            .bind(&calibration.sensor_toml)
+            .bind(&calibration.urdf)
+            .bind(UtcTime::now().to_stored())
+            .execute(&self.pool)
+            .await?;
+        Ok(())
+    }
+
+    async fn calibration(&self, hash: &str) -> Result<Option<StoredCalibration>, StoreError> {
+        let row = sqlx::query("SELECT sensor_toml, urdf FROM calibrations WHERE hash = $1")
+            .bind(hash)
+            .fetch_optional(&self.pool)
+            .await?;
+        row.map(|r| Ok(StoredCalibration { sensor_toml: r.try_get("sensor_toml")?, urdf: r.try_get("urdf")? }))
+            .transpose()
+    }
+
+    async fn by_key(&self, key: &RequestKey) -> Result<Option<StoredInspection>, StoreError> {
+        // The time too, so that only its month's partition is searched.
+        let mut c = Clauses::new(format!(
+            "SELECT {COLUMNS} FROM inspections i JOIN request_keys k \
+             ON i.id = k.inspection_id AND i.created_at = k.created_at WHERE 1 = 1"
+        ));
+        c.text(" AND k.cell = ?", Some(&key.cell));
+        c.text(" AND k.request_id = ?", Some(&key.request_id));
+        let c = Clauses { sql: qualified(&c.sql), binds: c.binds };
+        Ok(inspections_of(&fetch(&self.pool, &c).await?)?.pop())
+    }
+
+    async fn get(&self, id: i64) -> Result<Option<StoredInspection>, StoreError> {
+        let mut c = Clauses::new(format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1"));
+        c.int(" AND id = ?", Some(id));
+        Ok(inspections_of(&fetch(&self.pool, &c).await?)?.pop())
+    }
+
+    async fn insert(&self, new: &InspectionRecord, render: RenderBody<'_>) -> Result<StoredInspection, StoreError> {
+        let mut tx = self.pool.begin().await?;
+        let id: i64 = sqlx::query_scalar("SELECT nextval('inspections_id_seq')").fetch_one(&mut *tx).await?;
+        let key = sqlx::query(&sql(
+            "INSERT INTO request_keys (cell, request_id, inspection_id, created_at) VALUES (?, ?, ?, {time})",
+        ))
+        .bind(&new.key.cell)
+        .bind(&new.key.request_id)
+        .bind(id)
+        .bind(new.created_at.to_stored())
+        .execute(&mut *tx)
+        .await;
+        match key {
+            Ok(_) => {}
+            Err(sqlx::Error::Database(e)) if e.is_unique_violation() => return Err(StoreError::Conflict),
+            Err(e) => return Err(e.into()),
+        }
+        // The id is known before the row: the body goes in with it. On an error the
+        // transaction is dropped, and rolled back: no row (and no key) without a body.
+        let body = render(id).map_err(StoreError::Body)?;
+        let mut values = vec![Value::Int(Some(id))];
+        values.extend(record_values(new, &body)?);
+        let text = sql(&format!("INSERT INTO inspections (id, {INSERT_COLUMNS}) VALUES (?, {INSERT_VALUES})"));
+        bind_values!(sqlx::query(&text), &values).execute(&mut *tx).await?;
+        sqlx::query(
+            "INSERT INTO cells (cell, last_id) VALUES ($1, $2) \
+             ON CONFLICT (cell) DO UPDATE SET last_id = GREATEST(cells.last_id, EXCLUDED.last_id)",
+        )
+        .bind(&new.key.cell)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(StoredInspection { id, response_json: body, record: new.clone() })
+    }
+
+    async fn list(&self, f: &Filter, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
+        inspections_of(&fetch(&self.pool, &Clauses::list(f, limit)).await?)
+    }
+
+    async fn after(&self, id: i64, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
+        inspections_of(&fetch(&self.pool, &Clauses::after(id, limit)).await?)
+    }
+
+    async fn for_stats(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<Vec<Measured>, StoreError> {
+        fetch(&self.pool, &Clauses::for_stats(feature, window, ids)).await?.iter().map(measured_of).collect()
+    }
+
+    async fn counts(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<VerdictCounts, StoreError> {
+        let mut counts = VerdictCounts::default();
+        for r in fetch(&self.pool, &Clauses::counts(feature, window, ids)).await? {
+            add_count(&mut counts, &r)?;
+        }
+        Ok(counts)
+    }
+
+    async fn last_per_cell(&self) -> Result<Vec<StoredInspection>, StoreError> {
+        let text =
+            sql(&format!("SELECT {COLUMNS} FROM inspections WHERE id IN (SELECT last_id FROM cells) ORDER BY cell"));
+        inspections_of(&sqlx::query(&text).fetch_all(&self.pool).await?)
+    }
+
+    async fn set_baseline(&self, b: &NewBaseline) -> Result<StoredBaseline, StoreError> {
+        let mut tx = self.pool.begin().await?;
+        let (insert, values) = (sql(BASELINE_INSERT), baseline_values(b));
+        let row = bind_values!(sqlx::query(&insert), &values).fetch_one(&mut *tx).await?;
+        let id: i64 = row.try_get("id")?;
+        let insert = sql(LIMITS_INSERT);
+        for l in &b.limits {
+            let values = limit_values(id, l);
+            bind_values!(sqlx::query(&insert), &values).execute(&mut *tx).await?;
+        }
+        tx.commit().await?;
+        Ok(StoredBaseline { id, baseline: b.clone() })
+    }
+
+    async fn baseline(&self, feature: &str) -> Result<Option<StoredBaseline>, StoreError> {
+        let row = sqlx::query(&sql(&baseline_select())).bind(feature).fetch_optional(&self.pool).await?;
+        let Some(found) = row.as_ref().map(baseline_of).transpose()?.flatten() else { return Ok(None) };
+        let limits = sqlx::query("SELECT * FROM baseline_limits WHERE baseline_id = $1 ORDER BY characteristic")
+            .bind(found.id)
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(super::sql::limits_of)
+            .collect::<Result<Vec<_>, sqlx::Error>>()?;
+        Ok(Some(found.with(feature, limits)))
+    }
+
+    async fn clear_baseline(&self, feature: &str, at: UtcTime) -> Result<bool, StoreError> {
+        let done = sqlx::query(&sql(BASELINE_CLEAR)).bind(at.to_stored()).bind(feature).execute(&self.pool).await?;
+        Ok(done.rows_affected() > 0)
+    }
+
+    async fn make_partitions(&self, from: UtcTime) -> Result<(), StoreError> {
+        PgStore::make_partitions(self, from).await
+    }
+
+    async fn drop_expired(&self, keep: Duration) -> Result<usize, StoreError> {
+        self.drop_inspections(keep).await
+    }
+
+    async fn close(&self) {
+        self.pool.close().await;
+    }
+}
+
+/// The select list of [`COLUMNS`] qualified with the inspections' alias `i` (for a join).
+fn qualified(text: &str) -> String {
+    let (select, rest) = text.split_once(" FROM ").expect("a SELECT … FROM");
+    let columns: Vec<String> = select
+        .trim_start_matches("SELECT ")
+        .split(", ")
+        .map(|c| match c.strip_prefix("{ts:") {
+            Some(ts) => format!("{{ts:i.{ts}"),
+            None => format!("i.{c}"),
+        })
+        .collect();
+    format!("SELECT {} FROM {rest}", columns.join(", "))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_password_is_never_shown() {
+        assert_eq!(shown_url("postgres://hs:secret@db:5432/holesight"), "postgres://hs:…@db:5432/holesight");
+        assert_eq!(shown_url("postgres://hs@db/holesight"), "postgres://hs@db/holesight");
+    }
+
+    #[test]
+    fn a_join_reads_the_inspections_columns() {
+        let q = qualified(&format!("SELECT {COLUMNS} FROM inspections i JOIN k"));
+        assert!(
+            q.starts_with("SELECT i.id, i.cell, i.request_id, i.content_hash, {ts:i.created_at}, i.feature"),
+            "{q}"
+        );
+        assert!(Dialect::Postgres.render(&q).contains("to_char(i.created_at AT TIME ZONE 'UTC', "), "{q}");
+    }
+}
