@@ -44,7 +44,7 @@ enum Command {
     Synth(SynthCommand),
     /// Replay a recorded gauge dataset and print the paper's accuracy tables.
     Replay(ReplayArgs),
-    /// Run the inspection service (HTTP API, SQLite history).
+    /// Run the inspection service (HTTP API; the history in SQLite or PostgreSQL).
     Serve(ServeArgs),
     /// Calibrate from recorded images (the sensor from a checkerboard folder).
     #[command(subcommand)]
@@ -172,7 +172,7 @@ struct ExportArgs {
     /// from it, as `serve` reads them).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Database (a SQLite file or `sqlite:` URL), overriding the settings; opened read-only.
+    /// Database (a SQLite file, `sqlite:` URL or `postgres://` URL), overriding the settings; opened read-only.
     #[arg(long)]
     database: Option<String>,
     /// Folder of the stored images, overriding the settings.
@@ -218,7 +218,7 @@ struct SpcArgs {
     /// `serve` reads them).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Database (a SQLite file or `sqlite:` URL), overriding the settings; opened read-only.
+    /// Database (a SQLite file, `sqlite:` URL or `postgres://` URL), overriding the settings; opened read-only.
     #[arg(long)]
     database: Option<String>,
 }
@@ -232,7 +232,7 @@ struct ServeArgs {
     /// Address to bind, overriding the settings (port 0 picks a free port).
     #[arg(long)]
     bind: Option<String>,
-    /// Database (a SQLite file or `sqlite:` URL), overriding the settings.
+    /// Database (a SQLite file, `sqlite:` URL or `postgres://` URL), overriding the settings.
     #[arg(long)]
     database: Option<String>,
 }

@@ -233,7 +233,7 @@ fn retention_drops_whole_months_of_inspections_and_whole_days_of_images() {
         let in_month: String = cluster.psql(&url, &format!("SELECT COUNT(*) FROM {}", month(old)));
         assert_eq!(in_month, "1", "the old inspection is in its month's partition, not the default");
         assert_eq!(cluster.psql(&url, "SELECT COUNT(*) FROM inspections_default"), "0");
-        assert_eq!(store.drop_inspections(90 * day).await.unwrap(), 1);
+        assert_eq!(store.drop_expired(90 * day).await.unwrap(), 1);
         let left = store.after(0, 10).await.unwrap();
         assert_eq!(left.iter().map(|r| r.record.key.request_id.as_str()).collect::<Vec<_>>(), ["new"]);
         assert!(store.by_key(&record("old", old).key).await.unwrap().is_none());

@@ -47,14 +47,19 @@ CREATE TABLE inspections (
 -- What no month holds (a clock far off, a copy of old history before its months were made).
 CREATE TABLE inspections_default PARTITION OF inspections DEFAULT;
 
--- The history's filters walk their index in id order (newest first, keyset paging); the
--- statistics group by part over a feature's time range from the index alone.
+-- The history's filters walk their index in id order (newest first, keyset paging). The
+-- statistics read a feature's time range from their index alone: it includes every column they
+-- read, since a feature's rows lie one per page among every other feature's (a week of one
+-- feature on ten million rows was 14 000 random page reads, 6.6 s with a cold cache).
 CREATE INDEX inspections_feature_id ON inspections (feature, id);
 CREATE INDEX inspections_part_id ON inspections (part_serial, id);
 CREATE INDEX inspections_cell_id ON inspections (cell, id);
 CREATE INDEX inspections_verdict_id ON inspections (verdict, id);
 CREATE INDEX inspections_time ON inspections (created_at);
-CREATE INDEX inspections_stats ON inspections (feature, created_at, verdict, part_serial) INCLUDE (id);
+CREATE INDEX inspections_stats ON inspections (feature, created_at, verdict, part_serial) INCLUDE (
+    id, calibration_hash, software_version, center_x_base_mm, center_y_base_mm, center_z_base_mm, diameter_mm,
+    dev_x_mm, dev_y_mm, dev_normal_mm, true_position_mm, diameter_dev_mm, normal_dev_deg
+);
 
 -- One request per (cell, request_id), across partitions and instances.
 CREATE TABLE request_keys (

@@ -277,7 +277,7 @@ pub(super) fn to_csv(rows: &[StoredInspection], flags: &BTreeMap<i64, String>) -
     for r in rows {
         let num =
             |f: fn(&Numbers) -> f64| r.record.numbers.as_ref().map(|n| format!("{:.6}", f(n))).unwrap_or_default();
-        let fields = [
+        let mut fields = vec![
             r.id.to_string(),
             r.record.created_at.to_stored(),
             csv_field(&r.record.key.cell),
@@ -285,19 +285,10 @@ pub(super) fn to_csv(rows: &[StoredInspection], flags: &BTreeMap<i64, String>) -
             csv_field(r.record.part_serial.as_deref().unwrap_or("")),
             csv_field(&r.record.feature),
             r.record.verdict.name().to_string(),
-            num(|n| n.center_in_base_mm[0]),
-            num(|n| n.center_in_base_mm[1]),
-            num(|n| n.center_in_base_mm[2]),
-            num(|n| n.diameter_mm),
-            num(|n| n.dev_x_mm),
-            num(|n| n.dev_y_mm),
-            num(|n| n.dev_normal_mm),
-            num(|n| n.true_position_mm),
-            num(|n| n.diameter_dev_mm),
-            num(|n| n.normal_dev_deg),
-            r.record.calibration_hash.clone(),
-            csv_field(flags.get(&r.id).map_or("", String::as_str)),
         ];
+        fields.extend(Numbers::COLUMNS.map(|(_, f)| num(f)));
+        fields.push(r.record.calibration_hash.clone());
+        fields.push(csv_field(flags.get(&r.id).map_or("", String::as_str)));
         out += &(fields.join(",") + "\r\n");
     }
     out

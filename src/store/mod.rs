@@ -167,6 +167,25 @@ pub struct Numbers {
     pub normal_dev_deg: f64,
 }
 
+/// A column of [`Numbers`]: its name, and how it is read.
+pub type NumberColumn = (&'static str, fn(&Numbers) -> f64);
+
+impl Numbers {
+    /// The columns, in their stored (and CSV) order, with how each is read.
+    pub const COLUMNS: [NumberColumn; 10] = [
+        ("center_x_base_mm", |n| n.center_in_base_mm[0]),
+        ("center_y_base_mm", |n| n.center_in_base_mm[1]),
+        ("center_z_base_mm", |n| n.center_in_base_mm[2]),
+        ("diameter_mm", |n| n.diameter_mm),
+        ("dev_x_mm", |n| n.dev_x_mm),
+        ("dev_y_mm", |n| n.dev_y_mm),
+        ("dev_normal_mm", |n| n.dev_normal_mm),
+        ("true_position_mm", |n| n.true_position_mm),
+        ("diameter_dev_mm", |n| n.diameter_dev_mm),
+        ("normal_dev_deg", |n| n.normal_dev_deg),
+    ];
+}
+
 /// What is stored about an inspection, besides its id and response body.
 #[derive(Debug, Clone, PartialEq)]
 pub struct InspectionRecord {

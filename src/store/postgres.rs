@@ -19,16 +19,13 @@
 //!   reads every image and retention drops whole days.
 
 use super::sql::{
-    BASELINE_CLEAR, BASELINE_INSERT, CALIBRATION_INSERT, COLUMNS, Clauses, Dialect, INSERT_COLUMNS, INSERT_VALUES,
-    LIMITS_INSERT, Value, add_count, baseline_of, baseline_select, baseline_values, bind_values, inspections_of,
-    limit_values, measured_of, record_values,
+    COLUMNS, Clauses, Dialect, INSERT_COLUMNS, INSERT_VALUES, MEASURED_COLUMNS, SqlStore, Value, bind_values, engine,
+    record_values,
 };
 use super::{
-    Filter, IdRange, InspectionRecord, InspectionStore, Measured, NewBaseline, RenderBody, RequestKey, StoreError,
-    StoredBaseline, StoredCalibration, StoredInspection, TimeWindow, VerdictCounts, sqlite::OpenMode,
+    IdRange, InspectionRecord, RenderBody, RequestKey, StoreError, StoredInspection, TimeWindow, sqlite::OpenMode,
 };
 use crate::time::UtcTime;
-use sqlx::Row;
 use sqlx::postgres::{PgConnectOptions, PgPool, PgPoolOptions, PgRow};
 use std::str::FromStr;
 use std::time::Duration;
@@ -46,11 +43,14 @@ pub const MONTHS_AHEAD: i32 = 2;
 /// Days of image partitions kept ready ahead of today.
 pub const DAYS_AHEAD: i32 = 7;
 
-/// The PostgreSQL store.
+/// PostgreSQL's side of the store: its connection pool.
 #[derive(Clone)]
-pub struct PgStore {
+pub struct PgEngine {
     pool: PgPool,
 }
+
+/// The PostgreSQL store.
+pub type PgStore = SqlStore<PgEngine>;
 
 /// A database URL with its password hidden, for messages.
 pub fn shown_url(url: &str) -> String {
@@ -68,13 +68,7 @@ fn sql(template: &str) -> String {
     Dialect::Postgres.render(template)
 }
 
-/// The query of [`Clauses`], with its values bound.
-async fn fetch(pool: &PgPool, c: &Clauses) -> Result<Vec<PgRow>, sqlx::Error> {
-    let text = sql(&c.sql);
-    bind_values!(sqlx::query(&text), &c.binds).fetch_all(pool).await
-}
-
-impl PgStore {
+impl SqlStore<PgEngine> {
     /// Connects to a database. [`OpenMode::Migrate`] migrates it (sqlx takes an advisory lock,
     /// so that instances starting together migrate once) and makes the partitions of this
     /// month and the next; [`OpenMode::ReadOnly`] opens every transaction read-only. A
@@ -110,21 +104,62 @@ impl PgStore {
             pool.close().await;
             return Err(StoreError::NewerSchema { path: shown, version, known });
         }
-        let store = Self { pool };
+        let engine = PgEngine { pool };
         match mode {
             OpenMode::Migrate => {
-                MIGRATOR.run(&store.pool).await?;
-                store.make_partitions(UtcTime::now()).await?;
+                MIGRATOR.run(&engine.pool).await?;
+                engine.make_partitions_ahead(UtcTime::now()).await?;
             }
             OpenMode::ReadOnly if version < known => {
-                store.pool.close().await;
+                engine.pool.close().await;
                 return Err(StoreError::OlderSchema { path: shown, version, known });
             }
             OpenMode::ReadOnly => {}
         }
-        Ok(store)
+        Ok(SqlStore { engine })
     }
 
+    /// Stores an image under its sha256 (once a day: the same bytes the same day are one row).
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn put_image(&self, sha: &str, bytes: &[u8]) -> Result<(), StoreError> {
+        sqlx::query(
+            "INSERT INTO images (sha256, day, bytes) VALUES ($1, (now() AT TIME ZONE 'UTC')::date, $2) \
+             ON CONFLICT (sha256, day) DO NOTHING",
+        )
+        .bind(sha)
+        .bind(bytes)
+        .execute(&self.engine.pool)
+        .await?;
+        Ok(())
+    }
+
+    /// Image bytes by sha256 (the newest day's copy); `None` when no longer kept.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn image(&self, sha: &str) -> Result<Option<Vec<u8>>, StoreError> {
+        Ok(sqlx::query_scalar("SELECT bytes FROM images WHERE sha256 = $1 ORDER BY day DESC LIMIT 1")
+            .bind(sha)
+            .fetch_optional(&self.engine.pool)
+            .await?)
+    }
+
+    /// Drops the image days wholly older than `keep`; returns how many images went.
+    ///
+    /// # Errors
+    /// Database errors.
+    pub async fn prune_images(&self, keep: Duration) -> Result<usize, StoreError> {
+        let mut removed = 0usize;
+        for name in self.engine.expired("images", keep).await? {
+            removed += self.engine.drop_partition(&name).await?;
+        }
+        Ok(removed)
+    }
+}
+
+impl PgEngine {
     /// Makes the monthly inspection partitions from the month of `from` to [`MONTHS_AHEAD`]
     /// after this one, and the daily image partitions from today to [`DAYS_AHEAD`] ahead;
     /// those that exist are left as they are. Instances doing it at once take turns (an
@@ -132,7 +167,7 @@ impl PgStore {
     ///
     /// # Errors
     /// Database errors, among them a month whose rows are already in the default partition.
-    pub async fn make_partitions(&self, from: UtcTime) -> Result<(), StoreError> {
+    async fn make_partitions_ahead(&self, from: UtcTime) -> Result<(), StoreError> {
         let mut tx = self.pool.begin().await?;
         sqlx::query(
             "SELECT holesight_make_partitions(date_trunc('month', $1::timestamptz AT TIME ZONE 'UTC')::date, \
@@ -148,33 +183,6 @@ impl PgStore {
         Ok(())
     }
 
-    /// Stores an image under its sha256 (once a day: the same bytes the same day are one row).
-    ///
-    /// # Errors
-    /// Database errors.
-    pub async fn put_image(&self, sha: &str, bytes: &[u8]) -> Result<(), StoreError> {
-        sqlx::query(
-            "INSERT INTO images (sha256, day, bytes) VALUES ($1, (now() AT TIME ZONE 'UTC')::date, $2) \
-             ON CONFLICT (sha256, day) DO NOTHING",
-        )
-        .bind(sha)
-        .bind(bytes)
-        .execute(&self.pool)
-        .await?;
-        Ok(())
-    }
-
-    /// Image bytes by sha256 (the newest day's copy); `None` when no longer kept.
-    ///
-    /// # Errors
-    /// Database errors.
-    pub async fn image(&self, sha: &str) -> Result<Option<Vec<u8>>, StoreError> {
-        Ok(sqlx::query_scalar("SELECT bytes FROM images WHERE sha256 = $1 ORDER BY day DESC LIMIT 1")
-            .bind(sha)
-            .fetch_optional(&self.pool)
-            .await?)
-    }
-
     /// The partitions of `parent` whose whole range ended `keep` or longer ago, by name.
     async fn expired(&self, parent: &str, keep: Duration) -> Result<Vec<String>, StoreError> {
         Ok(sqlx::query_scalar("SELECT name FROM holesight_partitions($1) WHERE upper_bound <= now() - $2::interval")
@@ -182,37 +190,6 @@ impl PgStore {
             .bind(format!("{} seconds", keep.as_secs()))
             .fetch_all(&self.pool)
             .await?)
-    }
-
-    /// Drops the image days wholly older than `keep`; returns how many images went.
-    ///
-    /// # Errors
-    /// Database errors.
-    pub async fn prune_images(&self, keep: Duration) -> Result<usize, StoreError> {
-        let mut removed = 0usize;
-        for name in self.expired("images", keep).await? {
-            removed += self.drop_partition(&name).await?;
-        }
-        Ok(removed)
-    }
-
-    /// Drops the months of inspections wholly older than `keep` (and their request keys);
-    /// returns how many inspections went.
-    ///
-    /// # Errors
-    /// Database errors.
-    pub async fn drop_inspections(&self, keep: Duration) -> Result<usize, StoreError> {
-        let mut removed = 0usize;
-        for name in self.expired("inspections", keep).await? {
-            removed += self.drop_partition(&name).await?;
-        }
-        if removed > 0 {
-            sqlx::query("DELETE FROM request_keys WHERE created_at <= now() - $1::interval")
-                .bind(format!("{} seconds", keep.as_secs()))
-                .execute(&self.pool)
-                .await?;
-        }
-        Ok(removed)
     }
 
     /// Counts and drops one partition (named by [`PgStore::expired`], never by a user).
@@ -227,67 +204,7 @@ impl PgStore {
     }
 }
 
-#[async_trait::async_trait]
-impl InspectionStore for PgStore {
-    fn backend(&self) -> &'static str {
-        "postgresql"
-    }
-
-    async fn ready(&self) -> Result<(), StoreError> {
-        sqlx::query("SELECT 1").execute(&self.pool).await?;
-        Ok(())
-    }
-
-    async fn schema_version(&self) -> Result<i64, StoreError> {
-        Ok(sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations").fetch_one(&self.pool).await?)
-    }
-
-    async fn referenced_images(&self) -> Result<std::collections::HashSet<String>, StoreError> {
-        let shas: Vec<String> =
-            sqlx::query_scalar("SELECT laser_sha256 FROM inspections UNION SELECT led_sha256 FROM inspections")
-                .fetch_all(&self.pool)
-                .await?;
-        Ok(shas.into_iter().collect())
-    }
-
-    async fn put_calibration(&self, hash: &str, calibration: &StoredCalibration) -> Result<(), StoreError> {
-        sqlx::query(&sql(CALIBRATION_INSERT))
-            .bind(hash)
-            .bind(&calibration.sensor_toml)
-            .bind(&calibration.urdf)
-            .bind(UtcTime::now().to_stored())
-            .execute(&self.pool)
-            .await?;
-        Ok(())
-    }
-
-    async fn calibration(&self, hash: &str) -> Result<Option<StoredCalibration>, StoreError> {
-        let row = sqlx::query("SELECT sensor_toml, urdf FROM calibrations WHERE hash = $1")
-            .bind(hash)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(|r| Ok(StoredCalibration { sensor_toml: r.try_get("sensor_toml")?, urdf: r.try_get("urdf")? }))
-            .transpose()
-    }
-
-    async fn by_key(&self, key: &RequestKey) -> Result<Option<StoredInspection>, StoreError> {
-        // The time too, so that only its month's partition is searched.
-        let mut c = Clauses::new(format!(
-            "SELECT {COLUMNS} FROM inspections i JOIN request_keys k \
-             ON i.id = k.inspection_id AND i.created_at = k.created_at WHERE 1 = 1"
-        ));
-        c.text(" AND k.cell = ?", Some(&key.cell));
-        c.text(" AND k.request_id = ?", Some(&key.request_id));
-        let c = Clauses { sql: qualified(&c.sql), binds: c.binds };
-        Ok(inspections_of(&fetch(&self.pool, &c).await?)?.pop())
-    }
-
-    async fn get(&self, id: i64) -> Result<Option<StoredInspection>, StoreError> {
-        let mut c = Clauses::new(format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1"));
-        c.int(" AND id = ?", Some(id));
-        Ok(inspections_of(&fetch(&self.pool, &c).await?)?.pop())
-    }
-
+engine!(PgEngine, "postgresql", PgRow, Dialect::Postgres, {
     async fn insert(&self, new: &InspectionRecord, render: RenderBody<'_>) -> Result<StoredInspection, StoreError> {
         let mut tx = self.pool.begin().await?;
         let id: i64 = sqlx::query_scalar("SELECT nextval('inspections_id_seq')").fetch_one(&mut *tx).await?;
@@ -324,76 +241,58 @@ impl InspectionStore for PgStore {
         Ok(StoredInspection { id, response_json: body, record: new.clone() })
     }
 
-    async fn list(&self, f: &Filter, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
-        inspections_of(&fetch(&self.pool, &Clauses::list(f, limit)).await?)
+    fn by_key(key: &RequestKey) -> Clauses {
+        // The time too, so that only its month's partition is searched.
+        let mut c = Clauses::new(format!(
+            "SELECT {COLUMNS} FROM inspections i JOIN request_keys k \
+             ON i.id = k.inspection_id AND i.created_at = k.created_at WHERE 1 = 1"
+        ));
+        c.text(" AND k.cell = ?", Some(&key.cell));
+        c.text(" AND k.request_id = ?", Some(&key.request_id));
+        Clauses { sql: qualified(&c.sql), binds: c.binds }
     }
 
-    async fn after(&self, id: i64, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
-        inspections_of(&fetch(&self.pool, &Clauses::after(id, limit)).await?)
-    }
+    // Kept by every insert: a grouping pass over ten million rows would read them all.
+    const LAST_PER_CELL: &'static str = "SELECT last_id FROM cells";
 
-    async fn for_stats(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<Vec<Measured>, StoreError> {
-        fetch(&self.pool, &Clauses::for_stats(feature, window, ids)).await?.iter().map(measured_of).collect()
-    }
-
-    async fn counts(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<VerdictCounts, StoreError> {
-        let mut counts = VerdictCounts::default();
-        for r in fetch(&self.pool, &Clauses::counts(feature, window, ids)).await? {
-            add_count(&mut counts, &r)?;
-        }
-        Ok(counts)
-    }
-
-    async fn last_per_cell(&self) -> Result<Vec<StoredInspection>, StoreError> {
-        let text =
-            sql(&format!("SELECT {COLUMNS} FROM inspections WHERE id IN (SELECT last_id FROM cells) ORDER BY cell"));
-        inspections_of(&sqlx::query(&text).fetch_all(&self.pool).await?)
-    }
-
-    async fn set_baseline(&self, b: &NewBaseline) -> Result<StoredBaseline, StoreError> {
-        let mut tx = self.pool.begin().await?;
-        let (insert, values) = (sql(BASELINE_INSERT), baseline_values(b));
-        let row = bind_values!(sqlx::query(&insert), &values).fetch_one(&mut *tx).await?;
-        let id: i64 = row.try_get("id")?;
-        let insert = sql(LIMITS_INSERT);
-        for l in &b.limits {
-            let values = limit_values(id, l);
-            bind_values!(sqlx::query(&insert), &values).execute(&mut *tx).await?;
-        }
-        tx.commit().await?;
-        Ok(StoredBaseline { id, baseline: b.clone() })
-    }
-
-    async fn baseline(&self, feature: &str) -> Result<Option<StoredBaseline>, StoreError> {
-        let row = sqlx::query(&sql(&baseline_select())).bind(feature).fetch_optional(&self.pool).await?;
-        let Some(found) = row.as_ref().map(baseline_of).transpose()?.flatten() else { return Ok(None) };
-        let limits = sqlx::query("SELECT * FROM baseline_limits WHERE baseline_id = $1 ORDER BY characteristic")
-            .bind(found.id)
-            .fetch_all(&self.pool)
-            .await?
-            .iter()
-            .map(super::sql::limits_of)
-            .collect::<Result<Vec<_>, sqlx::Error>>()?;
-        Ok(Some(found.with(feature, limits)))
-    }
-
-    async fn clear_baseline(&self, feature: &str, at: UtcTime) -> Result<bool, StoreError> {
-        let done = sqlx::query(&sql(BASELINE_CLEAR)).bind(at.to_stored()).bind(feature).execute(&self.pool).await?;
-        Ok(done.rows_affected() > 0)
+    /// "Per part serial the last measured inspection", in time order, from the statistics
+    /// index alone: it holds every column read here (`INCLUDE`), so the rows of a week, which
+    /// lie one per page among every other feature's, are never read. Grouping first and then
+    /// fetching the rows by id took 6.6 s for a week of 14 000 parts on ten million rows with
+    /// a cold cache; this takes 0.1 s.
+    fn for_stats(feature: &str, window: &TimeWindow, ids: IdRange) -> Clauses {
+        let select = format!("SELECT DISTINCT ON (COALESCE(part_serial, '#' || id)) {MEASURED_COLUMNS}");
+        let mut c = Clauses::measured_of_feature(&select, feature, window, ids);
+        c.sql = format!(
+            "SELECT * FROM ({} ORDER BY COALESCE(part_serial, '#' || id), id DESC) last ORDER BY created_at, id",
+            c.sql
+        );
+        c
     }
 
     async fn make_partitions(&self, from: UtcTime) -> Result<(), StoreError> {
-        PgStore::make_partitions(self, from).await
+        self.make_partitions_ahead(from).await
     }
 
+    /// Drops the months of inspections wholly older than `keep` (and their request keys).
     async fn drop_expired(&self, keep: Duration) -> Result<usize, StoreError> {
-        self.drop_inspections(keep).await
+        let mut removed = 0usize;
+        for name in self.expired("inspections", keep).await? {
+            removed += self.drop_partition(&name).await?;
+        }
+        if removed > 0 {
+            sqlx::query("DELETE FROM request_keys WHERE created_at <= now() - $1::interval")
+                .bind(format!("{} seconds", keep.as_secs()))
+                .execute(&self.pool)
+                .await?;
+        }
+        Ok(removed)
     }
 
     async fn close(&self) {
         self.pool.close().await;
     }
-}
+});
 
 /// The select list of [`COLUMNS`] qualified with the inspections' alias `i` (for a join).
 fn qualified(text: &str) -> String {

@@ -9,8 +9,8 @@
 //! `to_char(… AT TIME ZONE 'UTC', …) AS COLUMN`).
 
 use super::{
-    BaselineRange, FrozenLimits, InspectionRecord, Measured, Numbers, RequestKey, StoreError, StoredInspection,
-    TimeWindow,
+    BaselineRange, Filter, FrozenLimits, IdRange, InspectionRecord, InspectionStore, Measured, NewBaseline, Numbers,
+    RenderBody, RequestKey, StoreError, StoredBaseline, StoredCalibration, StoredInspection, TimeWindow, VerdictCounts,
 };
 use crate::time::UtcTime;
 use sqlx::Row;
@@ -98,7 +98,7 @@ pub(super) const BASELINE_COLUMNS: &str =
 
 /// A stored inspection's value in a bind: text, integer, real, or NULL of one of them.
 #[derive(Debug, Clone, PartialEq)]
-pub(super) enum Value {
+pub enum Value {
     Text(Option<String>),
     Int(Option<i64>),
     Real(Option<f64>),
@@ -116,9 +116,7 @@ pub(super) fn record_values(new: &InspectionRecord, body: &str) -> Result<Vec<Va
         .transpose()
         .map_err(|e| StoreError::Body(format!("tolerances: {e}")))?;
     let text = |s: &str| Value::Text(Some(s.to_string()));
-    let n = new.numbers;
-    let real = |f: fn(&Numbers) -> f64| Value::Real(n.as_ref().map(f));
-    Ok(vec![
+    let mut values = vec![
         text(&new.key.cell),
         text(&new.key.request_id),
         text(&new.content_hash),
@@ -134,17 +132,9 @@ pub(super) fn record_values(new: &InspectionRecord, body: &str) -> Result<Vec<Va
         text(&new.software_version),
         text(&new.laser_sha256),
         text(&new.led_sha256),
-        real(|n| n.center_in_base_mm[0]),
-        real(|n| n.center_in_base_mm[1]),
-        real(|n| n.center_in_base_mm[2]),
-        real(|n| n.diameter_mm),
-        real(|n| n.dev_x_mm),
-        real(|n| n.dev_y_mm),
-        real(|n| n.dev_normal_mm),
-        real(|n| n.true_position_mm),
-        real(|n| n.diameter_dev_mm),
-        real(|n| n.normal_dev_deg),
-    ])
+    ];
+    values.extend(Numbers::COLUMNS.map(|(_, f)| Value::Real(new.numbers.as_ref().map(f))));
+    Ok(values)
 }
 
 /// Binds [`Value`]s to a query of either backend.
@@ -164,9 +154,10 @@ macro_rules! bind_values {
 pub(super) use bind_values;
 
 /// A query's template with its bound values, built clause by clause so that no clause needs
-/// an untyped `? IS NULL`.
+/// an untyped `? IS NULL`. (It, [`Value`], [`Cells`] and [`Engine`] are public inside this
+/// private module only: the backends' shared vocabulary, not nameable outside the store.)
 #[derive(Debug, Clone, Default)]
-pub(super) struct Clauses {
+pub struct Clauses {
     /// The template (see [`Dialect::render`]).
     pub sql: String,
     /// Its values, in placeholder order.
@@ -195,7 +186,7 @@ impl Clauses {
     }
 
     /// Id bounds.
-    pub(super) fn ids(&mut self, ids: super::IdRange) {
+    pub(super) fn ids(&mut self, ids: IdRange) {
         self.int(" AND id >= ?", ids.from);
         self.int(" AND id <= ?", ids.to);
     }
@@ -206,26 +197,18 @@ impl Clauses {
         self.text(" AND created_at < {time}", w.until.map(|t| t.to_stored()).as_deref());
     }
 
-    /// "Per part serial the last measured inspection of a feature in the window and the ids",
-    /// in time order: one grouping pass over the feature's statistics index (a correlated
-    /// subquery per row took 113 s on 20 000 rows). The outer window lets PostgreSQL prune
-    /// partitions; it selects nothing the inner one did not.
-    pub(super) fn for_stats(feature: &str, window: &TimeWindow, ids: super::IdRange) -> Self {
-        let mut c = Self::new(format!(
-            "SELECT {MEASURED_COLUMNS} FROM inspections WHERE id IN \
-             (SELECT MAX(id) FROM inspections WHERE feature = ? AND verdict <> 'error'"
-        ));
+    /// The measured inspections of a feature in the window and the ids: `WHERE` and its
+    /// values, for a statistics query (both backends' `for_stats`).
+    pub(super) fn measured_of_feature(select: &str, feature: &str, window: &TimeWindow, ids: IdRange) -> Self {
+        let mut c = Self::new(format!("{select} FROM inspections WHERE feature = ? AND verdict <> 'error'"));
         c.binds.push(Value::Text(Some(feature.to_string())));
         c.window(window);
         c.ids(ids);
-        c.sql.push_str(" GROUP BY COALESCE(part_serial, '#' || id))");
-        c.window(window);
-        c.sql.push_str(" ORDER BY created_at, id");
         c
     }
 
     /// The verdict counts of a feature in the window and the ids.
-    pub(super) fn counts(feature: &str, window: &TimeWindow, ids: super::IdRange) -> Self {
+    pub(super) fn counts(feature: &str, window: &TimeWindow, ids: IdRange) -> Self {
         let mut c = Self::new("SELECT verdict, COUNT(*) AS n FROM inspections WHERE feature = ?");
         c.binds.push(Value::Text(Some(feature.to_string())));
         c.window(window);
@@ -235,7 +218,7 @@ impl Clauses {
     }
 
     /// The history's page: newest first.
-    pub(super) fn list(f: &super::Filter, limit: i64) -> Self {
+    pub(super) fn list(f: &Filter, limit: i64) -> Self {
         let mut c = Self::new(format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1"));
         c.text(" AND feature = ?", f.feature.as_deref());
         c.text(" AND part_serial = ?", f.part_serial.as_deref());
@@ -257,7 +240,7 @@ impl Clauses {
 }
 
 /// The cells of a row that the stores read, by column name, whichever the backend.
-pub(super) trait Cells {
+pub trait Cells {
     fn text(&self, name: &str) -> Result<String, sqlx::Error>;
     fn opt_text(&self, name: &str) -> Result<Option<String>, sqlx::Error>;
     fn int(&self, name: &str) -> Result<i64, sqlx::Error>;
@@ -386,7 +369,7 @@ pub(super) fn inspections_of<R: Cells>(rows: &[R]) -> Result<Vec<StoredInspectio
 }
 
 /// A row of [`Clauses::counts`] into the counts.
-pub(super) fn add_count(counts: &mut super::VerdictCounts, row: &impl Cells) -> Result<(), StoreError> {
+pub(super) fn add_count(counts: &mut VerdictCounts, row: &impl Cells) -> Result<(), StoreError> {
     let verdict = parsed(0, "verdict", &row.text("verdict")?, str::parse)?;
     counts.add(verdict, row.int("n")?);
     Ok(())
@@ -403,11 +386,10 @@ pub(super) struct BaselineRow {
 
 impl BaselineRow {
     /// The stored baseline with its limits.
-    pub(super) fn with(self, feature: &str, limits: Vec<FrozenLimits>) -> super::StoredBaseline {
+    pub(super) fn with(self, feature: &str, limits: Vec<FrozenLimits>) -> StoredBaseline {
         let BaselineRow { id, range, subgroup_size, set_at, set_by } = self;
-        let baseline =
-            super::NewBaseline { feature: feature.to_string(), range, subgroup_size, set_at, set_by, limits };
-        super::StoredBaseline { id, baseline }
+        let baseline = NewBaseline { feature: feature.to_string(), range, subgroup_size, set_at, set_by, limits };
+        StoredBaseline { id, baseline }
     }
 }
 
@@ -445,7 +427,7 @@ pub(super) fn limits_of(r: &impl Cells) -> Result<FrozenLimits, sqlx::Error> {
 
 /// The values of a baseline's row, after its id: feature, range, subgroup size, set time and
 /// by whom (the order of [`BASELINE_INSERT`]).
-pub(super) fn baseline_values(b: &super::NewBaseline) -> Vec<Value> {
+pub(super) fn baseline_values(b: &NewBaseline) -> Vec<Value> {
     let time = |t: Option<UtcTime>| Value::Text(t.map(|t| t.to_stored()));
     vec![
         Value::Text(Some(b.feature.clone())),
@@ -501,9 +483,248 @@ pub(super) const BASELINE_CLEAR: &str = "UPDATE baselines SET cleared_at = {time
 pub(super) const CALIBRATION_INSERT: &str = "INSERT INTO calibrations (hash, sensor_toml, urdf, created_at) \
     VALUES (?, ?, ?, {time}) ON CONFLICT (hash) DO NOTHING";
 
+/// What a backend does in its own terms: run the shared query text, and the few operations
+/// whose SQL differs. Everything else is [`SqlStore`]'s, once for both.
+#[async_trait::async_trait]
+pub trait Engine: Send + Sync + 'static {
+    /// The engine's name, as `/readyz` reports it.
+    const NAME: &'static str;
+    /// Its row.
+    type Row: Cells + Send + Sync;
+
+    /// The rows of a query.
+    async fn rows(&self, c: &Clauses) -> Result<Vec<Self::Row>, sqlx::Error>;
+
+    /// Runs a statement; the rows it changed.
+    async fn execute(&self, c: &Clauses) -> Result<u64, sqlx::Error>;
+
+    /// In one transaction: `first`, which returns an `id`, then the statements `then(id)`.
+    async fn insert_then(
+        &self,
+        first: &Clauses,
+        then: &(dyn Fn(i64) -> Vec<Clauses> + Send + Sync),
+    ) -> Result<i64, sqlx::Error>;
+
+    /// See [`InspectionStore::insert`].
+    async fn insert(&self, record: &InspectionRecord, render: RenderBody<'_>) -> Result<StoredInspection, StoreError>;
+
+    /// The query of [`COLUMNS`] of the inspection stored under a request key.
+    fn by_key(key: &RequestKey) -> Clauses;
+
+    /// A subquery of the id of each cell's newest inspection.
+    const LAST_PER_CELL: &'static str;
+
+    /// The query of [`InspectionStore::for_stats`] (rows of [`MEASURED_COLUMNS`]).
+    fn for_stats(feature: &str, window: &TimeWindow, ids: IdRange) -> Clauses;
+
+    /// See [`InspectionStore::make_partitions`].
+    async fn make_partitions(&self, from: UtcTime) -> Result<(), StoreError>;
+
+    /// See [`InspectionStore::drop_expired`].
+    async fn drop_expired(&self, keep: std::time::Duration) -> Result<usize, StoreError>;
+
+    /// See [`InspectionStore::close`].
+    async fn close(&self);
+}
+
+/// `impl Engine for $engine` with what both backends write alike (running a [`Clauses`] on
+/// the engine's `pool`, and a transaction of an insert and its dependants), around the items
+/// given for the rest.
+macro_rules! engine {
+    ($engine:ty, $name:literal, $row:ty, $dialect:expr, { $($own:tt)* }) => {
+        #[async_trait::async_trait]
+        impl $crate::store::sql::Engine for $engine {
+            const NAME: &'static str = $name;
+            type Row = $row;
+
+            async fn rows(&self, c: &$crate::store::sql::Clauses) -> Result<Vec<$row>, sqlx::Error> {
+                let text = $dialect.render(&c.sql);
+                $crate::store::sql::bind_values!(sqlx::query(&text), &c.binds).fetch_all(&self.pool).await
+            }
+
+            async fn execute(&self, c: &$crate::store::sql::Clauses) -> Result<u64, sqlx::Error> {
+                let text = $dialect.render(&c.sql);
+                let done = $crate::store::sql::bind_values!(sqlx::query(&text), &c.binds).execute(&self.pool).await?;
+                Ok(done.rows_affected())
+            }
+
+            async fn insert_then(
+                &self,
+                first: &$crate::store::sql::Clauses,
+                then: &(dyn Fn(i64) -> Vec<$crate::store::sql::Clauses> + Send + Sync),
+            ) -> Result<i64, sqlx::Error> {
+                use sqlx::Row as _;
+                let mut tx = self.pool.begin().await?;
+                let text = $dialect.render(&first.sql);
+                let row = $crate::store::sql::bind_values!(sqlx::query(&text), &first.binds).fetch_one(&mut *tx).await?;
+                let id: i64 = row.try_get("id")?;
+                for c in then(id) {
+                    let text = $dialect.render(&c.sql);
+                    $crate::store::sql::bind_values!(sqlx::query(&text), &c.binds).execute(&mut *tx).await?;
+                }
+                tx.commit().await?;
+                Ok(id)
+            }
+
+            $($own)*
+        }
+    };
+}
+pub(super) use engine;
+
+/// A store on an [`Engine`]: [`super::SqliteStore`] or [`super::PgStore`].
+#[derive(Clone)]
+pub struct SqlStore<E> {
+    pub(super) engine: E,
+}
+
+impl<E: Engine> SqlStore<E> {
+    /// Rows of [`COLUMNS`].
+    async fn inspections(&self, c: &Clauses) -> Result<Vec<StoredInspection>, StoreError> {
+        inspections_of(&self.engine.rows(c).await?)
+    }
+}
+
+/// A statement with its values.
+pub(super) fn statement(sql: impl Into<String>, binds: Vec<Value>) -> Clauses {
+    Clauses { sql: sql.into(), binds }
+}
+
+fn text(t: &str) -> Value {
+    Value::Text(Some(t.to_string()))
+}
+
+#[async_trait::async_trait]
+impl<E: Engine> InspectionStore for SqlStore<E> {
+    fn backend(&self) -> &'static str {
+        E::NAME
+    }
+
+    async fn ready(&self) -> Result<(), StoreError> {
+        self.engine.execute(&Clauses::new("SELECT 1")).await?;
+        Ok(())
+    }
+
+    async fn schema_version(&self) -> Result<i64, StoreError> {
+        let rows = self.engine.rows(&Clauses::new("SELECT MAX(version) AS v FROM _sqlx_migrations")).await?;
+        Ok(rows.first().map(|r| r.opt_int("v")).transpose()?.flatten().unwrap_or(0))
+    }
+
+    async fn referenced_images(&self) -> Result<std::collections::HashSet<String>, StoreError> {
+        let q = Clauses::new("SELECT laser_sha256 AS sha FROM inspections UNION SELECT led_sha256 FROM inspections");
+        self.engine.rows(&q).await?.iter().map(|r| Ok(r.text("sha")?)).collect()
+    }
+
+    async fn put_calibration(&self, hash: &str, calibration: &StoredCalibration) -> Result<(), StoreError> {
+        let values = vec![
+            text(hash),
+            text(&calibration.sensor_toml),
+            text(&calibration.urdf),
+            text(&UtcTime::now().to_stored()),
+        ];
+        self.engine.execute(&statement(CALIBRATION_INSERT, values)).await?;
+        Ok(())
+    }
+
+    async fn calibration(&self, hash: &str) -> Result<Option<StoredCalibration>, StoreError> {
+        let q = statement("SELECT sensor_toml, urdf FROM calibrations WHERE hash = ?", vec![text(hash)]);
+        let rows = self.engine.rows(&q).await?;
+        rows.first()
+            .map(|r| Ok(StoredCalibration { sensor_toml: r.text("sensor_toml")?, urdf: r.text("urdf")? }))
+            .transpose()
+    }
+
+    async fn by_key(&self, key: &RequestKey) -> Result<Option<StoredInspection>, StoreError> {
+        Ok(self.inspections(&E::by_key(key)).await?.pop())
+    }
+
+    async fn get(&self, id: i64) -> Result<Option<StoredInspection>, StoreError> {
+        let mut c = Clauses::new(format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1"));
+        c.int(" AND id = ?", Some(id));
+        Ok(self.inspections(&c).await?.pop())
+    }
+
+    async fn insert(&self, record: &InspectionRecord, render: RenderBody<'_>) -> Result<StoredInspection, StoreError> {
+        self.engine.insert(record, render).await
+    }
+
+    async fn list(&self, f: &Filter, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
+        self.inspections(&Clauses::list(f, limit)).await
+    }
+
+    async fn after(&self, id: i64, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
+        self.inspections(&Clauses::after(id, limit)).await
+    }
+
+    async fn for_stats(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<Vec<Measured>, StoreError> {
+        self.engine.rows(&E::for_stats(feature, window, ids)).await?.iter().map(measured_of).collect()
+    }
+
+    async fn counts(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<VerdictCounts, StoreError> {
+        let mut counts = VerdictCounts::default();
+        for r in self.engine.rows(&Clauses::counts(feature, window, ids)).await? {
+            add_count(&mut counts, &r)?;
+        }
+        Ok(counts)
+    }
+
+    async fn last_per_cell(&self) -> Result<Vec<StoredInspection>, StoreError> {
+        let last = E::LAST_PER_CELL;
+        self.inspections(&Clauses::new(format!("SELECT {COLUMNS} FROM inspections WHERE id IN ({last}) ORDER BY cell")))
+            .await
+    }
+
+    async fn set_baseline(&self, b: &NewBaseline) -> Result<StoredBaseline, StoreError> {
+        let limits = |id: i64| b.limits.iter().map(|l| statement(LIMITS_INSERT, limit_values(id, l))).collect();
+        let id = self.engine.insert_then(&statement(BASELINE_INSERT, baseline_values(b)), &limits).await?;
+        Ok(StoredBaseline { id, baseline: b.clone() })
+    }
+
+    async fn baseline(&self, feature: &str) -> Result<Option<StoredBaseline>, StoreError> {
+        let rows = self.engine.rows(&statement(baseline_select(), vec![text(feature)])).await?;
+        let Some(found) = rows.first().map(baseline_of).transpose()?.flatten() else { return Ok(None) };
+        let q = statement(
+            "SELECT * FROM baseline_limits WHERE baseline_id = ? ORDER BY characteristic",
+            vec![Value::Int(Some(found.id))],
+        );
+        let limits = self.engine.rows(&q).await?.iter().map(limits_of).collect::<Result<Vec<_>, sqlx::Error>>()?;
+        Ok(Some(found.with(feature, limits)))
+    }
+
+    async fn clear_baseline(&self, feature: &str, at: UtcTime) -> Result<bool, StoreError> {
+        let done = self.engine.execute(&statement(BASELINE_CLEAR, vec![text(&at.to_stored()), text(feature)])).await?;
+        Ok(done > 0)
+    }
+
+    async fn make_partitions(&self, from: UtcTime) -> Result<(), StoreError> {
+        self.engine.make_partitions(from).await
+    }
+
+    async fn drop_expired(&self, keep: std::time::Duration) -> Result<usize, StoreError> {
+        self.engine.drop_expired(keep).await
+    }
+
+    async fn close(&self) {
+        self.engine.close().await;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_numbers_columns_are_read_and_written_by_the_same_names_in_the_same_order() {
+        let names: Vec<&str> = Numbers::COLUMNS.iter().map(|(name, _)| *name).collect();
+        let tail = |columns: &'static str| -> Vec<&'static str> {
+            columns.split(", ").map(str::trim).skip_while(|c| *c != names[0]).collect()
+        };
+        assert_eq!(tail(COLUMNS), names);
+        assert_eq!(tail(MEASURED_COLUMNS), names);
+        assert_eq!(tail(INSERT_COLUMNS), names);
+        let n = Numbers { dev_y_mm: 0.25, ..Numbers::default() };
+        assert_eq!(Numbers::COLUMNS[5].1(&n), 0.25, "dev_y_mm reads its own field");
+    }
 
     #[test]
     fn templates_render_in_each_dialect() {

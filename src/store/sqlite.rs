@@ -3,14 +3,10 @@
 //! ([`super::sql`]); what is SQLite's own is the file, its pragmas and the schema check.
 
 use super::sql::{
-    BASELINE_CLEAR, BASELINE_INSERT, CALIBRATION_INSERT, COLUMNS, Clauses, Dialect, INSERT_COLUMNS, INSERT_VALUES,
-    LIMITS_INSERT, add_count, baseline_of, baseline_select, baseline_values, bind_values, inspections_of, limit_values,
-    measured_of, record_values,
+    COLUMNS, Clauses, Dialect, INSERT_COLUMNS, INSERT_VALUES, MEASURED_COLUMNS, SqlStore, bind_values, engine,
+    record_values,
 };
-use super::{
-    Filter, IdRange, InspectionRecord, InspectionStore, Measured, NewBaseline, RenderBody, RequestKey, StoreError,
-    StoredBaseline, StoredCalibration, StoredInspection, TimeWindow, VerdictCounts,
-};
+use super::{IdRange, InspectionRecord, RenderBody, RequestKey, StoreError, StoredInspection, TimeWindow};
 use crate::time::UtcTime;
 use sqlx::Row;
 use sqlx::sqlite::{
@@ -35,24 +31,21 @@ pub enum OpenMode {
     ReadOnly,
 }
 
-/// The SQLite store.
+/// SQLite's side of the store: its connection pool.
 #[derive(Clone)]
-pub struct SqliteStore {
+pub struct SqliteEngine {
     pool: SqlitePool,
 }
+
+/// The SQLite store.
+pub type SqliteStore = SqlStore<SqliteEngine>;
 
 /// Renders a template for SQLite.
 fn sql(template: &str) -> String {
     Dialect::Sqlite.render(template)
 }
 
-/// The query of [`Clauses`], with its values bound.
-async fn fetch(pool: &SqlitePool, c: &Clauses) -> Result<Vec<SqliteRow>, sqlx::Error> {
-    let text = sql(&c.sql);
-    bind_values!(sqlx::query(&text), &c.binds).fetch_all(pool).await
-}
-
-impl SqliteStore {
+impl SqlStore<SqliteEngine> {
     /// Opens a database file. [`OpenMode::Migrate`] creates it (and its folder) when missing,
     /// in WAL mode with `synchronous = FULL`, and migrates it; a database of a newer schema is
     /// refused in either mode.
@@ -123,66 +116,11 @@ impl SqliteStore {
             }
             OpenMode::ReadOnly => {}
         }
-        Ok(Self { pool })
+        Ok(SqlStore { engine: SqliteEngine { pool } })
     }
 }
 
-#[async_trait::async_trait]
-impl InspectionStore for SqliteStore {
-    fn backend(&self) -> &'static str {
-        "sqlite"
-    }
-
-    async fn ready(&self) -> Result<(), StoreError> {
-        sqlx::query("SELECT 1").execute(&self.pool).await?;
-        Ok(())
-    }
-
-    async fn schema_version(&self) -> Result<i64, StoreError> {
-        Ok(sqlx::query_scalar("SELECT MAX(version) FROM _sqlx_migrations").fetch_one(&self.pool).await?)
-    }
-
-    async fn referenced_images(&self) -> Result<std::collections::HashSet<String>, StoreError> {
-        let shas: Vec<String> =
-            sqlx::query_scalar("SELECT laser_sha256 FROM inspections UNION SELECT led_sha256 FROM inspections")
-                .fetch_all(&self.pool)
-                .await?;
-        Ok(shas.into_iter().collect())
-    }
-
-    async fn put_calibration(&self, hash: &str, calibration: &StoredCalibration) -> Result<(), StoreError> {
-        sqlx::query(&sql(CALIBRATION_INSERT))
-            .bind(hash)
-            .bind(&calibration.sensor_toml)
-            .bind(&calibration.urdf)
-            .bind(UtcTime::now().to_stored())
-            .execute(&self.pool)
-            .await?;
-        Ok(())
-    }
-
-    async fn calibration(&self, hash: &str) -> Result<Option<StoredCalibration>, StoreError> {
-        let row = sqlx::query("SELECT sensor_toml, urdf FROM calibrations WHERE hash = ?")
-            .bind(hash)
-            .fetch_optional(&self.pool)
-            .await?;
-        row.map(|r| Ok(StoredCalibration { sensor_toml: r.try_get("sensor_toml")?, urdf: r.try_get("urdf")? }))
-            .transpose()
-    }
-
-    async fn by_key(&self, key: &RequestKey) -> Result<Option<StoredInspection>, StoreError> {
-        let mut c = Clauses::new(format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1"));
-        c.text(" AND cell = ?", Some(&key.cell));
-        c.text(" AND request_id = ?", Some(&key.request_id));
-        Ok(inspections_of(&fetch(&self.pool, &c).await?)?.pop())
-    }
-
-    async fn get(&self, id: i64) -> Result<Option<StoredInspection>, StoreError> {
-        let mut c = Clauses::new(format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1"));
-        c.int(" AND id = ?", Some(id));
-        Ok(inspections_of(&fetch(&self.pool, &c).await?)?.pop())
-    }
-
+engine!(SqliteEngine, "sqlite", SqliteRow, Dialect::Sqlite, {
     async fn insert(&self, new: &InspectionRecord, render: RenderBody<'_>) -> Result<StoredInspection, StoreError> {
         let values = record_values(new, "")?;
         let mut tx = self.pool.begin().await?;
@@ -204,63 +142,32 @@ impl InspectionStore for SqliteStore {
         Ok(StoredInspection { id, response_json: body, record: new.clone() })
     }
 
-    async fn list(&self, f: &Filter, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
-        inspections_of(&fetch(&self.pool, &Clauses::list(f, limit)).await?)
+    fn by_key(key: &RequestKey) -> Clauses {
+        let mut c = Clauses::new(format!("SELECT {COLUMNS} FROM inspections WHERE 1 = 1"));
+        c.text(" AND cell = ?", Some(&key.cell));
+        c.text(" AND request_id = ?", Some(&key.request_id));
+        c
     }
 
-    async fn after(&self, id: i64, limit: i64) -> Result<Vec<StoredInspection>, StoreError> {
-        inspections_of(&fetch(&self.pool, &Clauses::after(id, limit)).await?)
+    // One pass over the (cell, id) index.
+    const LAST_PER_CELL: &'static str = "SELECT MAX(id) FROM inspections GROUP BY cell";
+
+    /// "Per part serial the last measured inspection", in time order: one grouping pass over
+    /// the feature's statistics index (which holds the verdict and the part: it never reads
+    /// the rows), then the rows of the last ones (a correlated subquery per row took 113 s on
+    /// 20 000 rows).
+    fn for_stats(feature: &str, window: &TimeWindow, ids: IdRange) -> Clauses {
+        let mut c = Clauses::measured_of_feature("SELECT MAX(id)", feature, window, ids);
+        c.sql = format!(
+            "SELECT {MEASURED_COLUMNS} FROM inspections WHERE id IN ({} GROUP BY COALESCE(part_serial, '#' || id)) \
+             ORDER BY created_at, id",
+            c.sql
+        );
+        c
     }
 
-    async fn for_stats(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<Vec<Measured>, StoreError> {
-        fetch(&self.pool, &Clauses::for_stats(feature, window, ids)).await?.iter().map(measured_of).collect()
-    }
-
-    async fn counts(&self, feature: &str, window: &TimeWindow, ids: IdRange) -> Result<VerdictCounts, StoreError> {
-        let mut counts = VerdictCounts::default();
-        for r in fetch(&self.pool, &Clauses::counts(feature, window, ids)).await? {
-            add_count(&mut counts, &r)?;
-        }
-        Ok(counts)
-    }
-
-    async fn last_per_cell(&self) -> Result<Vec<StoredInspection>, StoreError> {
-        let text = sql(&format!(
-            "SELECT {COLUMNS} FROM inspections WHERE id IN (SELECT MAX(id) FROM inspections GROUP BY cell) ORDER BY cell"
-        ));
-        inspections_of(&sqlx::query(&text).fetch_all(&self.pool).await?)
-    }
-
-    async fn set_baseline(&self, b: &NewBaseline) -> Result<StoredBaseline, StoreError> {
-        let mut tx = self.pool.begin().await?;
-        let (insert, values) = (sql(BASELINE_INSERT), baseline_values(b));
-        let row = bind_values!(sqlx::query(&insert), &values).fetch_one(&mut *tx).await?;
-        let id: i64 = row.try_get("id")?;
-        let insert = sql(LIMITS_INSERT);
-        for l in &b.limits {
-            let values = limit_values(id, l);
-            bind_values!(sqlx::query(&insert), &values).execute(&mut *tx).await?;
-        }
-        tx.commit().await?;
-        Ok(StoredBaseline { id, baseline: b.clone() })
-    }
-
-    async fn baseline(&self, feature: &str) -> Result<Option<StoredBaseline>, StoreError> {
-        let row = sqlx::query(&sql(&baseline_select())).bind(feature).fetch_optional(&self.pool).await?;
-        let Some(found) = row.as_ref().map(baseline_of).transpose()?.flatten() else { return Ok(None) };
-        let limits = sqlx::query("SELECT * FROM baseline_limits WHERE baseline_id = ? ORDER BY characteristic")
-            .bind(found.id)
-            .fetch_all(&self.pool)
-            .await?
-            .iter()
-            .map(super::sql::limits_of)
-            .collect::<Result<Vec<_>, sqlx::Error>>()?;
-        Ok(Some(found.with(feature, limits)))
-    }
-
-    async fn clear_baseline(&self, feature: &str, at: UtcTime) -> Result<bool, StoreError> {
-        let done = sqlx::query(&sql(BASELINE_CLEAR)).bind(at.to_stored()).bind(feature).execute(&self.pool).await?;
-        Ok(done.rows_affected() > 0)
+    async fn make_partitions(&self, _from: UtcTime) -> Result<(), StoreError> {
+        Ok(())
     }
 
     async fn drop_expired(&self, keep: std::time::Duration) -> Result<usize, StoreError> {
@@ -278,14 +185,17 @@ impl InspectionStore for SqliteStore {
     async fn close(&self) {
         self.pool.close().await;
     }
-}
+});
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::inspect::Verdict;
     use crate::measure::Method;
-    use crate::store::{BaselineRange, FrozenLimits, Numbers};
+    use crate::store::{
+        BaselineRange, Filter, FrozenLimits, IdRange, InspectionStore, NewBaseline, Numbers, StoredCalibration,
+        TimeWindow, VerdictCounts,
+    };
 
     fn record(request_id: &str, verdict: Verdict, at: &str) -> InspectionRecord {
         InspectionRecord {
@@ -341,7 +251,7 @@ mod tests {
         // More connections than the pool keeps idle: each is opened with the same pragmas.
         let mut held = Vec::new();
         for _ in 0..4 {
-            let mut conn = store.pool.acquire().await.unwrap();
+            let mut conn = store.engine.pool.acquire().await.unwrap();
             let mode: String = sqlx::query_scalar("PRAGMA journal_mode").fetch_one(&mut *conn).await.unwrap();
             let sync: i64 = sqlx::query_scalar("PRAGMA synchronous").fetch_one(&mut *conn).await.unwrap();
             assert_eq!((mode.as_str(), sync), ("wal", 2), "WAL with synchronous = FULL (2)");
@@ -411,7 +321,7 @@ mod tests {
             store.insert(&r, &|id| Ok(id.to_string())).await.unwrap();
         }
         sqlx::query("UPDATE inspections SET created_at = 'yesterday' WHERE request_id = 'r1'")
-            .execute(&store.pool)
+            .execute(&store.engine.pool)
             .await
             .unwrap();
         let page = store.list(&Filter::default(), 10).await;
