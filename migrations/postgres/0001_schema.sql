@@ -55,6 +55,11 @@ CREATE INDEX inspections_feature_id ON inspections (feature, id);
 CREATE INDEX inspections_part_id ON inspections (part_serial, id);
 CREATE INDEX inspections_cell_id ON inspections (cell, id);
 CREATE INDEX inspections_verdict_id ON inspections (verdict, id);
+-- "The fails of this feature", "the refusals of this cell": without the verdict in the key, a
+-- feature that fails on every part (its rows one per page) made the planner fetch and sort all
+-- of them (32 s with a cold cache on ten million rows).
+CREATE INDEX inspections_feature_verdict_id ON inspections (feature, verdict, id);
+CREATE INDEX inspections_cell_verdict_id ON inspections (cell, verdict, id);
 CREATE INDEX inspections_time ON inspections (created_at);
 CREATE INDEX inspections_stats ON inspections (feature, created_at, verdict, part_serial) INCLUDE (
     id, calibration_hash, software_version, center_x_base_mm, center_y_base_mm, center_z_base_mm, diameter_mm,
