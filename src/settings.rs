@@ -982,6 +982,18 @@ mod tests {
     }
 
     #[test]
+    fn the_history_is_kept_for_ever_unless_a_retention_is_set() {
+        assert_eq!(Settings::default().inspection_retention, None);
+        let s = from_file("inspection_retention_days = 730.0").unwrap();
+        assert_eq!(s.inspection_retention, Some(Duration::from_secs(730 * 86_400)));
+        let e = refusal("inspection_retention_days = -1.0");
+        assert!(
+            e.starts_with("inspection_retention_days = -1 in holesight.toml: must be a positive number of days"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn sqlite_urls_and_paths_are_sqlite_files() {
         for (given, path) in [
             ("data/x.db", "data/x.db"),

@@ -206,7 +206,7 @@ pub struct InspectorParts {
     pub calibration_hash: String,
     /// The history.
     pub store: Arc<dyn InspectionStore>,
-    /// The image files.
+    /// Where the images are (a folder, or the PostgreSQL database).
     pub images: Images,
     /// Limits.
     pub limits: Limits,

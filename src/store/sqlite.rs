@@ -246,6 +246,22 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn a_retention_of_the_history_deletes_the_older_inspections_only() {
+        let (store, _) = fresh("retention").await;
+        let now = UtcTime::now();
+        let old = UtcTime::from_millis(now.as_millis() - 100 * 86_400_000).unwrap();
+        for (id, at) in [("old", old.to_stored()), ("new", now.to_stored())] {
+            store.insert(&record(id, Verdict::Pass, &at), &|id| Ok(id.to_string())).await.unwrap();
+        }
+        let day = std::time::Duration::from_secs(86_400);
+        assert_eq!(store.drop_expired(200 * day).await.unwrap(), 0);
+        assert_eq!(store.drop_expired(90 * day).await.unwrap(), 1);
+        let left: Vec<String> =
+            store.list(&Filter::default(), 10).await.unwrap().into_iter().map(|r| r.record.key.request_id).collect();
+        assert_eq!(left, ["new"]);
+    }
+
+    #[tokio::test]
     async fn every_connection_is_in_wal_mode_with_full_synchronous_commits() {
         let (store, _) = fresh("durability").await;
         // More connections than the pool keeps idle: each is opened with the same pragmas.
