@@ -148,15 +148,20 @@ fn a_sqlite_history_copies_into_postgres_and_back_with_equal_content_and_only_on
     let n = common::captures::POSES + 2;
 
     let plant = cluster.database("plant");
-    // The plant database already holds another cell's inspection: ids are the target's.
+    // The plant database already holds another cell's inspection (ids are the target's), and
+    // one of this cell's requests, retried against the plant before the copy: the same content,
+    // stored at its own time.
     let other = Client::start(&dir.join("other"), &plant, "");
     let meta = c.meta(0, "other-0", "cell-B", "S-B");
     assert_eq!(other.post(&[("laser", &c.laser[0]), ("led", &c.led[0]), ("meta", &meta)], CELL).status, 201);
+    assert_eq!(post(&other, 0, "req-0", "S-0").status, 201);
     other.server.stop();
+    let retried = RequestKey { cell: "cell-A".into(), request_id: "req-0".into() };
 
     let sqlite_url = format!("sqlite:{}", cell_db.display());
     let first = db_copy(&sqlite_url, &plant);
-    assert!(first.contains(&format!("{n} inspections in the source: {n} copied, 0 already in the target")), "{first}");
+    let want = format!("{n} inspections in the source: {} copied, 1 already in the target", n - 1);
+    assert!(first.contains(&want), "{first}");
     assert!(first.contains(&format!("verified: {n} inspections")), "{first}");
     let second = db_copy(&sqlite_url, &plant);
     assert!(
@@ -166,6 +171,7 @@ fn a_sqlite_history_copies_into_postgres_and_back_with_equal_content_and_only_on
     let back_db = dir.join("back/holesight.db");
     let back = db_copy(&plant, &format!("sqlite:{}", back_db.display()));
     assert!(back.contains(&format!("{} inspections in the source: {} copied", n + 1, n + 1)), "{back}");
+    assert!(back.contains(&format!("verified: {} inspections", n + 1)), "{back}");
 
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
     rt.block_on(async {
@@ -174,17 +180,21 @@ fn a_sqlite_history_copies_into_postgres_and_back_with_equal_content_and_only_on
             let images = Images::Folder(ImageStore::existing(&db.parent().unwrap().join("images")).unwrap());
             content(&store, &images).await
         };
-        let original = open_sqlite(&cell_db).await;
-        let returned = open_sqlite(&back_db).await;
+        let mut original = open_sqlite(&cell_db).await;
+        let mut returned = open_sqlite(&back_db).await;
         let pg = PgStore::open(&plant, OpenMode::ReadOnly).await.unwrap();
         let mut in_plant = content(&pg, &Images::Database(pg.clone())).await;
         assert_eq!(original.len(), n);
         assert!(original.values().all(|(_, _, laser, led)| laser.is_some() && led.is_some()), "every image kept");
         let cell_b = in_plant.keys().find(|k| k.cell == "cell-B").cloned().unwrap();
         in_plant.remove(&cell_b);
-        assert!(original == in_plant, "SQLite → PostgreSQL: equal records, bodies and images");
-        let mut returned = returned;
         returned.remove(&cell_b);
+        // The retried request is the plant's own row: the same content, not copied.
+        let (mine, plants) = (original.remove(&retried).unwrap(), in_plant.remove(&retried).unwrap());
+        assert_eq!(mine.0.content_hash, plants.0.content_hash);
+        assert_ne!(mine.0.created_at, plants.0.created_at, "stored at its own time, and kept");
+        assert_eq!(returned.remove(&retried).unwrap().0, plants.0, "the plant's row came back");
+        assert!(original == in_plant, "SQLite → PostgreSQL: equal records, bodies and images");
         assert!(original == returned, "and back: equal again");
         let calibration_hash = &original.values().next().unwrap().0.calibration_hash;
         assert!(pg.calibration(calibration_hash).await.unwrap().is_some(), "the calibration came along");
@@ -226,17 +236,29 @@ fn retention_drops_whole_months_of_inspections_and_whole_days_of_images() {
         store.make_partitions(old).await.unwrap();
         let cal = StoredCalibration { sensor_toml: "s".into(), urdf: "u".into() };
         store.put_calibration("cal", &cal).await.unwrap();
-        for (id, at) in [("old", old), ("new", now)] {
+        // Older than the retention, but in the month that holds the cutoff (unless the cutoff
+        // is in a month's first minute): that month is not wholly expired, and stays whole.
+        let cutoff = UtcTime::from_millis(now.as_millis() - 90 * 86_400_000).unwrap();
+        let straddling = UtcTime::from_millis(cutoff.as_millis() - 60_000).unwrap();
+        let same_month = straddling.to_stored()[..7] == cutoff.to_stored()[..7];
+        for (id, at) in [("old", old), ("new", now), ("straddling", straddling)] {
             store.insert(&record(id, at), &|id| Ok(format!("{{\"id\":{id}}}"))).await.unwrap();
         }
         let month = |t: UtcTime| format!("inspections_{}", t.to_stored()[..7].replace('-', "_"));
         let in_month: String = cluster.psql(&url, &format!("SELECT COUNT(*) FROM {}", month(old)));
         assert_eq!(in_month, "1", "the old inspection is in its month's partition, not the default");
         assert_eq!(cluster.psql(&url, "SELECT COUNT(*) FROM inspections_default"), "0");
-        assert_eq!(store.drop_expired(90 * day).await.unwrap(), 1);
+        let dropped = store.drop_expired(90 * day).await.unwrap();
         let left = store.after(0, 10).await.unwrap();
-        assert_eq!(left.iter().map(|r| r.record.key.request_id.as_str()).collect::<Vec<_>>(), ["new"]);
+        let left: Vec<&str> = left.iter().map(|r| r.record.key.request_id.as_str()).collect();
         assert!(store.by_key(&record("old", old).key).await.unwrap().is_none());
+        if same_month {
+            assert_eq!((dropped, left), (1, vec!["new", "straddling"]));
+            let kept = store.by_key(&record("straddling", straddling).key).await.unwrap();
+            assert!(kept.is_some(), "a row that stays keeps its request key (a retry finds it)");
+        } else {
+            assert_eq!(dropped, 2);
+        }
         assert!(cluster.psql(&url, &format!("SELECT to_regclass('{}') IS NULL", month(old))) == "t");
         // The same key may come again once its inspection is gone.
         store.insert(&record("old", now), &|id| Ok(id.to_string())).await.unwrap();

@@ -5,8 +5,11 @@
 //! An inspection is the same one in both stores when its request key (cell, request_id) is:
 //! one that is already in the target (copied before, or stored there by the cell itself) is
 //! not copied again, and must have the same content hash. The target gives copied rows new
-//! ids (the target's id sequence is shared by every cell); the body answered keeps its
-//! content, with its `id` set to the new id. Baselines (frozen control limits) are not copied:
+//! ids (the target's id sequence is shared by every cell), so a copied history lists as newer
+//! than what the target stored before it; the body answered keeps its content, with its `id`
+//! set to the new id. The source should be at rest (a cell's file after the cell moved to the
+//! plant database): a row committed in it during the copy may be missed, and the verification
+//! then fails, naming it. Baselines (frozen control limits) are not copied:
 //! they name the source's inspection ids, and are set again on the target's history.
 
 use crate::store::{Images, InspectionStore, StoreError, StoredInspection, sha256_hex};
@@ -64,7 +67,8 @@ pub struct CopySummary {
     pub calibrations: usize,
     /// Images copied (each sha256 once).
     pub images: usize,
-    /// Images the source no longer keeps (retention): the rows are copied without them.
+    /// Images (each sha256 once) the source no longer keeps (retention): their rows are
+    /// copied without them.
     pub images_gone: usize,
     /// Inspections and images checked in the target after the copy.
     pub verified_inspections: usize,
@@ -115,6 +119,10 @@ pub async fn copy(
     }
     let mut calibrations = HashSet::new();
     let mut images = HashSet::new();
+    let mut gone = HashSet::new();
+    // The keys this run copied: verified in full (a row the target held already, stored by
+    // the cell itself, has its own time and software version, and is checked by its content).
+    let mut copied = HashSet::new();
     for_each_page(source, async |page| {
         for r in page {
             summary.inspections += 1;
@@ -133,21 +141,25 @@ pub async fn copy(
                 summary.calibrations += 1;
             }
             for sha in [&r.record.laser_sha256, &r.record.led_sha256] {
-                if images.contains(sha) {
+                if images.contains(sha) || gone.contains(sha) {
                     continue;
                 }
                 match source_images.get(sha).await? {
                     Some(bytes) => {
                         target_images.put_all(vec![(sha.clone(), bytes.into())]).await?;
                         images.insert(sha.clone());
-                        summary.images += 1;
                     }
-                    None => summary.images_gone += 1,
+                    None => {
+                        gone.insert(sha.clone());
+                    }
                 }
             }
             let body = r.response_json.clone();
             match target.insert(&r.record, &|id| with_id(&body, id)).await {
-                Ok(_) => summary.copied += 1,
+                Ok(_) => {
+                    summary.copied += 1;
+                    copied.insert(r.record.key.clone());
+                }
                 // Stored by a live instance meanwhile: the same request, if the same content.
                 Err(StoreError::Conflict) => {
                     let there = target.by_key(&r.record.key).await?.ok_or(StoreError::Conflict)?;
@@ -162,7 +174,8 @@ pub async fn copy(
         Ok(())
     })
     .await?;
-    verify(source, source_images, target, target_images, &mut summary).await?;
+    (summary.images, summary.images_gone) = (images.len(), gone.len());
+    verify((source, source_images), (target, target_images), &copied, &mut summary).await?;
     Ok(summary)
 }
 
@@ -177,13 +190,13 @@ fn same_content(source: &StoredInspection, target: &StoredInspection) -> Result<
     })
 }
 
-/// Every source row is in the target with the same record and body (but for the id), and
-/// every image the source keeps reads back from the target with its sha256.
+/// Every source row is in the target: a row copied by this run with the same record and body
+/// (but for the id), one the target held already with the same content; and every image the
+/// source keeps reads back from the target with its sha256.
 async fn verify(
-    source: &dyn InspectionStore,
-    source_images: &Images,
-    target: &dyn InspectionStore,
-    target_images: &Images,
+    (source, source_images): (&dyn InspectionStore, &Images),
+    (target, target_images): (&dyn InspectionStore, &Images),
+    copied: &HashSet<crate::store::RequestKey>,
     summary: &mut CopySummary,
 ) -> Result<(), CopyError> {
     let mut seen = HashSet::new();
@@ -191,11 +204,13 @@ async fn verify(
         for r in page {
             let differs = |message: String| CopyError::Verify { id: r.id, message };
             let there = target.by_key(&r.record.key).await?.ok_or_else(|| differs("not in the target".into()))?;
-            if there.record != r.record {
+            if !copied.contains(&r.record.key) {
+                same_content(&r, &there)?;
+            } else if there.record != r.record {
                 return Err(differs(format!("stored record differs: {:?} vs {:?}", r.record, there.record)));
             }
             let body = with_id(&r.response_json, there.id).map_err(&differs)?;
-            if with_id(&there.response_json, there.id).map_err(&differs)? != body {
+            if copied.contains(&r.record.key) && with_id(&there.response_json, there.id).map_err(&differs)? != body {
                 return Err(differs("the body answered differs".into()));
             }
             summary.verified_inspections += 1;

@@ -650,13 +650,16 @@ impl Inspector {
         image_keep: Duration,
         inspection_keep: Option<Duration>,
     ) -> Result<(usize, usize), InspectError> {
-        self.parts.store.make_partitions(crate::time::UtcTime::now()).await?;
-        let images = self.parts.images.prune(image_keep).await?;
+        // Each part runs whatever the others do: a month that cannot be made (its rows already
+        // in the default partition) does not stop the retention.
+        let partitions = self.parts.store.make_partitions(crate::time::UtcTime::now()).await;
+        let images = self.parts.images.prune(image_keep).await;
         let inspections = match inspection_keep {
-            Some(keep) => self.parts.store.drop_expired(keep).await?,
-            None => 0,
+            Some(keep) => self.parts.store.drop_expired(keep).await,
+            None => Ok(0),
         };
-        Ok((images, inspections))
+        partitions?;
+        Ok((images?, inspections?))
     }
 
     /// Deletes what a crash left in the image folder (see [`ImageStore::sweep_orphans`]):

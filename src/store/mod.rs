@@ -111,9 +111,9 @@ fn io_resource_fault(e: &std::io::Error) -> bool {
         )
 }
 
-/// SQLite's primary result codes (the low byte of the extended code) and PostgreSQL's SQLSTATE
-/// classes of a resource fault: SQLITE_BUSY, LOCKED, READONLY, IOERR, FULL, CANTOPEN; class 08
-/// (connection), 53 (insufficient resources), 57P (operator intervention).
+/// SQLite's primary result codes (the low byte of the extended code) and PostgreSQL's SQLSTATEs
+/// of a resource fault: SQLITE_BUSY, LOCKED, READONLY, IOERR, FULL, CANTOPEN; classes 08
+/// (connection), 53 (insufficient resources), 57P (operator intervention), and the codes below.
 fn database_resource_fault(e: &sqlx::Error) -> bool {
     match e {
         sqlx::Error::Io(_) | sqlx::Error::PoolTimedOut | sqlx::Error::PoolClosed => true,
@@ -121,7 +121,15 @@ fn database_resource_fault(e: &sqlx::Error) -> bool {
         sqlx::Error::Database(d) => {
             d.code().is_some_and(|code| match d.try_downcast_ref::<sqlx::sqlite::SqliteError>() {
                 Some(_) => code.parse::<i32>().is_ok_and(|c| matches!(c & 0xff, 5 | 6 | 8 | 10 | 13 | 14)),
-                None => code.starts_with("08") || code.starts_with("53") || code.starts_with("57P"),
+                // 25006: a read-only transaction (the URL names a standby, or after a
+                // failover); 57014: cancelled; 40001/40P01: serialization, deadlock; 55P03:
+                // a lock not granted in time.
+                None => {
+                    code.starts_with("08")
+                        || code.starts_with("53")
+                        || code.starts_with("57P")
+                        || matches!(code.as_ref(), "25006" | "57014" | "40001" | "40P01" | "55P03")
+                }
             })
         }
         _ => false,

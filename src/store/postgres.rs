@@ -40,8 +40,15 @@ pub const POOL_CONNECTIONS: u32 = 8;
 /// Months of inspection partitions kept ready ahead of the current one.
 pub const MONTHS_AHEAD: i32 = 2;
 
-/// Days of image partitions kept ready ahead of today.
-pub const DAYS_AHEAD: i32 = 7;
+/// Days of image partitions kept ready ahead of today: more than the longest upkeep interval
+/// (`prune_interval_s`, at most 30 days), so that no day's images land in the default
+/// partition, whose rows would then keep their day's partition from being made.
+pub const DAYS_AHEAD: i32 = 35;
+
+/// How long partition upkeep waits for its lock on a parent table (`CREATE … PARTITION OF` and
+/// `DROP` take an exclusive one): behind a long reader (a `pg_dump`), every insert would queue
+/// behind the waiting upkeep. Past it the upkeep gives up until its next run.
+const PARTITION_LOCK_TIMEOUT: &str = "SET LOCAL lock_timeout = '3s'";
 
 /// PostgreSQL's side of the store: its connection pool.
 #[derive(Clone)]
@@ -55,13 +62,29 @@ pub type PgStore = SqlStore<PgEngine>;
 /// A database URL with its password hidden, for messages.
 pub fn shown_url(url: &str) -> String {
     let Some((scheme, rest)) = url.split_once("://") else { return url.to_string() };
-    match rest.split_once('@') {
+    let (rest, query) = match rest.split_once('?') {
+        Some((r, q)) => (r, Some(q)),
+        None => (rest, None),
+    };
+    // The last `@` ends the user part: a password may hold one.
+    let mut shown = match rest.rsplit_once('@') {
         Some((user, host)) => match user.split_once(':') {
             Some((name, _)) => format!("{scheme}://{name}:…@{host}"),
-            None => url.to_string(),
+            None => format!("{scheme}://{rest}"),
         },
-        None => url.to_string(),
+        None => format!("{scheme}://{rest}"),
+    };
+    if let Some(query) = query {
+        let pairs: Vec<String> = query
+            .split('&')
+            .map(|pair| match pair.split_once('=') {
+                Some((key, _)) if key.eq_ignore_ascii_case("password") => format!("{key}=…"),
+                _ => pair.to_string(),
+            })
+            .collect();
+        shown = format!("{shown}?{}", pairs.join("&"));
     }
+    shown
 }
 
 fn sql(template: &str) -> String {
@@ -108,7 +131,11 @@ impl SqlStore<PgEngine> {
         match mode {
             OpenMode::Migrate => {
                 MIGRATOR.run(&engine.pool).await?;
-                engine.make_partitions_ahead(UtcTime::now()).await?;
+                // Not fatal: the default partitions take the rows meanwhile, and the upkeep
+                // tries again.
+                if let Err(e) = engine.make_partitions_ahead(UtcTime::now()).await {
+                    tracing::error!(error = %e, "partitions ahead could not be made");
+                }
             }
             OpenMode::ReadOnly if version < known => {
                 engine.pool.close().await;
@@ -169,6 +196,7 @@ impl PgEngine {
     /// Database errors, among them a month whose rows are already in the default partition.
     async fn make_partitions_ahead(&self, from: UtcTime) -> Result<(), StoreError> {
         let mut tx = self.pool.begin().await?;
+        sqlx::query(PARTITION_LOCK_TIMEOUT).execute(&mut *tx).await?;
         sqlx::query(
             "SELECT holesight_make_partitions(date_trunc('month', $1::timestamptz AT TIME ZONE 'UTC')::date, \
              (date_trunc('month', now() AT TIME ZONE 'UTC') + make_interval(months => $2))::date, \
@@ -192,11 +220,33 @@ impl PgEngine {
             .await?)
     }
 
-    /// Counts and drops one partition (named by [`PgStore::expired`], never by a user).
+    /// Counts and drops one partition (named by [`PgEngine::expired`], never by a user), and
+    /// for a month of inspections the request keys of its rows, in one transaction. Instances
+    /// take turns, and one that comes second finds the partition gone and drops nothing.
     async fn drop_partition(&self, name: &str) -> Result<usize, StoreError> {
         let mut tx = self.pool.begin().await?;
+        sqlx::query(PARTITION_LOCK_TIMEOUT).execute(&mut *tx).await?;
+        sqlx::query("SELECT pg_advisory_xact_lock(hashtext('holesight partitions'))").execute(&mut *tx).await?;
+        let upper: Option<String> = sqlx::query_scalar(
+            "SELECT upper_bound::text FROM holesight_partitions($1) WHERE name = $2 AND to_regclass($2) IS NOT NULL",
+        )
+        .bind(if name.starts_with("images_") { "images" } else { "inspections" })
+        .bind(name)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(upper) = upper else { return Ok(0) };
         let quoted = format!("\"{}\"", name.replace('"', "\"\""));
         let n: i64 = sqlx::query_scalar(&format!("SELECT COUNT(*) FROM {quoted}")).fetch_one(&mut *tx).await?;
+        if name.starts_with("inspections_") {
+            // A row's key has the row's time: the keys of this month are those of its rows.
+            sqlx::query(
+                "DELETE FROM request_keys WHERE created_at >= $1::timestamptz - interval '1 month' \
+                 AND created_at < $1::timestamptz",
+            )
+            .bind(&upper)
+            .execute(&mut *tx)
+            .await?;
+        }
         sqlx::query(&format!("DROP TABLE {quoted}")).execute(&mut *tx).await?;
         tx.commit().await?;
         tracing::info!(partition = name, rows = n, "retention: partition dropped");
@@ -274,17 +324,11 @@ engine!(PgEngine, "postgresql", PgRow, Dialect::Postgres, {
         self.make_partitions_ahead(from).await
     }
 
-    /// Drops the months of inspections wholly older than `keep` (and their request keys).
+    /// Drops the months of inspections wholly older than `keep`, each with its request keys.
     async fn drop_expired(&self, keep: Duration) -> Result<usize, StoreError> {
         let mut removed = 0usize;
         for name in self.expired("inspections", keep).await? {
             removed += self.drop_partition(&name).await?;
-        }
-        if removed > 0 {
-            sqlx::query("DELETE FROM request_keys WHERE created_at <= now() - $1::interval")
-                .bind(format!("{} seconds", keep.as_secs()))
-                .execute(&self.pool)
-                .await?;
         }
         Ok(removed)
     }
@@ -316,6 +360,8 @@ mod tests {
     fn a_password_is_never_shown() {
         assert_eq!(shown_url("postgres://hs:secret@db:5432/holesight"), "postgres://hs:…@db:5432/holesight");
         assert_eq!(shown_url("postgres://hs@db/holesight"), "postgres://hs@db/holesight");
+        assert_eq!(shown_url("postgres://hs:p@ss@db/x"), "postgres://hs:…@db/x", "an @ in the password");
+        assert_eq!(shown_url("postgres://db/x?user=hs&password=secret"), "postgres://db/x?user=hs&password=…");
     }
 
     #[test]

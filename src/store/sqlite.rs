@@ -175,11 +175,21 @@ engine!(SqliteEngine, "sqlite", SqliteRow, Dialect::Sqlite, {
         let Some(cutoff) = UtcTime::from_millis(UtcTime::now().as_millis().saturating_sub(keep_ms)) else {
             return Ok(0);
         };
-        let done = sqlx::query("DELETE FROM inspections WHERE created_at < ?")
+        // A few thousand rows a transaction: the first retention of a large file must not hold
+        // the write lock past the inserts' busy timeout.
+        let mut removed = 0usize;
+        loop {
+            let done = sqlx::query(
+                "DELETE FROM inspections WHERE id IN (SELECT id FROM inspections WHERE created_at < ? LIMIT 2000)",
+            )
             .bind(cutoff.to_stored())
             .execute(&self.pool)
             .await?;
-        Ok(usize::try_from(done.rows_affected()).unwrap_or(usize::MAX))
+            if done.rows_affected() == 0 {
+                return Ok(removed);
+            }
+            removed += usize::try_from(done.rows_affected()).unwrap_or(usize::MAX);
+        }
     }
 
     async fn close(&self) {

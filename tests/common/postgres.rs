@@ -48,13 +48,16 @@ fn is_root() -> bool {
 
 /// A command of the server's side, as the `postgres` user when we are root.
 fn server_command(bin: &Path, tool: &str) -> Command {
-    if is_root() {
+    let mut c = if is_root() {
         let mut c = Command::new("runuser");
         c.args(["-u", "postgres", "--"]).arg(bin.join(tool));
         c
     } else {
         Command::new(bin.join(tool))
-    }
+    };
+    // The `postgres` user may not enter the test's folder (a checkout under /root).
+    c.current_dir("/");
+    c
 }
 
 fn run(mut c: Command, what: &str) {
@@ -118,7 +121,12 @@ fn watch(bin: &Path, dir: &Path) {
     };
     // Not waited for on purpose: it outlives this process, whose end it waits for.
     #[allow(clippy::zombie_processes)]
-    c.stdin(Stdio::null()).stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("the cluster's watcher");
+    c.current_dir("/")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("the cluster's watcher");
 }
 
 /// The cluster of this process; `None` (with a message) when PostgreSQL is not installed,
