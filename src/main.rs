@@ -902,16 +902,17 @@ async fn open_history(
         };
         images.map(Images::Folder).with_context(|| format!("image folder {}", dir.display()))
     };
+    let images_dir = images_dir.map(Path::to_path_buf).or_else(|| location.default_images_dir());
     match location {
         DatabaseLocation::Sqlite(path) => {
             let store = SqliteStore::open(path, mode).await?;
-            let images = folder(images_dir.unwrap_or(&path.parent().unwrap_or(Path::new("")).join("images")))?;
-            Ok((Arc::new(store), images))
+            let dir = images_dir.context("a SQLite history has an image folder")?;
+            Ok((Arc::new(store), folder(&dir)?))
         }
         DatabaseLocation::Postgres(url) => {
             let store = open_postgres(url, mode).await?;
             let images = match images_dir {
-                Some(dir) => folder(dir)?,
+                Some(dir) => folder(&dir)?,
                 None => Images::Database(store.clone()),
             };
             Ok((Arc::new(store), images))

@@ -141,6 +141,12 @@ impl DatabaseLocation {
         Ok(DatabaseLocation::Sqlite(PathBuf::from(path)))
     }
 
+    /// Where the images are when no folder is named: `images/` beside a SQLite file; `None`
+    /// (in the database) for PostgreSQL.
+    pub fn default_images_dir(&self) -> Option<PathBuf> {
+        self.sqlite_path().map(|db| db.parent().map_or_else(|| PathBuf::from("images"), |dir| dir.join("images")))
+    }
+
     /// The SQLite file; `None` for PostgreSQL.
     pub fn sqlite_path(&self) -> Option<&Path> {
         match self {
@@ -672,9 +678,7 @@ impl Settings {
                 l.origins.0.insert("images_dir", file_origin.clone());
                 Some(path_given("images_dir", (v, file_origin.clone()))?)
             }
-            (None, None) => database_location
-                .sqlite_path()
-                .map(|db| db.parent().map_or_else(|| PathBuf::from("images"), |dir| dir.join("images"))),
+            (None, None) => database_location.default_images_dir(),
         };
 
         let retention = l.file("image_retention_days", DEFAULT_IMAGE_RETENTION_DAYS, file.image_retention_days);
