@@ -73,6 +73,9 @@ fn mitsuba(dir: &Path) {
             c.id, row[0], row[1], row[2], row[3], row[4], row[5], row[6]
         );
         rows.push(row);
+        if std::env::var_os("STAGES").is_some() {
+            stages(&calib, &laser, &led);
+        }
     }
     let m: Vec<f64> = (0..7).map(|k| median_of(rows.iter().map(|r| r[k]).collect())).collect();
     println!(
@@ -82,10 +85,45 @@ fn mitsuba(dir: &Path) {
 }
 
 fn main() {
+    // `cargo bench --bench pipeline -- mitsuba` (or `synth`, `fk`) runs one section; `profile`
+    // (not in the default run) only measures the Mitsuba captures, decoded once, over and over,
+    // for a profiler: `perf record -e cpu-clock target/release/deps/pipeline-… profile`.
+    let only: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
+    let wanted = |section: &str| (only.is_empty() && section != "profile") || only.iter().any(|o| o == section);
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    for set in ["sensor", "robot"] {
-        mitsuba(&root.join("../shared/datasets/sample-mitsuba").join(set));
+    if wanted("mitsuba") {
+        for set in ["sensor", "robot"] {
+            mitsuba(&root.join("../shared/datasets/sample-mitsuba").join(set));
+        }
     }
+    if wanted("profile") {
+        profile(&root.join("../shared/datasets/sample-mitsuba/sensor"));
+    }
+    if wanted("synth") {
+        synth(root);
+    }
+    if wanted("fk") {
+        forward_kinematics(root);
+    }
+}
+
+/// The measurement alone, over and over (200 times, or `RUNS`) on each capture of a dataset.
+fn profile(dir: &Path) {
+    let runs = std::env::var("RUNS").ok().and_then(|r| r.parse().ok()).unwrap_or(200);
+    use holesight::dataset::DatasetDir;
+    let set = DatasetDir::open(dir).unwrap();
+    let calib = SensorCalibration::load(&set.path(&set.dataset.sensor)).unwrap();
+    for c in &set.dataset.captures {
+        let (laser_png, led_png) =
+            (std::fs::read(set.path(&c.laser_image)).unwrap(), std::fs::read(set.path(&c.led_image)).unwrap());
+        let (laser, led) = decode_pair(&laser_png, &led_png);
+        let (t, _) = time(runs, || measure(&calib, &laser, &led, &MeasureOptions::default()).unwrap());
+        println!("  {}: measure median {:.2} ms", c.id, t * 1e3);
+    }
+}
+
+/// This crate's own seeded renders.
+fn synth(root: &Path) {
     let calib = SensorCalibration::load(&root.join("calib/sensor.toml")).unwrap();
     let cases = seeded_plate_set(&calib, 8, 7);
     println!("measurement of 1300 x 1030 captures, one core ({} captures, 30 runs each):", cases.len());
@@ -116,7 +154,10 @@ fn main() {
         median_of(all_measure) * 1e3,
         median_of(all_decode) * 1e3
     );
+}
 
+/// Forward kinematics of the crate's robot, bare and with the joint-name lookup.
+fn forward_kinematics(root: &Path) {
     let robot = Robot::load(&root.join("calib/robot.urdf"), "base_link", "sensor_optical_frame", "tool0").unwrap();
     let chain = &robot.base_from_sensor_chain;
     let q = vec![0.1, -1.4, 1.6, -1.77, -1.57, 0.2];
@@ -151,10 +192,15 @@ fn stages(calib: &SensorCalibration, laser: &Gray, led: &Gray) {
     let (t, _) = time(20, || stripe::background_level(laser));
     println!("    background_level {:.2} ms", t * 1e3);
     let bg = stripe::background_level(laser);
+    let options = stripe::StripeOptions::default();
+    let (t, _) = time(20, || stripe::scan_stripes(laser, &bg, &options));
+    println!("    scan_stripes (both directions) {:.2} ms", t * 1e3);
+    let scan = stripe::scan_stripes(laser, &bg, &options);
     for id in holesight::calib::LaserId::BOTH {
         let run = holesight::measure::line_run(calib, id);
-        let (t, _) = time(20, || stripe::scan_stripe(laser, run, &bg, &stripe::StripeOptions::default()));
-        println!("    scan_stripe {id} {:.2} ms", t * 1e3);
+        let raw = scan.of(run).to_vec();
+        let (t, _) = time(20, || stripe::keep_continuous(raw.clone(), run, options.continuity_px));
+        println!("    keep_continuous {id} ({} points) {:.2} ms", raw.len(), t * 1e3);
     }
     let (t, _) = time(20, || hole::find_dark_blobs(led, 1000.0));
     println!("    find_dark_blobs {:.2} ms", t * 1e3);

@@ -220,6 +220,14 @@ fn least_median_start(points: &[Point3<f64>], groups: Option<&[usize]>, candidat
         for group in &scored {
             residuals.clear();
             residuals.extend(group.iter().map(|p| candidate.signed_distance(p).abs()));
+            // The median (the element of rank n / 2) is at least the best score when no more
+            // than n / 2 residuals are below it: the candidate loses, and no median is needed.
+            if let Some((s, _)) = &best
+                && residuals.iter().filter(|r| *r < s).count() <= residuals.len() / 2
+            {
+                score = *s;
+                break;
+            }
             score = score.max(median(&mut residuals));
             if best.as_ref().is_some_and(|(s, _)| score >= *s) {
                 break;

@@ -36,26 +36,24 @@ pub fn locate_hole(
     expected_px: Point2<f64>,
     options: &MeasureOptions,
 ) -> Result<HoleCandidate, MeasureError> {
-    check_not_saturated(led)?;
     let size = ExpectedSize::predict(&calib.camera, plane, expected_px, options.nominal_diameter_mm);
     let analysis = find_dark_blobs(led, size.min_area_px2 * 0.5);
+    check_not_saturated(&analysis)?;
     let (blob, other_holes) = nearest_hole(&analysis, &size, expected_px)?;
     let search = rim_search(led, &blob, &analysis, options.gates.min_rim_contrast_fraction)?;
     Ok(HoleCandidate { blob, search, other_holes })
 }
 
-/// Refuses an LED image of which more than half is at full scale (from every fourth pixel).
-fn check_not_saturated(led: &Gray) -> Result<(), MeasureError> {
-    let clip = led.full_scale - 0.5;
-    let sampled = led.data.len().div_ceil(4);
-    let clipped = led.data.iter().step_by(4).filter(|&&v| v >= clip).count();
-    if clipped * 2 > sampled {
+/// Refuses an LED image of which more than half is at full scale (from the rows the blob
+/// analysis read).
+fn check_not_saturated(analysis: &BlobAnalysis) -> Result<(), MeasureError> {
+    if analysis.clipped_fraction > 0.5 {
         return Err(MeasureError::new(
             Stage::HoleLocation,
             ErrorKind::LedSaturated,
             format!(
                 "LED image is saturated: {:.0} % of its pixels are at full scale, the rim has no usable contrast",
-                100.0 * clipped as f64 / sampled as f64
+                100.0 * analysis.clipped_fraction
             ),
         ));
     }

@@ -9,9 +9,8 @@ use super::{ErrorKind, MeasureError, Stage};
 use crate::calib::{LaserId, SensorCalibration};
 use crate::numeric::median_of;
 use crate::vision::Gray;
-use crate::vision::laser::{LineRun, StripeOptions, StripePoint, background_level, keep_continuous, scan_stripe};
+use crate::vision::laser::{LineRun, StripeOptions, StripePoint, background_level, keep_continuous, scan_stripes};
 use nalgebra::{Point2, Point3, Vector3};
-use std::collections::HashSet;
 
 /// One laser line as seen: its stripe centres that triangulate onto its sheet.
 #[derive(Debug, Clone, PartialEq)]
@@ -94,19 +93,19 @@ pub fn find_laser_lines(
     options: &StripeOptions,
 ) -> Result<LaserLines, MeasureError> {
     let bg = background_level(laser);
-    let detect_level =
-        bg.median + (options.min_peak_fraction * laser.full_scale).max(options.min_peak_sigmas * bg.sigma);
-    if bg.max < detect_level {
+    let detect_level = bg.detect_level(options, laser.full_scale);
+    let scan = scan_stripes(laser, &bg, options);
+    if scan.max < detect_level {
         return Err(MeasureError::new(
             Stage::LaserLines,
             ErrorKind::LaserImageBlack,
             format!(
                 "laser image is black: brightest pixel {:.0} DN, background {:.1} DN, a stripe needs {:.0} DN",
-                bg.max, bg.median, detect_level
+                scan.max, bg.median, detect_level
             ),
         ));
     }
-    let raw = LaserId::BOTH.map(|id| scan_stripe(laser, line_run(calib, id), &bg, options));
+    let raw = LaserId::BOTH.map(|id| scan.of(line_run(calib, id)).to_vec());
     let [raw_x, raw_y] = drop_shared_detections(raw);
     let triangulate = |id: LaserId, raw: Vec<StripePoint>| {
         let run = line_run(calib, id);
@@ -114,7 +113,7 @@ pub fn find_laser_lines(
     };
     Ok(LaserLines {
         lines: [triangulate(LaserId::X, raw_x), triangulate(LaserId::Y, raw_y)],
-        image_clipped_px: bg.clipped_pixels,
+        image_clipped_px: scan.clipped_pixels,
         detect_level_dn: detect_level,
     })
 }
@@ -143,19 +142,60 @@ fn triangulate_line(calib: &SensorCalibration, id: LaserId, run: LineRun, stripe
 
 /// Drops the stripe centres that both scans found (within 2 px of each other, by 2 px cells).
 fn drop_shared_detections(raw: [Vec<StripePoint>; 2]) -> [Vec<StripePoint>; 2] {
-    const CELL: f64 = 2.0;
-    let key = |p: &Point2<f64>| ((p.x / CELL).floor() as i64, (p.y / CELL).floor() as i64);
-    let cells: [HashSet<(i64, i64)>; 2] = raw.each_ref().map(|l| l.iter().map(|s| key(&s.pixel)).collect());
-    let not_in = |line: Vec<StripePoint>, other: &HashSet<(i64, i64)>| -> Vec<StripePoint> {
-        line.into_iter()
-            .filter(|s| {
-                let (cx, cy) = key(&s.pixel);
-                !(-1..=1).any(|dx| (-1..=1).any(|dy| other.contains(&(cx + dx, cy + dy))))
-            })
-            .collect()
+    let cells = raw.each_ref().map(|line| CellSet::of(line));
+    let not_in = |line: Vec<StripePoint>, other: &CellSet| -> Vec<StripePoint> {
+        line.into_iter().filter(|s| !other.near(&s.pixel)).collect()
     };
     let [x, y] = raw;
     [not_in(x, &cells[1]), not_in(y, &cells[0])]
+}
+
+/// The 2 px cells that hold a stripe centre of one line, as a bitmap over the centres'
+/// bounding box (a margin of one cell all round).
+struct CellSet {
+    origin: (i64, i64),
+    width: usize,
+    height: usize,
+    bits: Vec<u64>,
+}
+
+impl CellSet {
+    const CELL: f64 = 2.0;
+
+    fn key(p: &Point2<f64>) -> (i64, i64) {
+        ((p.x / Self::CELL).floor() as i64, (p.y / Self::CELL).floor() as i64)
+    }
+
+    fn of(line: &[StripePoint]) -> Self {
+        let keys: Vec<(i64, i64)> = line.iter().map(|s| Self::key(&s.pixel)).collect();
+        let lo = keys.iter().fold((i64::MAX, i64::MAX), |a, k| (a.0.min(k.0), a.1.min(k.1)));
+        let hi = keys.iter().fold((i64::MIN, i64::MIN), |a, k| (a.0.max(k.0), a.1.max(k.1)));
+        if keys.is_empty() {
+            return Self { origin: (0, 0), width: 0, height: 0, bits: Vec::new() };
+        }
+        let origin = (lo.0 - 1, lo.1 - 1);
+        let (width, height) = ((hi.0 - origin.0 + 2) as usize, (hi.1 - origin.1 + 2) as usize);
+        let mut set = Self { origin, width, height, bits: vec![0; (width * height).div_ceil(64)] };
+        for k in keys {
+            let i = set.index(k).expect("inside the bounding box");
+            set.bits[i / 64] |= 1 << (i % 64);
+        }
+        set
+    }
+
+    fn index(&self, (x, y): (i64, i64)) -> Option<usize> {
+        let (dx, dy) = (x - self.origin.0, y - self.origin.1);
+        (dx >= 0 && dy >= 0 && (dx as usize) < self.width && (dy as usize) < self.height)
+            .then(|| dy as usize * self.width + dx as usize)
+    }
+
+    /// A cell of the set is this pixel's cell or one of its eight neighbours.
+    fn near(&self, p: &Point2<f64>) -> bool {
+        let (x, y) = Self::key(p);
+        (-1..=1).any(|dy| {
+            (-1..=1).any(|dx| self.index((x + dx, y + dy)).is_some_and(|i| self.bits[i / 64] & (1 << (i % 64)) != 0))
+        })
+    }
 }
 
 /// Along which image axis a laser line runs: the direction of the sheet's intersection

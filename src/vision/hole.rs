@@ -52,23 +52,31 @@ pub struct BlobAnalysis {
     pub dark_level: f32,
     /// All dark blobs larger than the smallest area considered, largest first.
     pub blobs: Vec<Blob>,
+    /// Fraction of the pixels at full scale, in the rows the reduced copy was made from
+    /// (every eighth).
+    pub clipped_fraction: f64,
 }
 
-/// Reduces by [`REDUCE`] and median-filters 3 x 3.
-fn reduced_median(img: &Gray) -> (Vec<f32>, usize, usize) {
+/// Reduces by [`REDUCE`] and median-filters 3 x 3; with the fraction of the pixels read that
+/// are at full scale.
+fn reduced_median(img: &Gray) -> (Vec<f32>, usize, usize, f64) {
     // One cell of the reduced grid is the mean of the 8 adjacent pixels of one of its 8 rows:
     // an eighth of the memory traffic of a full mean, which matters more than the arithmetic
     // here; the median that follows removes what noise is left.
     let (w, h) = (img.width / REDUCE, img.height / REDUCE);
     let mut small = vec![0f32; w * h];
     let scale = 1.0 / REDUCE as f32;
+    let clip = img.full_scale - 0.5;
+    let mut clipped = 0usize;
     for (y, out) in small.chunks_exact_mut(w).enumerate() {
         let start = (y * REDUCE + REDUCE / 2) * img.width;
         let row = &img.data[start..start + w * REDUCE];
         for (o, c) in out.iter_mut().zip(row.chunks_exact(REDUCE)) {
             *o = c.iter().sum::<f32>() * scale;
+            clipped += c.iter().filter(|&&v| v >= clip).count();
         }
     }
+    let clipped_fraction = clipped as f64 / (w * h * REDUCE).max(1) as f64;
     let mut filtered = small.clone();
     for y in 1..h.saturating_sub(1) {
         let (up, mid, down) =
@@ -88,37 +96,21 @@ fn reduced_median(img: &Gray) -> (Vec<f32>, usize, usize) {
             ]);
         }
     }
-    (filtered, w, h)
+    (filtered, w, h, clipped_fraction)
 }
 
-/// Median of nine values by the 19-exchange sorting network (Paeth, Graphics Gems).
+/// Median of nine values by the 19-exchange sorting network (Paeth, Graphics Gems), unrolled
+/// and branch-free, so that it stays in registers.
+#[inline(always)]
 fn median9(mut p: [f32; 9]) -> f32 {
-    const NETWORK: [(usize, usize); 19] = [
-        (1, 2),
-        (4, 5),
-        (7, 8),
-        (0, 1),
-        (3, 4),
-        (6, 7),
-        (1, 2),
-        (4, 5),
-        (7, 8),
-        (0, 3),
-        (5, 8),
-        (4, 7),
-        (3, 6),
-        (1, 4),
-        (2, 5),
-        (4, 7),
-        (4, 2),
-        (6, 4),
-        (4, 2),
-    ];
-    for (a, b) in NETWORK {
-        let (lo, hi) = (p[a].min(p[b]), p[a].max(p[b]));
-        p[a] = lo;
-        p[b] = hi;
+    macro_rules! exchange {
+        ($($a:literal $b:literal),*) => {$(
+            let (lo, hi) = if p[$a] < p[$b] { (p[$a], p[$b]) } else { (p[$b], p[$a]) };
+            p[$a] = lo;
+            p[$b] = hi;
+        )*};
     }
+    exchange!(1 2, 4 5, 7 8, 0 1, 3 4, 6 7, 1 2, 4 5, 7 8, 0 3, 5 8, 4 7, 3 6, 1 4, 2 5, 4 7, 4 2, 6 4, 4 2);
     p[4]
 }
 
@@ -180,10 +172,10 @@ pub fn otsu_threshold(values: &[f32], full_scale: f32) -> f32 {
 /// Finds the dark blobs of an LED image: median filter, Otsu, 8-connected components.
 /// Blobs smaller than `min_area_px2` (full-resolution px²) are dropped.
 pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
-    let (small, w, h) = reduced_median(img);
+    let (small, w, h, clipped_fraction) = reduced_median(img);
     let (threshold, lit_level, dark_level) = dark_class(&small, img.full_scale);
     if !(dark_level < 0.5 * lit_level) {
-        return BlobAnalysis { threshold, lit_level, dark_level, blobs: Vec::new() };
+        return BlobAnalysis { threshold, lit_level, dark_level, blobs: Vec::new(), clipped_fraction };
     }
     let mut labels = vec![u32::MAX; w * h];
     let mut blobs = Vec::new();
@@ -217,7 +209,7 @@ pub fn find_dark_blobs(img: &Gray, min_area_px2: f64) -> BlobAnalysis {
     }
     let mut blobs: Vec<Blob> = blobs.into_iter().filter(|b| b.area_px2 >= min_area_px2).collect();
     blobs.sort_by(|a, b| b.area_px2.total_cmp(&a.area_px2));
-    BlobAnalysis { threshold, lit_level, dark_level, blobs }
+    BlobAnalysis { threshold, lit_level, dark_level, blobs, clipped_fraction }
 }
 
 /// The threshold of the dark class and the lit and dark levels. A hole is dark against the

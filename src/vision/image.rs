@@ -92,15 +92,20 @@ impl Gray {
 
     /// Bilinear interpolation at a sub-pixel position (pixel centres at integers); `None`
     /// outside the image's pixel centres.
-    #[inline]
+    #[inline(always)]
     pub fn sample(&self, pixel: Point2<f64>) -> Option<f32> {
+        // Sizes as i32: its conversions to and from f64 are one instruction each, those of
+        // usize are not (this runs some hundred thousand times a capture).
+        let (w, h) = (self.width as i32, self.height as i32);
         let (x, y) = (pixel.x, pixel.y);
-        if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64) {
+        if !(x >= 0.0 && y >= 0.0 && x <= f64::from(w - 1) && y <= f64::from(h - 1)) {
             return None;
         }
-        let (x0, y0) = ((x as usize).min(self.width - 2), (y as usize).min(self.height - 2));
-        let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
-        let i = y0 * self.width + x0;
+        // Both are within the image now: the truncation is the floor, clamped so that the
+        // last row and column interpolate towards the one before.
+        let (x0, y0) = (x.min(f64::from(w - 2)) as i32, y.min(f64::from(h - 2)) as i32);
+        let (fx, fy) = ((x - f64::from(x0)) as f32, (y - f64::from(y0)) as f32);
+        let i = y0 as usize * self.width + x0 as usize;
         let (a, b, c, d) = (self.data[i], self.data[i + 1], self.data[i + self.width], self.data[i + self.width + 1]);
         Some((a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy)
     }

@@ -63,26 +63,21 @@ pub struct BackgroundLevel {
     pub median: f32,
     /// Robust noise sigma (1.4826 MAD of neighbour differences / sqrt 2).
     pub sigma: f32,
-    /// Highest grey level in the image.
-    pub max: f32,
-    /// Pixels at full scale.
-    pub clipped_pixels: usize,
 }
 
-/// Median, noise and maximum of an image: median and noise from a regular sample of its
-/// pixels (histogram medians at 1/256 of full scale), maximum and clipped count from all of
-/// them.
+/// Median and noise of an image from a regular sample of its pixels (every 13th pixel of
+/// every 4th row, with its right neighbour; histogram medians at 1/256 of full scale).
 pub fn background_level(img: &Gray) -> BackgroundLevel {
     const STEP: usize = 13;
-    let clip = img.full_scale - 0.5;
+    const ROW_STEP: usize = 4;
     let bin = 255.0 / img.full_scale;
     let (mut levels, mut diffs) = ([0u32; 256], [0u32; 256]);
-    let mut i = 0;
-    while i + 1 < img.data.len() {
-        let (a, b) = (img.data[i], img.data[i + 1]);
-        levels[((a * bin) as usize).min(255)] += 1;
-        diffs[(((b - a).abs() * bin * 2.0) as usize).min(255)] += 1;
-        i += STEP;
+    for row in img.data.chunks_exact(img.width).skip(ROW_STEP / 2).step_by(ROW_STEP) {
+        for pair in row.chunks_exact(STEP) {
+            let (a, b) = (pair[0], pair[1]);
+            levels[((a * bin) as usize).min(255)] += 1;
+            diffs[(((b - a).abs() * bin * 2.0) as usize).min(255)] += 1;
+        }
     }
     let median_bin = |hist: &[u32; 256]| {
         let total: u32 = hist.iter().sum();
@@ -96,20 +91,46 @@ pub fn background_level(img: &Gray) -> BackgroundLevel {
     };
     let median = (median_bin(&levels) + 0.5) / bin;
     let sigma = 1.4826 * (median_bin(&diffs) + 0.5) / (2.0 * bin) / std::f32::consts::SQRT_2;
-    // Eight lanes of maxima and counts, so that the pass over every pixel vectorises.
-    let (mut lanes_max, mut lanes_clipped) = ([0f32; 8], [0u32; 8]);
-    let chunks = img.data.chunks_exact(8);
-    let tail = chunks.remainder();
-    for c in chunks {
-        for k in 0..8 {
-            lanes_max[k] = if c[k] > lanes_max[k] { c[k] } else { lanes_max[k] };
-            lanes_clipped[k] += u32::from(c[k] >= clip);
+    BackgroundLevel { median, sigma: sigma.max(0.5) }
+}
+
+impl BackgroundLevel {
+    /// The level a stripe peak must reach: above the background by a fraction of full scale
+    /// and by a number of noise sigmas, whichever is more.
+    pub fn detect_level(&self, options: &StripeOptions, full_scale: f32) -> f32 {
+        self.median + (options.min_peak_fraction * full_scale).max(options.min_peak_sigmas * self.sigma)
+    }
+}
+
+/// The stripe candidates of both scan directions, from one pass over the image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StripeScan {
+    /// The brightest acceptable run of every column (lines running along u), in column order.
+    pub along_u: Vec<StripePoint>,
+    /// The brightest acceptable run of every row (lines running along v), in row order.
+    pub along_v: Vec<StripePoint>,
+    /// Highest grey level in the image.
+    pub max: f32,
+    /// Pixels at full scale.
+    pub clipped_pixels: usize,
+}
+
+impl StripeScan {
+    /// The candidates of one scan direction.
+    pub fn take(self, run: LineRun) -> Vec<StripePoint> {
+        match run {
+            LineRun::AlongU => self.along_u,
+            LineRun::AlongV => self.along_v,
         }
     }
-    let max = tail.iter().chain(&lanes_max).copied().fold(0.0f32, f32::max);
-    let clipped_pixels =
-        lanes_clipped.iter().map(|&c| c as usize).sum::<usize>() + tail.iter().filter(|&&v| v >= clip).count();
-    BackgroundLevel { median, sigma: sigma.max(0.5), max, clipped_pixels }
+
+    /// The candidates of one scan direction, borrowed.
+    pub fn of(&self, run: LineRun) -> &[StripePoint] {
+        match run {
+            LineRun::AlongU => &self.along_u,
+            LineRun::AlongV => &self.along_v,
+        }
+    }
 }
 
 /// The stripe centres of one laser line, one per scan line at most, in scan order:
@@ -118,87 +139,162 @@ pub fn detect_stripe(img: &Gray, run: LineRun, bg: &BackgroundLevel, options: &S
     keep_continuous(scan_stripe(img, run, bg, options), run, options.continuity_px)
 }
 
-/// The brightest acceptable run of every scan line, before the continuity filter.
+/// The brightest acceptable run of every scan line of one direction, before the continuity
+/// filter ([`scan_stripes`] for one direction).
 pub fn scan_stripe(img: &Gray, run: LineRun, bg: &BackgroundLevel, options: &StripeOptions) -> Vec<StripePoint> {
-    let threshold = bg.median + (options.min_peak_fraction * img.full_scale).max(options.min_peak_sigmas * bg.sigma);
-    let clip = img.full_scale - 0.5;
-    let mut points = Vec::new();
-    let mut emit = |scan: usize, profile: &[f32]| {
-        if let Some((centre, peak, clipped)) = brightest_run_centre(profile, threshold, bg.median, clip, options) {
-            let pixel = match run {
-                LineRun::AlongU => Point2::new(scan as f64, centre),
-                LineRun::AlongV => Point2::new(centre, scan as f64),
-            };
-            points.push(StripePoint { pixel, peak, clipped });
-        }
-    };
-    match run {
-        LineRun::AlongV => {
-            for (v, row) in img.data.chunks_exact(img.width).enumerate() {
-                emit(v, row);
+    scan_stripes(img, bg, options).take(run)
+}
+
+/// A run of pixels at or above the threshold along one scan line: `start..end`, its peak.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Run {
+    start: usize,
+    end: usize,
+    peak: f32,
+}
+
+/// The runs of one scan line as its pixels above the threshold arrive in order, and the
+/// brightest acceptable one: at most `max_len` long and touching neither end of the line
+/// (`len` pixels).
+#[derive(Debug, Clone, Copy)]
+struct RunTracker {
+    open: Option<Run>,
+    best: Option<Run>,
+}
+
+impl RunTracker {
+    const EMPTY: Self = Self { open: None, best: None };
+
+    /// Pixel `k` of the line is at or above the threshold, with `value`.
+    #[inline]
+    fn lit(&mut self, k: usize, value: f32, len: usize, max_len: usize) {
+        match &mut self.open {
+            Some(run) if run.end == k => {
+                run.end = k + 1;
+                run.peak = run.peak.max(value);
             }
-        }
-        LineRun::AlongU => {
-            // Columns are gathered a strip of 16 at a time, reading whole row segments, so
-            // that the scan down each column reads contiguous memory.
-            const STRIP: usize = 16;
-            let (w, h) = (img.width, img.height);
-            let mut strip = vec![0f32; STRIP * h];
-            for u0 in (0..w).step_by(STRIP) {
-                let n = STRIP.min(w - u0);
-                for v in 0..h {
-                    for (k, &value) in img.data[v * w + u0..v * w + u0 + n].iter().enumerate() {
-                        strip[k * h + v] = value;
-                    }
-                }
-                for k in 0..n {
-                    emit(u0 + k, &strip[k * h..(k + 1) * h]);
-                }
+            _ => {
+                self.close(len, max_len);
+                self.open = Some(Run { start: k, end: k + 1, peak: value });
             }
         }
     }
-    points
+
+    /// The open run ended (a pixel below the threshold, or the end of the line).
+    #[inline]
+    fn close(&mut self, len: usize, max_len: usize) {
+        if let Some(run) = self.open.take() {
+            let touches_end = run.start == 0 || run.end == len;
+            if run.end - run.start <= max_len && !touches_end && self.best.is_none_or(|b| run.peak > b.peak) {
+                self.best = Some(run);
+            }
+        }
+    }
 }
 
-/// Sub-pixel centre, peak and clipped count of the brightest acceptable run of a profile.
-fn brightest_run_centre(
-    profile: &[f32],
-    threshold: f32,
+/// The brightest acceptable run of every column and of every row, in one pass over the
+/// image in memory order.
+///
+/// Blocks of 64 pixels are tested for a pixel at or above the threshold first (their maximum,
+/// a loop the compiler vectorises); only the few pixels of a stripe are looked at one by one.
+/// Each column keeps its own run state, so the column scan reads the image row by row. A
+/// run is the same as when each scan line is walked on its own: a maximal stretch of pixels at
+/// or above the threshold; the brightest acceptable one of a scan line (the first of equal
+/// peaks) gives its centre, see [`run_centre`].
+pub fn scan_stripes(img: &Gray, bg: &BackgroundLevel, options: &StripeOptions) -> StripeScan {
+    const BLOCK: usize = 64;
+    let threshold = bg.detect_level(options, img.full_scale);
+    let clip = img.full_scale - 0.5;
+    let (w, h) = (img.width, img.height);
+    let max_len = options.max_run_px;
+    let mut columns = vec![RunTracker::EMPTY; w];
+    let mut along_v = Vec::new();
+    let (mut max, mut clipped_pixels) = (0f32, 0usize);
+    for (v, row) in img.data.chunks_exact(w).enumerate() {
+        let mut this_row = RunTracker::EMPTY;
+        let blocks = row.chunks_exact(BLOCK);
+        let tail = blocks.remainder();
+        let mut visit = |u0: usize, block: &[f32], block_max: f32| {
+            max = max.max(block_max);
+            if block_max < threshold {
+                return;
+            }
+            if block_max >= clip {
+                clipped_pixels += block.iter().filter(|&&x| x >= clip).count();
+            }
+            for (i, &x) in block.iter().enumerate() {
+                if x >= threshold {
+                    let u = u0 + i;
+                    this_row.lit(u, x, w, max_len);
+                    columns[u].lit(v, x, h, max_len);
+                }
+            }
+        };
+        for (b, block) in blocks.enumerate() {
+            let block: &[f32; BLOCK] = block.try_into().expect("chunks_exact gives whole blocks");
+            visit(b * BLOCK, block, max_of(block));
+        }
+        visit(row.len() - tail.len(), tail, max_of(tail));
+        this_row.close(w, max_len);
+        if let Some(run) = this_row.best
+            && let Some((centre, peak, clipped)) = run_centre(|k| row[k], w, run, bg.median, clip, options)
+        {
+            along_v.push(StripePoint { pixel: Point2::new(centre, v as f64), peak, clipped });
+        }
+    }
+    let mut along_u = Vec::new();
+    for (u, column) in columns.iter_mut().enumerate() {
+        column.close(h, max_len);
+        if let Some(run) = column.best
+            && let Some((centre, peak, clipped)) = run_centre(|k| img.data[k * w + u], h, run, bg.median, clip, options)
+        {
+            along_u.push(StripePoint { pixel: Point2::new(u as f64, centre), peak, clipped });
+        }
+    }
+    StripeScan { along_u, along_v, max, clipped_pixels }
+}
+
+/// The largest of some grey levels (0 for none or for all negative). Eight lanes of maxima,
+/// so that the compiler vectorises it (a single running maximum is a chain it may not
+/// reorder).
+#[inline(always)]
+fn max_of(levels: &[f32]) -> f32 {
+    let mut lanes = [0f32; 8];
+    let chunks = levels.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for k in 0..8 {
+            lanes[k] = if c[k] > lanes[k] { c[k] } else { lanes[k] };
+        }
+    }
+    tail.iter().chain(&lanes).fold(0f32, |m, &x| if x > m { x } else { m })
+}
+
+/// Sub-pixel centre, peak and clipped count of a run of a profile (`len` samples, read by
+/// `profile`): the centroid of the profile above a level at `centroid_level` of its height,
+/// or with a clipped top the midpoint of its flanks' half-level crossings.
+fn run_centre(
+    profile: impl Fn(usize) -> f32,
+    len: usize,
+    run: Run,
     background: f32,
     clip: f32,
     options: &StripeOptions,
 ) -> Option<(f64, f32, u16)> {
-    let mut best: Option<(usize, usize, f32)> = None;
-    let mut k = 0;
-    while k < profile.len() {
-        if profile[k] < threshold {
-            k += 1;
-            continue;
-        }
-        let start = k;
-        let mut peak = 0f32;
-        while k < profile.len() && profile[k] >= threshold {
-            peak = peak.max(profile[k]);
-            k += 1;
-        }
-        let touches_end = start == 0 || k == profile.len();
-        if k - start <= options.max_run_px && !touches_end && best.is_none_or(|(_, _, p)| peak > p) {
-            best = Some((start, k, peak));
-        }
-    }
-    let (start, end, peak) = best?;
+    let Run { start, end, peak } = run;
     let level = background + options.centroid_level * (peak - background);
     // Extend the window from the run to where the profile falls below the centroid level.
     let mut lo = start;
-    while lo > 0 && profile[lo - 1] > level {
+    while lo > 0 && profile(lo - 1) > level {
         lo -= 1;
     }
     let mut hi = end;
-    while hi < profile.len() && profile[hi] > level {
+    while hi < len && profile(hi) > level {
         hi += 1;
     }
     let (mut sum_w, mut sum_wx, mut clipped) = (0f64, 0f64, 0u16);
-    for (i, &p) in profile.iter().enumerate().take(hi).skip(lo) {
+    for i in lo..hi {
+        let p = profile(i);
         let w = f64::from((p - level).max(0.0));
         sum_w += w;
         sum_wx += w * i as f64;
@@ -210,13 +306,13 @@ fn brightest_run_centre(
         // A clipped top carries no position; its flanks do. The midpoint of the crossings of
         // the half level on both flanks (linear interpolation between pixel centres).
         let half = 0.5 * (background + clip);
-        let left = (lo..hi).find(|&i| profile[i] >= half)?;
-        let right = (lo..hi).rev().find(|&i| profile[i] >= half)?;
-        if left == 0 || right + 1 >= profile.len() {
+        let left = (lo..hi).find(|&i| profile(i) >= half)?;
+        let right = (lo..hi).rev().find(|&i| profile(i) >= half)?;
+        if left == 0 || right + 1 >= len {
             return None;
         }
         let cross = |a: usize, b: usize| {
-            let (pa, pb) = (f64::from(profile[a]), f64::from(profile[b]));
+            let (pa, pb) = (f64::from(profile(a)), f64::from(profile(b)));
             a as f64 + (b as f64 - a as f64) * (f64::from(half) - pa) / (pb - pa)
         };
         return Some((0.5 * (cross(left - 1, left) + cross(right + 1, right)), peak, clipped));
@@ -262,9 +358,10 @@ pub fn keep_continuous(points: Vec<StripePoint>, run: LineRun, tolerance_px: f64
         if slope.abs() > 1.2 {
             continue;
         }
-        slopes.clear();
-        slopes.extend(deltas.iter().map(|(da, dc)| (dc - slope * da).abs()));
-        if median(&mut slopes) <= tolerance_px {
+        // The median absolute residual is within the tolerance when more than half of the
+        // residuals are (the element of rank n / 2 is the median).
+        let within = deltas.iter().filter(|(da, dc)| (dc - slope * da).abs() <= tolerance_px).count();
+        if within > deltas.len() / 2 {
             kept.push(*p);
         }
     }

@@ -81,29 +81,32 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
     let span = search.surface_level - search.dark_level;
     let clip = img.full_scale - 0.5;
     let mut trace = RimTrace { edgels: Vec::with_capacity(options.rays), rays_leaving_image: 0, rays_without_edge: 0 };
-    let mut coarse: Vec<f32> = Vec::with_capacity(1024);
+    let (mut radii, mut coarse, mut outer): (Vec<f64>, Vec<f32>, Vec<f32>) =
+        (Vec::with_capacity(1024), Vec::with_capacity(1024), Vec::with_capacity(256));
+    let (max_x, max_y) = ((img.width as i64 - 1) as f64, (img.height as i64 - 1) as f64);
+    let inside_image = |p: Point2<f64>| p.x >= 0.0 && p.y >= 0.0 && p.x <= max_x && p.y <= max_y;
     for k in 0..options.rays {
         let angle = std::f64::consts::TAU * k as f64 / options.rays as f64;
         let dir = Vector2::new(angle.cos(), angle.sin());
-        let at = |r: f64| img.sample(search.inside_px + dir * r);
-        // Coarse profile at 1 px. The surface level of this ray is taken from its outer
-        // quarter (LED shading varies across a tilted plate), never below the global level's
-        // half.
-        coarse.clear();
+        let at = |r: f64| img.sample(search.inside_px + dir * r).expect("a radius inside the image");
+        // The coarse profile at 1 px from the smallest to the largest radius, or to where the
+        // ray leaves the image. Its samples are read only where the search below looks: the
+        // outer quarter, and from the inside out to the rim.
+        radii.clear();
         let mut r = search.min_radius_px;
         let mut left = false;
         while r <= search.max_radius_px {
-            match at(r) {
-                Some(value) => coarse.push(value),
-                None => {
-                    left = true;
-                    break;
-                }
+            if !inside_image(search.inside_px + dir * r) {
+                left = true;
+                break;
             }
+            radii.push(r);
             r += 1.0;
         }
-        let outer_from = coarse.len() * 3 / 4;
-        let mut outer: Vec<f32> = coarse[outer_from..].to_vec();
+        // The surface level of this ray is taken from its outer quarter (LED shading varies
+        // across a tilted plate), never below the global level's half.
+        outer.clear();
+        outer.extend(radii[radii.len() * 3 / 4..].iter().map(|&r| at(r)));
         let ray_surface = if outer.len() >= 4 {
             let mid = outer.len() / 2;
             (*outer.select_nth_unstable_by(mid, f32::total_cmp).1).max(search.dark_level + 0.5 * span)
@@ -115,10 +118,27 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
         // pass that test, so go on to where five consecutive samples reach the surface
         // plateau: the top rim is the rise just before it.
         let plateau_level = search.dark_level + options.plateau_fraction * (ray_surface - search.dark_level);
-        let found = coarse
-            .windows(3)
-            .position(|w| w.iter().all(|&v| v >= rise_level))
-            .and_then(|k| coarse[k..].windows(5).position(|w| w.iter().all(|&v| v >= plateau_level)).map(|j| k + j));
+        // Samples are read lazily (NaN: not read yet); a window of `len` samples at or
+        // above a level cannot contain a sample below it, so the search jumps past one.
+        coarse.clear();
+        coarse.resize(radii.len(), f32::NAN);
+        let mut first_run = |from: usize, len: usize, level: f32| -> Option<usize> {
+            let mut i = from;
+            'window: while i + len <= radii.len() {
+                for j in (i..i + len).rev() {
+                    if coarse[j].is_nan() {
+                        coarse[j] = at(radii[j]);
+                    }
+                    if !(coarse[j] >= level) {
+                        i = j + 1;
+                        continue 'window;
+                    }
+                }
+                return Some(i);
+            }
+            None
+        };
+        let found = first_run(0, 3, rise_level).and_then(|k| first_run(k, 5, plateau_level));
         let found = found.map(|k| search.min_radius_px + k as f64);
         let Some(r_lit) = found else {
             if left {
