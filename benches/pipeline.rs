@@ -54,6 +54,12 @@ fn mitsuba(dir: &Path) {
         let (laser_png, led_png) =
             (std::fs::read(set.path(&c.laser_image)).unwrap(), std::fs::read(set.path(&c.led_image)).unwrap());
         let decode = || decode_pair(&laser_png, &led_png);
+        if std::env::var_os("STAGES").is_some() {
+            let (t, _) = time(RUNS, || holesight::vision::png::decode_gray(&led_png, 1 << 26).unwrap());
+            println!("    png fast path, LED image {:.2} ms", t * 1e3);
+            let (t, _) = time(RUNS, || image::load_from_memory(&led_png).unwrap());
+            println!("    image crate, LED image {:.2} ms", t * 1e3);
+        }
         let (decode_s, _) = time(RUNS, decode);
         let (laser, led) = decode();
         let options = MeasureOptions::default();

@@ -110,7 +110,8 @@ impl Gray {
         Some((a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy)
     }
 
-    /// Decodes PNG or TIFF bytes (8 or 16 bit; colour read as luminance).
+    /// Decodes PNG or TIFF bytes (8 or 16 bit; colour read as luminance). An 8- or 16-bit
+    /// greyscale PNG, what a sensor camera writes, takes the fast path of [`super::png`].
     ///
     /// The decoder's allocations, the reading of the header included, are bounded by its limit
     /// of `16 * max_pixels` bytes (at least 1 MiB), before any pixel is decoded.
@@ -118,6 +119,9 @@ impl Gray {
     /// # Errors
     /// Undecodable data, or declared dimensions over `max_pixels`.
     pub fn decode(bytes: &[u8], role: ImageRole, max_pixels: u64) -> Result<Self, ImageError> {
+        if let Some(gray) = super::png::decode_gray(bytes, max_pixels) {
+            return Ok(gray);
+        }
         let decode_err = |message: String| ImageError::Decode { role, message };
         let budget = max_pixels.saturating_mul(16).max(1 << 20);
         let open = |size: Option<(u32, u32)>| {

@@ -5,6 +5,7 @@ pub mod checkerboard;
 pub mod hole;
 pub mod image;
 pub mod laser;
+pub mod png;
 pub mod rim;
 
 pub use image::{Gray, ImageError, ImageRole, Rgb};
