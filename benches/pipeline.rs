@@ -57,6 +57,10 @@ fn mitsuba(dir: &Path) {
         if std::env::var_os("STAGES").is_some() {
             let (t, _) = time(RUNS, || holesight::vision::png::decode_gray(&led_png, 1 << 26).unwrap());
             println!("    png fast path, LED image {:.2} ms", t * 1e3);
+            let (t, _) = time(RUNS, || holesight::vision::png::decode_gray(&laser_png, 1 << 26).unwrap());
+            println!("    png fast path, laser image {:.2} ms", t * 1e3);
+            let (t, _) = time(RUNS, || Gray::decode(&laser_png, ImageRole::Laser, 1 << 26).unwrap());
+            println!("    Gray::decode, laser image {:.2} ms", t * 1e3);
             let (t, _) = time(RUNS, || image::load_from_memory(&led_png).unwrap());
             println!("    image crate, LED image {:.2} ms", t * 1e3);
         }
@@ -91,6 +95,8 @@ fn mitsuba(dir: &Path) {
 }
 
 fn main() {
+    // As the binary does (src/memory.rs): image buffers are reused, not faulted in anew.
+    holesight::memory::keep_freed_memory();
     // `cargo bench --bench pipeline -- mitsuba` (or `synth`, `fk`) runs one section; `profile`
     // (not in the default run) only measures the Mitsuba captures, decoded once, over and over,
     // for a profiler: `perf record -e cpu-clock target/release/deps/pipeline-… profile`.

@@ -37,14 +37,33 @@ fn main() {
     let led = std::fs::read(dir.join("ds").join(&c.led_image)).unwrap();
     let config = http::config_file(&dir, "workers = 4\nmax_body_mib = 32\n");
     let server = http::Server::start(&config, dir.join("bench.db"));
-    let post = |k: usize| {
+    // The same pair as uncompressed TIFF: nothing to inflate.
+    let tiff = |png: &[u8]| {
+        let img = image::load_from_memory(png).unwrap();
+        let mut out = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Tiff).unwrap();
+        out
+    };
+    let (laser_tiff, led_tiff) = (tiff(&laser), tiff(&led));
+    let post_pair = |k: usize, laser: &[u8], led: &[u8]| {
         let meta = serde_json::json!({"request_id": format!("bench-{k}"), "cell": "bench", "part_serial": format!("B{k}"), "feature": "PH003", "joints": c.joints}).to_string();
-        let (ct, body) = http::multipart(&[("laser", &laser), ("led", &led), ("meta", meta.as_bytes())]);
+        let (ct, body) = http::multipart(&[("laser", laser), ("led", led), ("meta", meta.as_bytes())]);
         let t = Instant::now();
         let r = server.request("POST", "/v1/inspections", &[("Content-Type", &ct)], &body);
         assert_eq!(r.status, 201, "{}", r.text());
         t.elapsed().as_secs_f64() * 1000.0
     };
+    let post = |k: usize| post_pair(k, &laser, &led);
+    // Decoding the pair in this process, one image after the other on one core: the floor of
+    // a PNG request's latency.
+    let decode = |laser: &[u8], led: &[u8]| {
+        let t = Instant::now();
+        let _ = holesight::vision::Gray::decode(laser, holesight::vision::ImageRole::Laser, 1 << 26).unwrap();
+        let _ = holesight::vision::Gray::decode(led, holesight::vision::ImageRole::Led, 1 << 26).unwrap();
+        t.elapsed().as_secs_f64() * 1000.0
+    };
+    let mut decodes: Vec<f64> = (0..30).map(|_| decode(&laser, &led)).collect();
+    println!("decoding the PNG pair on one core: median {:.1} ms", percentile(&mut decodes, 0.5));
     for k in 0..5 {
         post(1_000_000 + k); // warm up
     }
@@ -55,6 +74,14 @@ fn main() {
         led.len(),
         percentile(&mut one, 0.5),
         percentile(&mut one, 0.99)
+    );
+    let mut tiffs: Vec<f64> = (0..100).map(|k| post_pair(500_000 + k, &laser_tiff, &led_tiff)).collect();
+    println!(
+        "the same pair as uncompressed TIFF ({} + {} bytes), one client: median {:.1} ms, p99 {:.1} ms (100 requests)",
+        laser_tiff.len(),
+        led_tiff.len(),
+        percentile(&mut tiffs, 0.5),
+        percentile(&mut tiffs, 0.99)
     );
     let mut four: Vec<f64> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..4)

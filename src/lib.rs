@@ -17,6 +17,7 @@ pub mod dataset;
 pub mod geometry;
 pub mod inspect;
 pub mod measure;
+pub mod memory;
 pub mod numeric;
 pub mod plan;
 pub mod replay;

@@ -1149,6 +1149,7 @@ fn run_calibrate_robot(args: &CalibrateRobotArgs) -> Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
+    holesight::memory::keep_freed_memory();
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Measure(args) => run_measure(args),

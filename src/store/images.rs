@@ -218,8 +218,19 @@ impl Images {
     pub async fn put_all(&self, files: Vec<(String, bytes::Bytes)>) -> Result<(), super::StoreError> {
         match self {
             Images::Folder(f) => {
-                let f = f.clone();
-                Ok(blocking(move || files.iter().try_for_each(|(sha, bytes)| f.put(sha, bytes))).await?)
+                // Each file on its own blocking thread: their fsyncs, most of a request's
+                // storage time, overlap.
+                let puts: Vec<_> = files
+                    .into_iter()
+                    .map(|(sha, bytes)| {
+                        let f = f.clone();
+                        tokio::task::spawn_blocking(move || f.put(&sha, &bytes))
+                    })
+                    .collect();
+                for put in puts {
+                    put.await.map_err(std::io::Error::other)??;
+                }
+                Ok(())
             }
             Images::Database(db) => {
                 for (sha, bytes) in &files {

@@ -147,19 +147,15 @@ fn unfilter_with_left<const BPP: usize>(filter: u8, line: &mut [u8], previous: &
     }
 }
 
-/// The Paeth predictor of the left `a`, upper `b` and upper-left `c` bytes.
+/// The Paeth predictor of the left `a`, upper `b` and upper-left `c` bytes, without branches
+/// (on a noisy image the choice is a coin toss a branch predictor loses): with
+/// `p = a + b - c`, `|p - a| = |b - c|`, `|p - b| = |a - c|`, `|p - c| = |a + b - 2 c|`.
 #[inline]
 fn paeth(a: u8, b: u8, c: u8) -> u8 {
     let (ia, ib, ic) = (i16::from(a), i16::from(b), i16::from(c));
-    let p = ia + ib - ic;
-    let (pa, pb, pc) = ((p - ia).abs(), (p - ib).abs(), (p - ic).abs());
-    if pa <= pb && pa <= pc {
-        a
-    } else if pb <= pc {
-        b
-    } else {
-        c
-    }
+    let (pa, pb, pc) = ((ib - ic).abs(), (ia - ic).abs(), (ia + ib - 2 * ic).abs());
+    let b_or_c = if pb <= pc { b } else { c };
+    if (pa <= pb) & (pa <= pc) { a } else { b_or_c }
 }
 
 #[cfg(test)]
@@ -240,6 +236,28 @@ mod tests {
         let general = image::load_from_memory(&png).unwrap().into_luma8();
         assert_eq!((fast.width, fast.height), (1300, 1030));
         assert!(fast.data.iter().zip(general.as_raw()).all(|(&a, &b)| a == f32::from(b)));
+    }
+
+    #[test]
+    fn the_paeth_predictor_is_the_specification_s() {
+        let reference = |a: u8, b: u8, c: u8| {
+            let p = i16::from(a) + i16::from(b) - i16::from(c);
+            let (pa, pb, pc) = ((p - i16::from(a)).abs(), (p - i16::from(b)).abs(), (p - i16::from(c)).abs());
+            if pa <= pb && pa <= pc {
+                a
+            } else if pb <= pc {
+                b
+            } else {
+                c
+            }
+        };
+        for a in (0..=255).step_by(5) {
+            for b in (0..=255).step_by(3) {
+                for c in 0..=255 {
+                    assert_eq!(paeth(a, b, c), reference(a, b, c), "{a} {b} {c}");
+                }
+            }
+        }
     }
 
     #[test]
