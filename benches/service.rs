@@ -18,6 +18,7 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
 }
 
 fn main() {
+    holesight::memory::keep_freed_memory();
     let dir = root().join("target/bench-service");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -51,7 +52,12 @@ fn main() {
         let t = Instant::now();
         let r = server.request("POST", "/v1/inspections", &[("Content-Type", &ct)], &body);
         assert_eq!(r.status, 201, "{}", r.text());
-        t.elapsed().as_secs_f64() * 1000.0
+        let elapsed = t.elapsed().as_secs_f64() * 1000.0;
+        if std::env::var_os("TIMINGS").is_some() {
+            let body: serde_json::Value = serde_json::from_str(&r.text()).unwrap();
+            eprintln!("{elapsed:.1} ms: {}", body.pointer("/measurement/timings").unwrap_or(&body["timings"]));
+        }
+        elapsed
     };
     let post = |k: usize| post_pair(k, &laser, &led);
     // Decoding the pair in this process, one image after the other on one core: the floor of

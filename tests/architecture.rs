@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 const ALLOWED: &[(&str, &[&str])] = &[
     ("numeric", &[]),
     ("time", &[]),
+    ("memory", &[]),
     ("spc", &["numeric"]),
     ("vision", &["numeric"]),
     ("geometry", &["numeric"]),
@@ -52,6 +53,9 @@ const CONFINED: &[(&str, &[&str])] = &[
     ("clap", &["main"]),
     ("tokio", &["store", "app", "api", "main"]),
     ("image", &["vision"]),
+    ("libdeflater", &["vision"]),
+    ("crc32fast", &["vision"]),
+    ("libc", &["memory"]),
     ("prometheus_client", &["api"]),
     ("maud", &["api"]),
     ("indicatif", &["main", "replay"]),

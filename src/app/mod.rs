@@ -19,7 +19,7 @@ pub use request::{InspectionRequest, Meta, ValidRequest};
 
 use crate::calib::SensorCalibration;
 use crate::inspect::{Check, Deviations, Verdict, deviations, judge};
-use crate::measure::record::{Captured, HoleInBase, measure_capture};
+use crate::measure::record::{Captured, HoleInBase, decode_capture, measure_decoded};
 use crate::measure::{ErrorKind, MeasureError, MeasureOptions, Method, QualityGates, Stage};
 use crate::plan::{Feature, FeaturePlan};
 use crate::robot::{Robot, RobotFrames};
@@ -162,6 +162,9 @@ pub struct MeasureJob<'a> {
     pub options: &'a MeasureOptions,
     /// Largest image, pixels (checked before decoding).
     pub max_pixels: u64,
+    /// To be called once both images decoded: the request's images are then stored while
+    /// the measurement runs. A measurer that does not call it gets them stored after it.
+    pub on_decoded: &'a (dyn Fn() + Sync),
 }
 
 /// Decodes and measures a capture on a blocking thread. The seam between the application
@@ -179,7 +182,9 @@ pub struct Pipeline;
 
 impl CaptureMeasurer for Pipeline {
     fn measure(&self, job: &MeasureJob<'_>) -> Result<Captured, MeasureError> {
-        measure_capture(job.calib, Some(job.frames), job.laser, job.led, job.options, job.max_pixels)
+        let decoded = decode_capture(job.laser, job.led, job.max_pixels)?;
+        (job.on_decoded)();
+        measure_decoded(job.calib, Some(job.frames), decoded, job.options)
     }
 }
 
@@ -354,8 +359,23 @@ impl Inspector {
             .try_acquire_owned()
             .map_err(|_| InspectError::Busy { workers: self.parts.limits.workers.get() })?;
         let options = self.options_for(&valid.feature, &valid.frames);
-        let measured = self.measure(permit, (&request.laser, &request.led), &valid.frames, options).await?;
-        self.put_images(&request, &valid).await?;
+        // The images are stored (each file fsynced) while the measurement runs, once both
+        // decoded: an undecodable request stores nothing.
+        let (decoded_tx, decoded_rx) = tokio::sync::oneshot::channel();
+        let (measured, stored_early) = tokio::join!(
+            self.measure(permit, (&request.laser, &request.led), &valid.frames, options, decoded_tx),
+            async {
+                match decoded_rx.await {
+                    Ok(()) => Some(self.put_images(&request, &valid).await),
+                    Err(_) => None,
+                }
+            }
+        );
+        let measured = measured?;
+        match stored_early {
+            Some(stored) => stored?,
+            None => self.put_images(&request, &valid).await?,
+        }
         let judged = Judged::new(&valid.feature, &valid.frames, &measured);
         let record = self.record(&valid, &judged);
         let body = InspectionBody::new(&record, &measured, &judged);
@@ -395,20 +415,35 @@ impl Inspector {
     }
 
     /// Decodes and measures on a blocking thread, holding the pool permit until done (also
-    /// when the request timed out meanwhile). A decode failure is the request's fault.
+    /// when the request timed out meanwhile), and says on `decoded` when both images decoded.
+    /// A decode failure is the request's fault.
     async fn measure(
         &self,
         permit: tokio::sync::OwnedSemaphorePermit,
         (laser, led): (&Bytes, &Bytes),
         frames: &RobotFrames,
         options: MeasureOptions,
+        decoded: tokio::sync::oneshot::Sender<()>,
     ) -> Result<Result<Captured, MeasureError>, InspectError> {
         let (measurer, calib, frames) = (Arc::clone(&self.measurer), self.parts.calib.clone(), *frames);
         let (laser, led, max_pixels) = (laser.clone(), led.clone(), self.parts.limits.max_image_pixels);
         let result = blocking(move || {
             let _permit = permit;
-            let job =
-                MeasureJob { calib: &calib, frames: &frames, laser: &laser, led: &led, options: &options, max_pixels };
+            let decoded = std::sync::Mutex::new(Some(decoded));
+            let on_decoded = || {
+                if let Some(tx) = decoded.lock().ok().and_then(|mut d| d.take()) {
+                    let _ = tx.send(());
+                }
+            };
+            let job = MeasureJob {
+                calib: &calib,
+                frames: &frames,
+                laser: &laser,
+                led: &led,
+                options: &options,
+                max_pixels,
+                on_decoded: &on_decoded,
+            };
             measurer.measure(&job)
         })
         .await?;
@@ -617,7 +652,9 @@ impl Inspector {
             .map_err(|_| InspectError::Busy { workers: self.parts.limits.workers.get() })?;
         let options = self.options_for(&feature, &frames);
         let (laser, led) = (Bytes::from(laser), Bytes::from(led));
-        let measured = self.measure(permit, (&laser, &led), &frames, options).await.map_err(|e| match e {
+        // Nothing to store: the overlay re-measures stored images.
+        let (decoded, _) = tokio::sync::oneshot::channel();
+        let measured = self.measure(permit, (&laser, &led), &frames, options, decoded).await.map_err(|e| match e {
             InspectError::BadRequest { detail, .. } => InspectError::NotFound(format!("no overlay: {detail}")),
             other => other,
         })?;

@@ -39,6 +39,25 @@ pub fn measure_capture(
     options: &MeasureOptions,
     max_pixels: u64,
 ) -> Result<Captured, MeasureError> {
+    let decoded = decode_capture(laser, led, max_pixels)?;
+    measure_decoded(calib, frames, decoded, options)
+}
+
+/// Both images of a capture decoded, with the time it took.
+pub struct Decoded {
+    /// The laser image.
+    pub laser: Gray,
+    /// The LED image.
+    pub led: Gray,
+    /// Decoding both, ms.
+    pub decode_ms: f64,
+}
+
+/// Decodes both image files of a capture (the first half of [`measure_capture`]).
+///
+/// # Errors
+/// A [`MeasureError`] of [`crate::measure::Stage::Decode`] naming the image.
+pub fn decode_capture(laser: &[u8], led: &[u8], max_pixels: u64) -> Result<Decoded, MeasureError> {
     let started = std::time::Instant::now();
     // The two decodes are independent: side by side where a core is free (rayon's pool).
     let (laser, led) = rayon::join(
@@ -46,7 +65,20 @@ pub fn measure_capture(
         || Gray::decode(led, ImageRole::Led, max_pixels),
     );
     let (laser, led) = (laser?, led?);
-    let decode_ms = started.elapsed().as_secs_f64() * 1000.0;
+    Ok(Decoded { laser, led, decode_ms: started.elapsed().as_secs_f64() * 1000.0 })
+}
+
+/// Measures a decoded capture (the second half of [`measure_capture`]).
+///
+/// # Errors
+/// A [`MeasureError`] naming the image or stage.
+pub fn measure_decoded(
+    calib: &SensorCalibration,
+    frames: Option<&RobotFrames>,
+    decoded: Decoded,
+    options: &MeasureOptions,
+) -> Result<Captured, MeasureError> {
+    let Decoded { laser, led, decode_ms } = decoded;
     let mut measurement = measure(calib, &laser, &led, options)?;
     measurement.timings.decode_ms = decode_ms;
     let in_base = frames.map(|f| HoleInBase::of(&measurement, f));
