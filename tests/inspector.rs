@@ -369,7 +369,23 @@ async fn malformed_requests_are_refused_before_anything_is_stored() {
         assert_eq!(r.status, StatusCode::BAD_REQUEST, "{what}");
         assert_eq!(r.json()["kind"], kind, "{what}");
     }
+    // Images that do not decode, or not to the calibration's size: the images are stored
+    // while the measurement runs, but only once both decoded at the right size.
+    let small = holesight::vision::Gray::new(64, 48, 10.0, 255.0).to_png_8bit();
+    let cut_led = &c.led[0][..c.led[0].len() / 2];
+    for (what, laser, led) in
+        [("a small laser image", &small[..], &c.led[0][..]), ("a cut LED image", &c.laser[0][..], cut_led)]
+    {
+        let r = call(&app.router, post_parts(&[("laser", laser), ("led", led), ("meta", &m)])).await;
+        assert_eq!((r.status, r.json()["kind"].as_str()), (StatusCode::BAD_REQUEST, Some("image_decode")), "{what}");
+    }
     assert_eq!(stored(&app).await, 0);
+    let image_files = std::fs::read_dir(&app.images_dir)
+        .unwrap()
+        .filter_map(|d| std::fs::read_dir(d.unwrap().path()).ok())
+        .map(|d| d.count())
+        .sum::<usize>();
+    assert_eq!(image_files, 0, "no image file of a refused request");
     // Ids are canonical: `+1` is not inspection 1.
     let id = call(&app.router, post("r1", 0)).await.json()["id"].as_i64().unwrap();
     assert_eq!(call(&app.router, get(&format!("/v1/inspections/{id}"))).await.status, StatusCode::OK);

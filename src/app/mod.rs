@@ -103,7 +103,8 @@ pub enum InspectError {
         /// How many there are.
         workers: usize,
     },
-    /// The request took longer than allowed; nothing of it was stored.
+    /// The request took longer than allowed; no row was stored (image files already written
+    /// are removed by the start-up sweep or the retention).
     #[error("the request took longer than {} s", .after.as_secs_f64())]
     Timeout {
         /// The limit.
@@ -183,6 +184,8 @@ pub struct Pipeline;
 impl CaptureMeasurer for Pipeline {
     fn measure(&self, job: &MeasureJob<'_>) -> Result<Captured, MeasureError> {
         let decoded = decode_capture(job.laser, job.led, job.max_pixels)?;
+        // Only a capture that can be measured has its images stored early: sizes first.
+        decoded.check_size(&job.calib.camera)?;
         (job.on_decoded)();
         measure_decoded(job.calib, Some(job.frames), decoded, job.options)
     }

@@ -53,6 +53,18 @@ pub struct Decoded {
     pub decode_ms: f64,
 }
 
+impl Decoded {
+    /// Refuses images whose size differs from the calibration's (as [`measure`] does).
+    ///
+    /// # Errors
+    /// A [`MeasureError`] of [`crate::measure::Stage::Decode`] naming the image.
+    pub fn check_size(&self, camera: &crate::geometry::Camera) -> Result<(), MeasureError> {
+        self.laser.check_size(ImageRole::Laser, camera.width, camera.height)?;
+        self.led.check_size(ImageRole::Led, camera.width, camera.height)?;
+        Ok(())
+    }
+}
+
 /// Decodes both image files of a capture (the first half of [`measure_capture`]).
 ///
 /// # Errors

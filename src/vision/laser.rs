@@ -216,11 +216,11 @@ pub fn scan_stripes(img: &Gray, bg: &BackgroundLevel, options: &StripeOptions) -
         let tail = blocks.remainder();
         let mut visit = |u0: usize, block: &[f32], block_max: f32| {
             max = max.max(block_max);
-            if block_max < threshold {
-                return;
-            }
             if block_max >= clip {
                 clipped_pixels += block.iter().filter(|&&x| x >= clip).count();
+            }
+            if block_max < threshold {
+                return;
             }
             for (i, &x) in block.iter().enumerate() {
                 if x >= threshold {

@@ -3,9 +3,9 @@
 //! Such a file is its chunks (each checked against its CRC), one zlib stream across its IDAT
 //! chunks, and one filter byte before each row. The stream is inflated by libdeflate into a
 //! buffer of exactly the size the header declares, and each row is unfiltered and turned into
-//! grey levels in one pass. That is about three times faster than the general decoder of the
-//! `image` crate on the noisy captures a camera gives (see the README's figures), where the
-//! decode is most of the time a capture costs.
+//! grey levels in one pass: 7.6 ms against the `image` crate's 9.1 ms for a noisy Mitsuba LED
+//! image on this VM (libdeflate inflates it in 3.3 ms, the png crate's inflater in 6.9 ms; the
+//! rest is the unfiltering, whose Average and Paeth filters are a chain through every byte).
 //!
 //! Anything else — colour, palettes, other depths, interlacing, or a file this path finds
 //! wrong in any way — is left to the general decoder ([`decode_gray`] answers `None`), which
@@ -19,11 +19,8 @@ const SIGNATURE: &[u8; 8] = b"\x89PNG\r\n\x1a\n";
 /// interlacing, intact, and of at most `max_pixels` pixels; `None` otherwise.
 pub fn decode_gray(bytes: &[u8], max_pixels: u64) -> Option<Gray> {
     let rest = bytes.strip_prefix(SIGNATURE)?;
-    let chunks = Chunks::read(rest)?;
+    let chunks = Chunks::read(rest, max_pixels)?;
     let header = chunks.header;
-    if u64::from(header.width) * u64::from(header.height) > max_pixels {
-        return None;
-    }
     let (width, height) = (header.width as usize, header.height as usize);
     let bytes_per_pixel = usize::from(header.bit_depth / 8);
     let row_bytes = width.checked_mul(bytes_per_pixel)?;
@@ -66,10 +63,14 @@ struct Chunks<'a> {
 
 impl<'a> Chunks<'a> {
     /// Reads the chunks after the signature up to IEND, checking each one's CRC; `None` when
-    /// a chunk is cut or corrupt, or the image is not one for this path.
-    fn read(mut rest: &'a [u8]) -> Option<Self> {
-        let mut header = None;
+    /// a chunk is cut or corrupt, the header is not the first chunk or not the only one, the
+    /// IDAT chunks are not consecutive, a critical chunk is one this path does not know, or
+    /// the image is not one for this path (greyscale, 8 or 16 bit, not interlaced, at most
+    /// `max_pixels` pixels: checked at the header, before any data is gathered).
+    fn read(mut rest: &'a [u8], max_pixels: u64) -> Option<Self> {
+        let mut header: Option<Header> = None;
         let mut parts: Vec<&'a [u8]> = Vec::new();
+        let mut idat_ended = false;
         loop {
             let length = u32::from_be_bytes(rest.get(..4)?.try_into().ok()?) as usize;
             let typed = rest.get(4..8usize.checked_add(length)?)?;
@@ -78,18 +79,28 @@ impl<'a> Chunks<'a> {
                 return None;
             }
             let (kind, body) = typed.split_at(4);
-            match kind {
-                b"IHDR" => header = Some(Self::header(body)?),
-                b"IDAT" => parts.push(body),
-                b"IEND" => break,
-                // A palette or a second frame is not a greyscale still.
-                b"PLTE" | b"acTL" => return None,
-                _ => {}
+            match (kind, header.is_some()) {
+                (b"IHDR", false) => {
+                    let h = Self::header(body)?;
+                    if u64::from(h.width) * u64::from(h.height) > max_pixels {
+                        return None;
+                    }
+                    header = Some(h);
+                }
+                (_, false) | (b"IHDR", true) => return None,
+                (b"IDAT", true) if !idat_ended => parts.push(body),
+                (b"IDAT", true) => return None,
+                (b"IEND", true) => break,
+                // Ancillary chunks (a lower-case first letter) may be skipped; critical ones
+                // this path does not know (a palette, say) may not.
+                (_, true) if kind[0].is_ascii_lowercase() => idat_ended |= !parts.is_empty(),
+                _ => return None,
             }
             rest = &rest[12 + length..];
         }
         let header = header?;
         let data = match parts.as_slice() {
+            [] => return None,
             [one] => std::borrow::Cow::Borrowed(*one),
             many => std::borrow::Cow::Owned(many.concat()),
         };
@@ -260,6 +271,15 @@ mod tests {
         }
     }
 
+    /// `png` with a one-byte chunk of `kind` inserted at byte `at`.
+    fn with_chunk_in(png: &[u8], at: usize, kind: &[u8; 4]) -> Vec<u8> {
+        let mut chunk = vec![0, 0, 0, 1];
+        chunk.extend_from_slice(kind);
+        chunk.push(7);
+        chunk.extend_from_slice(&crc32fast::hash(&chunk[4..]).to_be_bytes());
+        [&png[..at], &chunk[..], &png[at..]].concat()
+    }
+
     #[test]
     fn other_kinds_and_damaged_files_are_left_to_the_general_decoder() {
         let values = noisy(32, 24, 255, 3);
@@ -273,6 +293,32 @@ mod tests {
         assert!(decode_gray(&flipped, 1 << 20).is_none());
         assert!(decode_gray(&png[..png.len() - 20], 1 << 20).is_none());
         assert!(decode_gray(b"GIF89a", 1 << 20).is_none());
+        // A chunk inserted after the header: an unknown ancillary one is skipped, an unknown
+        // critical one, a second header, or one between the data chunks is not for this path.
+        let with_chunk = |at: usize, kind: &[u8; 4]| with_chunk_in(&png, at, kind);
+        let after_header = 8 + 12 + 13;
+        assert!(decode_gray(&with_chunk(after_header, b"teXt"), 1 << 20).is_some());
+        assert!(decode_gray(&with_chunk(after_header, b"ABCD"), 1 << 20).is_none());
+        let header = &png[8..after_header];
+        assert!(decode_gray(&[&png[..after_header], header, &png[after_header..]].concat(), 1 << 20).is_none());
+        let two_idat = {
+            // The data split into two chunks decodes; a chunk between them does not.
+            let at = png.windows(4).position(|w| w == b"IDAT").unwrap() - 4;
+            let len = u32::from_be_bytes(png[at..at + 4].try_into().unwrap()) as usize;
+            let data = &png[at + 8..at + 8 + len];
+            let chunk = |d: &[u8]| {
+                let mut c = (d.len() as u32).to_be_bytes().to_vec();
+                c.extend_from_slice(b"IDAT");
+                c.extend_from_slice(d);
+                c.extend_from_slice(&crc32fast::hash(&c[4..]).to_be_bytes());
+                c
+            };
+            let (a, b) = data.split_at(len / 2);
+            ([&png[..at], &chunk(a)[..], &chunk(b)[..], &png[at + 12 + len..]].concat(), at + 12 + a.len())
+        };
+        assert!(decode_gray(&two_idat.0, 1 << 20).is_some());
+        let split = with_chunk_in(&two_idat.0, two_idat.1, b"teXt");
+        assert!(decode_gray(&split, 1 << 20).is_none());
         // An RGB image.
         let mut rgb = Vec::new();
         image::RgbImage::new(8, 8).write_to(&mut std::io::Cursor::new(&mut rgb), image::ImageFormat::Png).unwrap();
