@@ -279,8 +279,7 @@ pub fn measure(
 ) -> Result<SensorMeasurement, MeasureError> {
     let started = Instant::now();
     let cam = &calib.camera;
-    laser.check_size(ImageRole::Laser, cam.width, cam.height)?;
-    led.check_size(ImageRole::Led, cam.width, cam.height)?;
+    check_sizes(cam, laser, led)?;
     let mut seen = Seen::new(laser.full_scale);
 
     // 1. Laser stripes → points on the laser sheets.
@@ -339,6 +338,16 @@ pub fn measure(
         timings,
         observations,
     })
+}
+
+/// Refuses a laser or LED image whose size differs from the camera's.
+///
+/// # Errors
+/// A [`MeasureError`] of [`Stage::Decode`] ([`ErrorKind::SizeMismatch`]) naming the image.
+pub fn check_sizes(camera: &crate::geometry::Camera, laser: &Gray, led: &Gray) -> Result<(), MeasureError> {
+    laser.check_size(ImageRole::Laser, camera.width, camera.height)?;
+    led.check_size(ImageRole::Led, camera.width, camera.height)?;
+    Ok(())
 }
 
 /// Runs `f` and returns its result with its duration, ms.

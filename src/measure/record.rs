@@ -54,14 +54,13 @@ pub struct Decoded {
 }
 
 impl Decoded {
-    /// Refuses images whose size differs from the calibration's (as [`measure`] does).
+    /// Refuses images whose size differs from the calibration's ([`crate::measure::check_sizes`],
+    /// as [`measure`] does first).
     ///
     /// # Errors
     /// A [`MeasureError`] of [`crate::measure::Stage::Decode`] naming the image.
     pub fn check_size(&self, camera: &crate::geometry::Camera) -> Result<(), MeasureError> {
-        self.laser.check_size(ImageRole::Laser, camera.width, camera.height)?;
-        self.led.check_size(ImageRole::Led, camera.width, camera.height)?;
-        Ok(())
+        crate::measure::check_sizes(camera, &self.laser, &self.led)
     }
 }
 

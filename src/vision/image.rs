@@ -90,17 +90,25 @@ impl Gray {
         self.data[v * self.width + u]
     }
 
+    /// True when [`Gray::sample`] has a value at this position: within the image's pixel
+    /// centres (false for NaN).
+    #[inline(always)]
+    pub fn can_sample(&self, pixel: Point2<f64>) -> bool {
+        let (w, h) = (self.width as i32, self.height as i32);
+        pixel.x >= 0.0 && pixel.y >= 0.0 && pixel.x <= f64::from(w - 1) && pixel.y <= f64::from(h - 1)
+    }
+
     /// Bilinear interpolation at a sub-pixel position (pixel centres at integers); `None`
     /// outside the image's pixel centres.
     #[inline(always)]
     pub fn sample(&self, pixel: Point2<f64>) -> Option<f32> {
+        if !self.can_sample(pixel) {
+            return None;
+        }
         // Sizes as i32: its conversions to and from f64 are one instruction each, those of
         // usize are not (this runs some hundred thousand times a capture).
         let (w, h) = (self.width as i32, self.height as i32);
         let (x, y) = (pixel.x, pixel.y);
-        if !(x >= 0.0 && y >= 0.0 && x <= f64::from(w - 1) && y <= f64::from(h - 1)) {
-            return None;
-        }
         // Both are within the image now: the truncation is the floor, clamped so that the
         // last row and column interpolate towards the one before.
         let (x0, y0) = (x.min(f64::from(w - 2)) as i32, y.min(f64::from(h - 2)) as i32);

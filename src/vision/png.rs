@@ -271,13 +271,18 @@ mod tests {
         }
     }
 
+    /// A chunk: length, type, data, CRC.
+    fn chunk(kind: &[u8; 4], data: &[u8]) -> Vec<u8> {
+        let mut c = (data.len() as u32).to_be_bytes().to_vec();
+        c.extend_from_slice(kind);
+        c.extend_from_slice(data);
+        c.extend_from_slice(&crc32fast::hash(&c[4..]).to_be_bytes());
+        c
+    }
+
     /// `png` with a one-byte chunk of `kind` inserted at byte `at`.
     fn with_chunk_in(png: &[u8], at: usize, kind: &[u8; 4]) -> Vec<u8> {
-        let mut chunk = vec![0, 0, 0, 1];
-        chunk.extend_from_slice(kind);
-        chunk.push(7);
-        chunk.extend_from_slice(&crc32fast::hash(&chunk[4..]).to_be_bytes());
-        [&png[..at], &chunk[..], &png[at..]].concat()
+        [&png[..at], &chunk(kind, &[7])[..], &png[at..]].concat()
     }
 
     #[test]
@@ -306,15 +311,9 @@ mod tests {
             let at = png.windows(4).position(|w| w == b"IDAT").unwrap() - 4;
             let len = u32::from_be_bytes(png[at..at + 4].try_into().unwrap()) as usize;
             let data = &png[at + 8..at + 8 + len];
-            let chunk = |d: &[u8]| {
-                let mut c = (d.len() as u32).to_be_bytes().to_vec();
-                c.extend_from_slice(b"IDAT");
-                c.extend_from_slice(d);
-                c.extend_from_slice(&crc32fast::hash(&c[4..]).to_be_bytes());
-                c
-            };
             let (a, b) = data.split_at(len / 2);
-            ([&png[..at], &chunk(a)[..], &chunk(b)[..], &png[at + 12 + len..]].concat(), at + 12 + a.len())
+            let (a, b) = (chunk(b"IDAT", a), chunk(b"IDAT", b));
+            ([&png[..at], &a[..], &b[..], &png[at + 12 + len..]].concat(), at + a.len())
         };
         assert!(decode_gray(&two_idat.0, 1 << 20).is_some());
         let split = with_chunk_in(&two_idat.0, two_idat.1, b"teXt");

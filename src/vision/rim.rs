@@ -83,8 +83,6 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
     let mut trace = RimTrace { edgels: Vec::with_capacity(options.rays), rays_leaving_image: 0, rays_without_edge: 0 };
     let (mut radii, mut coarse, mut outer): (Vec<f64>, Vec<f32>, Vec<f32>) =
         (Vec::with_capacity(1024), Vec::with_capacity(1024), Vec::with_capacity(256));
-    let (max_x, max_y) = ((img.width as i64 - 1) as f64, (img.height as i64 - 1) as f64);
-    let inside_image = |p: Point2<f64>| p.x >= 0.0 && p.y >= 0.0 && p.x <= max_x && p.y <= max_y;
     for k in 0..options.rays {
         let angle = std::f64::consts::TAU * k as f64 / options.rays as f64;
         let dir = Vector2::new(angle.cos(), angle.sin());
@@ -96,7 +94,7 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
         let mut r = search.min_radius_px;
         let mut left = false;
         while r <= search.max_radius_px {
-            if !inside_image(search.inside_px + dir * r) {
+            if !img.can_sample(search.inside_px + dir * r) {
                 left = true;
                 break;
             }
