@@ -50,6 +50,14 @@ pub enum CalibError {
         /// What is wrong.
         message: String,
     },
+    /// The `[uncertainty]` table states no usable covariance.
+    #[error("sensor calibration {path}: uncertainty: {message}")]
+    Uncertainty {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
     /// The file could not be read.
     #[error("sensor calibration {path}: {source}")]
     Io {
@@ -74,8 +82,8 @@ pub struct SensorFile {
     pub camera: CameraFile,
     /// The laser sheets.
     pub laser: Vec<LaserFile>,
-    /// What a calibration says of its own result (written by `holesight calibrate sensor`;
-    /// carried for people and tools, not used by the measurement).
+    /// What a calibration says of its own result (written by `holesight calibrate sensor`):
+    /// the measurement propagates it into every hole's uncertainty.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub uncertainty: Option<UncertaintyFile>,
 }
@@ -108,6 +116,134 @@ pub struct UncertaintyFile {
     pub laser_y_offset_um: f64,
     /// σ of a hole centre over the working volume from these uncertainties, µm RMS.
     pub hole_center_um: f64,
+    /// The parameters `covariance` is over, by [`CalibParameter::name`] (empty: the σ above,
+    /// uncorrelated).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub parameters: Vec<String>,
+    /// Their covariance, row by row, in the units of [`CalibParameter::unit`].
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub covariance: Vec<Vec<f64>>,
+}
+
+/// A parameter of the calibration as an increment from its stated value: what a stated
+/// covariance is over, and what [`SensorCalibration::stepped`] steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CalibParameter {
+    /// An intrinsic, by its index in `fx, fy, cx, cy, k1, k2, p1, p2, k3`.
+    Intrinsic(usize),
+    /// A sheet's normal tilted about the first (0) or second (1) axis of
+    /// [`Plane::tilt_basis`], rad.
+    SheetTilt(LaserId, usize),
+    /// A sheet's offset from the sensor origin, mm.
+    SheetOffset(LaserId),
+}
+
+/// The intrinsics' names, in [`CalibParameter::Intrinsic`] order.
+pub const INTRINSIC_NAMES: [&str; 9] = ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"];
+
+impl CalibParameter {
+    /// Every parameter, intrinsics first, then per sheet its two tilts and its offset.
+    pub fn all() -> Vec<Self> {
+        let mut out: Vec<Self> = (0..9).map(Self::Intrinsic).collect();
+        for id in LaserId::BOTH {
+            out.extend([Self::SheetTilt(id, 0), Self::SheetTilt(id, 1), Self::SheetOffset(id)]);
+        }
+        out
+    }
+
+    /// The name in files: `fx` ... `k3`, `laser_x_tilt_a`, `laser_x_tilt_b`, `laser_x_offset`.
+    pub fn name(self) -> String {
+        match self {
+            Self::Intrinsic(i) => INTRINSIC_NAMES[i].to_string(),
+            Self::SheetTilt(id, axis) => format!("laser_{id}_tilt_{}", ["a", "b"][axis]),
+            Self::SheetOffset(id) => format!("laser_{id}_offset"),
+        }
+    }
+
+    /// The unit of its increment (and of its covariance entries).
+    pub fn unit(self) -> &'static str {
+        match self {
+            Self::Intrinsic(i) if i < 4 => "px",
+            Self::Intrinsic(_) => "1",
+            Self::SheetTilt(..) => "rad",
+            Self::SheetOffset(_) => "mm",
+        }
+    }
+
+    /// The parameter of a name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::all().into_iter().find(|p| p.name() == name)
+    }
+}
+
+/// The stated uncertainty of a calibration: the covariance of its parameters' increments.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibCovariance {
+    /// The parameters, in the covariance's order.
+    pub parameters: Vec<CalibParameter>,
+    /// Their covariance, in the units of [`CalibParameter::unit`].
+    pub covariance: nalgebra::DMatrix<f64>,
+}
+
+impl CalibCovariance {
+    /// From the file's table: its `covariance` when given, otherwise its σ, uncorrelated (a
+    /// sheet's normal σ is its whole tilt, so each of the two tilts gets `σ / √2`); the
+    /// parameters held fixed (σ = 0) are left out.
+    fn from_file(u: &UncertaintyFile) -> Result<Self, String> {
+        if u.parameters.is_empty() && u.covariance.is_empty() {
+            return Self::from_sigmas(u);
+        }
+        let parameters = u
+            .parameters
+            .iter()
+            .map(|name| CalibParameter::parse(name).ok_or_else(|| format!("unknown parameter {name:?}")))
+            .collect::<Result<Vec<_>, _>>()?;
+        let n = parameters.len();
+        if u.covariance.len() != n || u.covariance.iter().any(|row| row.len() != n) {
+            return Err(format!("covariance must be {n} x {n}, one row and column per parameter"));
+        }
+        let covariance = nalgebra::DMatrix::from_fn(n, n, |i, j| u.covariance[i][j]);
+        for i in 0..n {
+            for j in 0..n {
+                let (a, b) = (covariance[(i, j)], covariance[(j, i)]);
+                if !a.is_finite() || (a - b).abs() > 1e-9 * (a.abs() + b.abs()) {
+                    return Err(format!("covariance is not finite and symmetric at ({i}, {j})"));
+                }
+            }
+        }
+        if n > 0 && nalgebra::SymmetricEigen::new(covariance.clone()).eigenvalues.min() < -1e-9 * covariance.amax() {
+            return Err("covariance is not positive semi-definite".into());
+        }
+        Ok(Self { parameters, covariance })
+    }
+
+    fn from_sigmas(u: &UncertaintyFile) -> Result<Self, String> {
+        let intrinsics = [u.fx_px, u.fy_px, u.cx_px, u.cy_px];
+        let mut sigmas: Vec<(CalibParameter, f64)> = Vec::new();
+        for (i, sigma) in intrinsics.iter().chain(&u.distortion).enumerate() {
+            sigmas.push((CalibParameter::Intrinsic(i), *sigma));
+        }
+        for (id, tilt_deg, offset_um) in [
+            (LaserId::X, u.laser_x_normal_deg, u.laser_x_offset_um),
+            (LaserId::Y, u.laser_y_normal_deg, u.laser_y_offset_um),
+        ] {
+            let axis = tilt_deg.to_radians() / std::f64::consts::SQRT_2;
+            sigmas.extend([
+                (CalibParameter::SheetTilt(id, 0), axis),
+                (CalibParameter::SheetTilt(id, 1), axis),
+                (CalibParameter::SheetOffset(id), offset_um / 1000.0),
+            ]);
+        }
+        if let Some((p, s)) = sigmas.iter().find(|(_, s)| !(s.is_finite() && *s >= 0.0)) {
+            return Err(format!("σ of {} is {s}, not a finite non-negative number", p.name()));
+        }
+        sigmas.retain(|(_, s)| *s > 0.0);
+        let covariance = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(
+            sigmas.len(),
+            sigmas.iter().map(|(_, s)| s * s),
+        ));
+        Ok(Self { parameters: sigmas.into_iter().map(|(p, _)| p).collect(), covariance })
+    }
 }
 
 /// `[camera]` of the calibration file.
@@ -185,6 +321,8 @@ pub struct SensorCalibration {
     pub lasers: [Plane; 2],
     /// Warnings found while reading (unknown fields).
     pub warnings: Vec<String>,
+    /// The covariance its `[uncertainty]` table states, when it has one.
+    pub covariance: Option<CalibCovariance>,
 }
 
 impl SensorCalibration {
@@ -267,7 +405,44 @@ impl SensorCalibration {
                 message: "sheet is nearly parallel to laser x: the surface would be undetermined".into(),
             });
         }
-        Ok(Self { serial: file.serial.clone(), camera, lasers: [x, y], warnings })
+        let covariance = file
+            .uncertainty
+            .as_ref()
+            .map(CalibCovariance::from_file)
+            .transpose()
+            .map_err(|message| CalibError::Uncertainty { path, message })?;
+        Ok(Self { serial: file.serial.clone(), camera, lasers: [x, y], warnings, covariance })
+    }
+
+    /// The calibration with one parameter stepped by `delta` (in its unit); `None` when the
+    /// step leaves no camera.
+    pub fn stepped(&self, parameter: CalibParameter, delta: f64) -> Option<Self> {
+        let mut out = self.clone();
+        match parameter {
+            CalibParameter::Intrinsic(i) => {
+                let c = &self.camera;
+                let mut v = [
+                    c.fx,
+                    c.fy,
+                    c.cx,
+                    c.cy,
+                    c.distortion[0],
+                    c.distortion[1],
+                    c.distortion[2],
+                    c.distortion[3],
+                    c.distortion[4],
+                ];
+                v[i] += delta;
+                out.camera =
+                    Camera::try_new(c.width, c.height, v[0], v[1], v[2], v[3], [v[4], v[5], v[6], v[7], v[8]]).ok()?;
+            }
+            CalibParameter::SheetTilt(id, axis) => {
+                let (a, b) = if axis == 0 { (delta, 0.0) } else { (0.0, delta) };
+                out.lasers[id.index()] = self.laser(id).tilted(a, b);
+            }
+            CalibParameter::SheetOffset(id) => out.lasers[id.index()].offset_mm += delta,
+        }
+        Some(out)
     }
 
     /// The file structure for this calibration (for writing datasets).
@@ -321,6 +496,8 @@ fn unknown_fields(value: &toml::Table) -> Vec<String> {
         "laser_y_normal_deg",
         "laser_y_offset_um",
         "hole_center_um",
+        "parameters",
+        "covariance",
     ];
     const CAMERA: &[&str] = &["width", "height", "fx", "fy", "cx", "cy", "distortion"];
     const LASER: &[&str] = &["name", "normal", "offset_mm"];

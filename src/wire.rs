@@ -7,7 +7,9 @@
 //! or an answer shows up in this one place.
 
 use crate::measure::record::Captured;
-use crate::measure::{Diagnostics, ErrorKind, LineDiagnostics, Method, Stage, Timings};
+use crate::measure::{
+    Diagnostics, ErrorKind, HoleUncertainty, LineDiagnostics, Method, Stage, Timings, UncertaintyBudget,
+};
 use crate::robot::pose::to_matrix_rows;
 use serde::Serialize;
 use serde::ser::{SerializeStruct, Serializer};
@@ -32,6 +34,8 @@ pub struct MeasurementRecord {
     /// `base_from_sensor`, 4 x 4 row-major, translation in mm (with a robot pose).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub base_from_sensor: Option<[[f64; 4]; 4]>,
+    /// Standard uncertainties (k = 1) of the hole, with their sources.
+    pub uncertainty: UncertaintyBudget,
     /// What the measurement saw.
     pub diagnostics: Diagnostics,
     /// Time per stage, ms (left out where results must compare equal, as in replay reports).
@@ -51,6 +55,7 @@ impl From<&Captured> for MeasurementRecord {
             center_in_base_mm: c.in_base.as_ref().map(|b| b.center_in_base.coords.into()),
             normal_in_base: c.in_base.as_ref().map(|b| b.normal_in_base.into_inner().into()),
             base_from_sensor: c.in_base.as_ref().map(|b| to_matrix_rows(&b.base_from_sensor)),
+            uncertainty: m.uncertainty,
             diagnostics: m.diagnostics.clone(),
             timings: Some(m.timings.clone()),
         }
@@ -83,7 +88,38 @@ macro_rules! fields {
 }
 
 fields!(LineDiagnostics, "LineDiagnostics", [points_detected, points_used, peak_level_dn, clipped_px, gap_mismatch_px]);
-fields!(Timings, "Timings", [decode_ms, laser_ms, hole_ms, rim_ms, plane_ms, fit_ms, total_ms]);
+fields!(Timings, "Timings", [decode_ms, laser_ms, hole_ms, rim_ms, plane_ms, fit_ms, uncertainty_ms, total_ms]);
+fields!(HoleUncertainty, "HoleUncertainty", [center_inplane_um, center_along_normal_um, diameter_um, normal_deg]);
+
+/// The total's four fields, then `sources`: the laser plane, the rim, the calibration (`null`
+/// when the calibration states no covariance) and the method, each with the same four fields.
+impl Serialize for UncertaintyBudget {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        #[derive(Serialize)]
+        struct Sources<'a> {
+            laser_plane: &'a HoleUncertainty,
+            rim: &'a HoleUncertainty,
+            calibration: &'a Option<HoleUncertainty>,
+            method: &'a HoleUncertainty,
+        }
+        let t = &self.total;
+        let mut out = s.serialize_struct("Uncertainty", 5)?;
+        out.serialize_field("center_inplane_um", &t.center_inplane_um)?;
+        out.serialize_field("center_along_normal_um", &t.center_along_normal_um)?;
+        out.serialize_field("diameter_um", &t.diameter_um)?;
+        out.serialize_field("normal_deg", &t.normal_deg)?;
+        out.serialize_field(
+            "sources",
+            &Sources {
+                laser_plane: &self.laser_plane,
+                rim: &self.rim,
+                calibration: &self.calibration,
+                method: &self.method,
+            },
+        )?;
+        out.end()
+    }
+}
 fields!(
     Diagnostics,
     "Diagnostics",

@@ -75,6 +75,32 @@ struct Errors {
     /// Measured minus true diameter, µm.
     diameter_um: f64,
     normal_deg: f64,
+    /// The centre error along the true normal, µm.
+    along_normal_um: f64,
+}
+
+impl Errors {
+    /// The in-plane part of the centre error, per in-plane coordinate (its length over √2), µm.
+    fn inplane_per_axis_um(&self) -> f64 {
+        (self.center_um.powi(2) - self.along_normal_um.powi(2)).max(0.0).sqrt() / std::f64::consts::SQRT_2
+    }
+}
+
+/// The method's stated uncertainty (`measure::uncertainty::METHOD`) covers the RMS errors with
+/// an exact calibration: per in-plane coordinate, along the normal, in diameter, per normal axis.
+fn assert_within_the_method_uncertainty(errors: &[&Errors], set: &str) {
+    let m = holesight::measure::uncertainty::METHOD;
+    let inplane = rms(errors.iter().map(|e| e.inplane_per_axis_um()));
+    let along = rms(errors.iter().map(|e| e.along_normal_um));
+    let diameter = rms(errors.iter().map(|e| e.diameter_um));
+    let normal = rms(errors.iter().map(|e| e.normal_deg / std::f64::consts::SQRT_2));
+    println!(
+        "{set}: RMS error per in-plane coordinate {inplane:.3} um, along the normal {along:.3} um, diameter {diameter:.3} um, per normal axis {normal:.5} deg"
+    );
+    assert!(inplane <= m.center_inplane_um, "{set}: in-plane RMS {inplane} um beyond the method's {m:?}");
+    assert!(along <= m.center_along_normal_um, "{set}: along-normal RMS {along} um beyond the method's {m:?}");
+    assert!(diameter <= m.diameter_um, "{set}: diameter RMS {diameter} um beyond the method's {m:?}");
+    assert!(normal <= m.normal_deg, "{set}: normal RMS {normal} deg beyond the method's {m:?}");
 }
 
 fn errors(method: Method) -> Vec<Result<Errors, String>> {
@@ -95,6 +121,8 @@ fn errors(method: Method) -> Vec<Result<Errors, String>> {
                         center_um: common::dist_um([c.x, c.y, c.z], truth.center_mm),
                         diameter_um: 1000.0 * (m.hole.diameter_mm - truth.diameter_mm),
                         normal_deg: common::angle_deg([n.x, n.y, n.z], truth.normal),
+                        along_normal_um: 1000.0
+                            * (0..3).map(|k| (c[k] - truth.center_mm[k]) * truth.normal[k]).sum::<f64>(),
                     })
                 })
                 .collect::<Vec<_>>()
@@ -155,6 +183,7 @@ fn seeded_set_meets_the_accuracy_bounds_and_beats_the_paper() {
     assert_eq!(paper_ok.len(), paper.len(), "the paper's method measures every capture");
     assert!(paper_rms <= PAPER_CENTER_RMS_UM, "paper's method: centre RMS {paper_rms} um");
     assert!(robust_on_same <= paper_rms, "the default must be at least as accurate as the paper's method");
+    assert_within_the_method_uncertainty(&robust, "seeded set");
 }
 
 #[test]
@@ -165,6 +194,7 @@ fn mitsuba_sensor_renders_are_measured_within_a_micrometre() {
     let ds = DatasetDir::open(&dir).unwrap();
     let calib = SensorCalibration::load(&ds.path(&ds.dataset.sensor)).unwrap();
     assert_eq!(ds.dataset.captures.len(), 6);
+    let mut all = Vec::new();
     for capture in &ds.dataset.captures {
         let laser = common::read(&ds.path(&capture.laser_image));
         let led = common::read(&ds.path(&capture.led_image));
@@ -179,5 +209,15 @@ fn mitsuba_sensor_renders_are_measured_within_a_micrometre() {
         assert!(centre <= MITSUBA_CENTER_MAX_UM, "{}: centre error {centre} um", capture.id);
         assert!(diameter <= MITSUBA_DIAMETER_MAX_UM, "{}: diameter error {diameter} um", capture.id);
         assert!(normal <= MITSUBA_NORMAL_MAX_DEG, "{}: normal error {normal} deg", capture.id);
+        let c = record.center_in_sensor_mm;
+        all.push(Errors {
+            id: capture.id.clone(),
+            center_signed_um: std::array::from_fn(|k| 1000.0 * (c[k] - truth.center_mm[k])),
+            center_um: centre,
+            diameter_um: diameter,
+            normal_deg: normal,
+            along_normal_um: 1000.0 * (0..3).map(|k| (c[k] - truth.center_mm[k]) * truth.normal[k]).sum::<f64>(),
+        });
     }
+    assert_within_the_method_uncertainty(&all.iter().collect::<Vec<_>>(), "Mitsuba sensor/");
 }

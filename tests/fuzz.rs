@@ -166,9 +166,11 @@ mod harness {
         });
     }
 
-    /// The configuration: `PROPTEST_CASES` when set, otherwise `default_cases`; a fixed seed
-    /// (`PROPTEST_RNG_SEED`, or one drawn now and printed); no regression files.
-    fn config(default_cases: u32) -> ProptestConfig {
+    /// The configuration: `PROPTEST_CASES` when set, otherwise `default_cases`; a fixed seed:
+    /// `PROPTEST_RNG_SEED` when set, one drawn now (and printed) when `FUZZ_RANDOM_SEED` is set,
+    /// otherwise one derived from the property's name, so that `cargo test` runs the same cases
+    /// every time; no regression files.
+    fn config(name: &str, default_cases: u32) -> ProptestConfig {
         let mut config = ProptestConfig::default();
         if std::env::var_os("PROPTEST_CASES").is_none() {
             config.cases = default_cases;
@@ -177,8 +179,13 @@ mod harness {
         config.max_shrink_iters = 4096;
         config.max_shrink_time = 120_000;
         if config.rng_seed == RngSeed::Random {
-            let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-            config.rng_seed = RngSeed::Fixed(nanos.as_nanos() as u64 ^ u64::from(std::process::id()));
+            config.rng_seed = RngSeed::Fixed(if std::env::var_os("FUZZ_RANDOM_SEED").is_some() {
+                let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+                nanos.as_nanos() as u64 ^ u64::from(std::process::id())
+            } else {
+                // FNV-1a of the name: a fixed seed per property.
+                name.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3))
+            });
         }
         config
     }
@@ -193,7 +200,7 @@ mod harness {
         S::Value: Debug,
     {
         start_watchdog();
-        let config = config(default_cases);
+        let config = config(name, default_cases);
         let (cases, seed) = (config.cases, config.rng_seed);
         let seed = match seed {
             RngSeed::Fixed(s) => s,
@@ -1275,7 +1282,7 @@ fn apply_png_op(png: &mut Vec<u8>, op: &ImageOp) {
             let chunk = png[at..at + 12 + len].to_vec();
             png.splice(at..at, chunk);
         }
-        ImageOp::Bomb(kind) => {
+        ImageOp::Bomb(kind) if png.len() >= 33 => {
             let (name, head): (&[u8; 4], &[u8]) =
                 [(b"iCCP", &b"icc\0\0"[..]), (b"zTXt", &b"Comment\0\0"[..]), (b"iTXt", &b"Comment\0\x01\0\0\0"[..])]
                     [*kind % 3];

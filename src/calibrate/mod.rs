@@ -19,7 +19,7 @@ pub mod robot_report;
 pub mod sheets;
 pub mod zhang;
 
-use crate::calib::{LaserId, SensorCalibration};
+use crate::calib::{CalibCovariance, CalibParameter, LaserId, SensorCalibration};
 use crate::geometry::Camera;
 use crate::vision::Gray;
 use crate::vision::checkerboard::find_checkerboard;
@@ -285,10 +285,11 @@ pub fn calibrate_sensor(input: &CalibrationInput, options: &SensorOptions) -> Re
         return Err(Box::new(Refused { refusal, per_view, warnings }));
     }
     fill_views(&solved, &seen, &mut per_view);
-    let calibration = match solved.calibration(&input.nominal) {
+    let mut calibration = match solved.calibration(&input.nominal) {
         Ok(c) => c,
         Err(refusal) => return Err(Box::new(Refused { refusal, per_view, warnings })),
     };
+    calibration.covariance = Some(stated_covariance(&solved.solution));
     let parameters = parameters_of(&solved, &input.nominal);
     let uncertainty = working_uncertainty(&solved, &calibration);
     let validation = if options.validate { cross_validate(input, &seen, &all, options, &mut warnings) } else { None };
@@ -640,6 +641,24 @@ fn camera_and_sheets(s: &Solution) -> (DMatrix<f64>, Vec<f64>) {
     let steps = s.layout.steps();
     let cov = DMatrix::from_fn(index.len(), index.len(), |i, j| s.covariance[(index[i], index[j])]);
     (cov, index.iter().map(|&i| steps[i]).collect())
+}
+
+/// The covariance the calibrated file states: the camera's free intrinsics and, when solved
+/// for, the sheets' increments (the tilts about [`crate::geometry::Plane::tilt_basis`] and the
+/// offsets), the views' poses marginalised.
+fn stated_covariance(s: &Solution) -> CalibCovariance {
+    let mut parameters: Vec<CalibParameter> =
+        s.layout.free_intrinsics.iter().map(|&i| CalibParameter::Intrinsic(i)).collect();
+    if s.layout.sheets.is_some() {
+        for id in LaserId::BOTH {
+            parameters.extend([
+                CalibParameter::SheetTilt(id, 0),
+                CalibParameter::SheetTilt(id, 1),
+                CalibParameter::SheetOffset(id),
+            ]);
+        }
+    }
+    CalibCovariance { parameters, covariance: camera_and_sheets(s).0 }
 }
 
 /// The calibration moved by increments of its camera and sheets (in [`camera_and_sheets`]

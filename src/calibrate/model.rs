@@ -7,8 +7,7 @@ use crate::geometry::Plane;
 use crate::geometry::camera::Camera;
 use nalgebra::{Isometry3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 
-/// The intrinsics in their order: `fx, fy, cx, cy, k1, k2, p1, p2, k3`.
-pub const INTRINSIC_NAMES: [&str; 9] = ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"];
+pub use crate::calib::INTRINSIC_NAMES;
 
 /// Units of the intrinsics, in [`INTRINSIC_NAMES`] order.
 pub const INTRINSIC_UNITS: [&str; 9] = ["px", "px", "px", "px", "", "", "", "", ""];
@@ -61,13 +60,10 @@ impl Model {
     }
 
     /// Steps a sheet by a local increment `[a, b (rad), c (mm)]`: the normal tilts by `a`
-    /// and `b` about two axes normal to it ([`sheet_basis`]) and the offset grows by `c`.
+    /// and `b` about two axes normal to it ([`Plane::tilt_basis`]) and the offset grows by `c`.
     pub fn step_sheet(&mut self, sheet: usize, delta: &[f64]) {
         let plane = &mut self.sheets[sheet];
-        if delta[0] != 0.0 || delta[1] != 0.0 {
-            let (e1, e2) = sheet_basis(plane);
-            plane.normal = Unit::new_normalize(plane.normal.into_inner() + e1 * delta[0] + e2 * delta[1]);
-        }
+        *plane = plane.tilted(delta[0], delta[1]);
         plane.offset_mm += delta[2];
     }
 
@@ -87,15 +83,6 @@ impl Model {
         }
         m
     }
-}
-
-/// Two unit vectors normal to a sheet's normal and to each other, fixed by the normal alone
-/// (so that an increment means the same before and after a step is applied elsewhere).
-pub fn sheet_basis(plane: &Plane) -> (Vector3<f64>, Vector3<f64>) {
-    let n = plane.normal.into_inner();
-    let hint = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
-    let e1 = n.cross(&hint).normalize();
-    (e1, n.cross(&e1))
 }
 
 /// Where each parameter sits in the flat vector: the free intrinsics, 6 per pose, then 3 per

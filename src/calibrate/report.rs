@@ -264,6 +264,13 @@ pub fn calibration_toml(c: &SensorCalibrated, dataset: &str, date: &str) -> Resu
         laser_y_normal_deg: sigma(&format!("laser_{}_normal", LaserId::Y)),
         laser_y_offset_um: sigma(&format!("laser_{}_offset", LaserId::Y)),
         hole_center_um: c.uncertainty.hole_center_um_rms,
+        parameters: c.calibration.covariance.iter().flat_map(|v| &v.parameters).map(|p| p.name()).collect(),
+        covariance: c
+            .calibration
+            .covariance
+            .iter()
+            .flat_map(|v| v.covariance.row_iter().map(|row| row.iter().copied().collect()).collect::<Vec<_>>())
+            .collect(),
     });
     let body = toml::to_string(&file).map_err(|e| format!("calibration as TOML: {e}"))?;
     Ok(format!(

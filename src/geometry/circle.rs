@@ -61,8 +61,9 @@ pub fn fit_circle_algebraic(points: &[Point2<f64>]) -> Option<Circle> {
     (r2 > 0.0 && r2.is_finite()).then(|| Circle { center: Point2::from(center + mean), radius_mm: r2.sqrt() })
 }
 
-/// Geometric least squares on the selected points, starting at `start`.
-fn refine_geometric(points: &[Point2<f64>], keep: &[bool], start: Circle) -> Option<Circle> {
+/// Geometric least squares (Gauss-Newton on `|p - c| - r`) on the points selected by
+/// `keep`, starting at `start`; `None` when it leaves the circles or the system is singular.
+pub fn fit_circle_geometric(points: &[Point2<f64>], keep: &[bool], start: Circle) -> Option<Circle> {
     let mut c = start;
     for _ in 0..50 {
         let mut jtj = Matrix3::zeros();
@@ -96,7 +97,7 @@ fn refine_geometric(points: &[Point2<f64>], keep: &[bool], start: Circle) -> Opt
 pub fn fit_circle_robust(points: &[Point2<f64>], options: &CircleFitOptions) -> Option<CircleFit> {
     let start = fit_circle_algebraic(points)?;
     let mut inliers = vec![true; points.len()];
-    let mut circle = refine_geometric(points, &inliers, start)?;
+    let mut circle = fit_circle_geometric(points, &inliers, start)?;
     for _ in 0..15 {
         let residuals: Vec<f64> =
             points.iter().map(|p| ((p - circle.center).norm() - circle.radius_mm).abs()).collect();
@@ -108,7 +109,7 @@ pub fn fit_circle_robust(points: &[Point2<f64>], options: &CircleFitOptions) -> 
         }
         let stable = next == inliers;
         inliers = next;
-        circle = refine_geometric(points, &inliers, circle)?;
+        circle = fit_circle_geometric(points, &inliers, circle)?;
         if stable {
             break;
         }

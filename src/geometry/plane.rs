@@ -62,6 +62,27 @@ impl Plane {
         (e1, n.cross(&e1))
     }
 
+    /// Two unit vectors normal to the normal and to each other, fixed by the normal alone
+    /// (so that a tilt means the same however the plane was reached): the axes of
+    /// [`Plane::tilted`].
+    pub fn tilt_basis(&self) -> (Vector3<f64>, Vector3<f64>) {
+        let n = self.normal.into_inner();
+        let hint = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let e1 = n.cross(&hint).normalize();
+        (e1, n.cross(&e1))
+    }
+
+    /// The plane with its normal tilted by `a` and `b` (rad, small) along the axes of
+    /// [`Plane::tilt_basis`], its offset from the origin kept.
+    #[must_use]
+    pub fn tilted(&self, a: f64, b: f64) -> Self {
+        if a == 0.0 && b == 0.0 {
+            return *self;
+        }
+        let (e1, e2) = self.tilt_basis();
+        Self { normal: Unit::new_normalize(self.normal.into_inner() + e1 * a + e2 * b), offset_mm: self.offset_mm }
+    }
+
     /// Angle between the normals of two planes, ignoring orientation (rad).
     pub fn angle_to(&self, other: &Plane) -> f64 {
         self.normal.dot(&other.normal).abs().min(1.0).acos()

@@ -31,6 +31,7 @@ pub mod overlay;
 pub mod plane_stage;
 pub mod record;
 pub mod rim_stage;
+pub mod uncertainty;
 
 use crate::calib::{LaserId, SensorCalibration};
 use crate::geometry::Plane;
@@ -45,6 +46,7 @@ use nalgebra::{Point2, Point3, Unit, Vector3};
 pub use plane_stage::{FirstPlane, SurfacePlane};
 pub use rim_stage::{RimShape, TopRim};
 use std::time::Instant;
+pub use uncertainty::{HoleUncertainty, UncertaintyBudget};
 
 /// Which algorithm turns observations into the hole.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -180,6 +182,8 @@ pub struct Timings {
     pub plane_ms: f64,
     /// Back-projection and circle fit.
     pub fit_ms: f64,
+    /// The uncertainty's propagation.
+    pub uncertainty_ms: f64,
     /// The whole measurement, decoding excluded.
     pub total_ms: f64,
 }
@@ -255,6 +259,8 @@ pub struct SensorMeasurement {
     pub hole: SensorHole,
     /// The surface plane (normal towards the sensor).
     pub plane: Plane,
+    /// The hole's standard uncertainty, with its sources.
+    pub uncertainty: UncertaintyBudget,
     /// Diagnostics.
     pub diagnostics: Diagnostics,
     /// Time per stage.
@@ -313,6 +319,7 @@ pub fn measure(
     let (fitted, fit_ms) = timed(|| fit_stage::fit_hole(calib, led, &surface.plane, &rim.edgels, options));
     let fitted = fitted.map_err(|e| seen.refusal(e))?;
     seen.note_fit(&fitted);
+    let (uncertainty, uncertainty_ms) = timed(|| uncertainty::hole_uncertainty(calib, &lines, &surface, &fitted));
 
     // 6. Consistency of the two images, then the quality gates.
     let fitted_rim = RimShape::from_polyline(fitted.center_px.unwrap_or(hole.search.inside_px), &fitted.fitted_rim_px);
@@ -324,6 +331,7 @@ pub fn measure(
         rim_ms,
         plane_ms: first_plane_ms + surface_ms,
         fit_ms,
+        uncertainty_ms,
         total_ms: ms(started),
     };
     consistency::check_gap_mismatches(&seen.diagnostics, &options.gates)
@@ -334,6 +342,7 @@ pub fn measure(
         method: options.method,
         hole: fitted.hole,
         plane: surface.plane,
+        uncertainty,
         diagnostics,
         timings,
         observations,

@@ -373,7 +373,7 @@ pub fn perturbed_calibration(design: &SensorCalibration, seed: u64) -> SensorCal
         let offset_mm = (plane.offset_mm + rng.range(-0.3, 0.3)).max(1e-3);
         Plane { normal, offset_mm }
     });
-    SensorCalibration { serial: design.serial.clone(), camera, lasers, warnings: Vec::new() }
+    SensorCalibration { serial: design.serial.clone(), camera, lasers, warnings: Vec::new(), covariance: None }
 }
 
 /// The render options of calibration views, made to look like the sample's images: white
