@@ -808,7 +808,7 @@ components:
     Measurement:
       type: object
       additionalProperties: false
-      required: [method, center_in_sensor_mm, normal_in_sensor, diameter_mm, diagnostics]
+      required: [method, center_in_sensor_mm, normal_in_sensor, diameter_mm, uncertainty, diagnostics]
       properties:
         method: { type: string, enum: [robust, paper] }
         center_in_sensor_mm: { $ref: '#/components/schemas/Vec3' }
@@ -819,8 +819,58 @@ components:
         center_in_base_mm: { $ref: '#/components/schemas/Vec3' }
         normal_in_base: { $ref: '#/components/schemas/Vec3' }
         base_from_sensor: { $ref: '#/components/schemas/Matrix4' }
+        uncertainty: { $ref: '#/components/schemas/Uncertainty' }
         diagnostics: { $ref: '#/components/schemas/Diagnostics' }
         timings: { $ref: '#/components/schemas/Timings' }
+    HoleUncertainty:
+      description: Standard uncertainties (k = 1) of the hole, sensor frame.
+      type: object
+      additionalProperties: false
+      required: [center_inplane_um, center_along_normal_um, diameter_um, normal_deg]
+      properties:
+        center_inplane_um: { type: number, description: 'Of the centre, per in-plane coordinate (the root of the mean of the two in-plane variances), µm.' }
+        center_along_normal_um: { type: number, description: 'Of the centre along the normal, µm.' }
+        diameter_um: { type: number, description: 'Of the diameter, µm.' }
+        normal_deg: { type: number, description: 'Of the normal, per axis (the root of the mean of its two tilt variances), degrees.' }
+    Uncertainty:
+      description: >-
+        Standard uncertainties (k = 1) of the hole from all sources together, and each source:
+        the surface plane from the laser points, the rim points about the fitted circle, the
+        calibration's stated covariance (null when the calibration file states none) and the
+        method's validated residual error.
+      type: object
+      additionalProperties: false
+      required: [center_inplane_um, center_along_normal_um, diameter_um, normal_deg, sources]
+      properties:
+        center_inplane_um: { type: number }
+        center_along_normal_um: { type: number }
+        diameter_um: { type: number }
+        normal_deg: { type: number }
+        sources:
+          type: object
+          additionalProperties: false
+          required: [laser_plane, rim, calibration, method]
+          properties:
+            laser_plane: { $ref: '#/components/schemas/HoleUncertainty' }
+            rim: { $ref: '#/components/schemas/HoleUncertainty' }
+            calibration:
+              oneOf:
+                - { $ref: '#/components/schemas/HoleUncertainty' }
+                - { type: 'null' }
+            method: { $ref: '#/components/schemas/HoleUncertainty' }
+        pose_in_base:
+          description: >-
+            The robot pose's share in the base frame, as the robot calibration's report states it
+            (setting robot_report); absent without one, and for a flange pose.
+          type: object
+          additionalProperties: false
+          required: [center_um, normal_deg]
+          properties:
+            center_um: { type: number, description: 'Per base-frame coordinate, µm.' }
+            normal_deg: { type: number, description: 'Per normal axis, degrees.' }
+        in_base:
+          description: The totals with the pose's share, for the hole in the base frame (with pose_in_base).
+          $ref: '#/components/schemas/HoleUncertainty'
     LineDiagnostics:
       type: object
       additionalProperties: false
@@ -876,4 +926,5 @@ components:
         rim_ms: { type: number }
         plane_ms: { type: number }
         fit_ms: { type: number }
+        uncertainty_ms: { type: number }
         total_ms: { type: number }

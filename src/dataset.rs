@@ -329,3 +329,81 @@ impl CaptureOutcome {
         }
     }
 }
+
+/// The pose uncertainty a robot calibration report (`calibration-report/1` of kind `robot`, as
+/// `holesight calibrate robot --report` writes it) states: per base-frame coordinate, the
+/// held-out poses' centre error (`validation.center_err_um_rms`, a 3D RMS, over √3), or
+/// without held-out poses the fit's `residuals.sigma_center_um`; per normal axis
+/// `residuals.sigma_normal_deg`.
+///
+/// # Errors
+/// The file, and what in it is missing or not a robot calibration that succeeded.
+pub fn read_pose_uncertainty(path: &Path) -> Result<crate::robot::PoseUncertainty, String> {
+    let name = path.display();
+    let text = std::fs::read_to_string(path).map_err(|e| format!("robot calibration report {name}: {e}"))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| format!("robot calibration report {name}: {e}"))?;
+    let fail = |what: &str| format!("robot calibration report {name}: {what}");
+    if v["format"] != "calibration-report/1" || v["kind"] != "robot" {
+        return Err(fail("not a calibration-report/1 of kind robot"));
+    }
+    if v["ok"] != true {
+        return Err(fail("the calibration was refused (ok is not true): it states no pose uncertainty"));
+    }
+    let number = |value: &serde_json::Value, field: &str| {
+        value
+            .as_f64()
+            .filter(|x| x.is_finite() && *x >= 0.0)
+            .ok_or_else(|| fail(&format!("{field} is not a non-negative number")))
+    };
+    let center_um = match v["validation"]["center_err_um_rms"].as_f64() {
+        Some(_) => number(&v["validation"]["center_err_um_rms"], "validation.center_err_um_rms")? / 3f64.sqrt(),
+        None => number(&v["residuals"]["sigma_center_um"], "residuals.sigma_center_um")?,
+    };
+    let normal_deg = number(&v["residuals"]["sigma_normal_deg"], "residuals.sigma_normal_deg")?;
+    Ok(crate::robot::PoseUncertainty { center_um, normal_deg })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn read(text: &str) -> Result<crate::robot::PoseUncertainty, String> {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("report.json");
+        std::fs::write(&path, text).unwrap();
+        read_pose_uncertainty(&path).map_err(|e| e.replace(&path.display().to_string(), "R"))
+    }
+
+    #[test]
+    fn a_robot_report_states_the_held_out_error_per_coordinate_or_the_fit_sigma() {
+        let held_out = r#"{"format": "calibration-report/1", "kind": "robot", "ok": true,
+            "residuals": {"sigma_center_um": 2.0, "sigma_normal_deg": 0.01},
+            "validation": {"center_err_um_rms": 12.0}}"#;
+        let p = read(held_out).unwrap();
+        assert!((p.center_um - 12.0 / 3f64.sqrt()).abs() < 1e-12 && p.normal_deg == 0.01);
+        let fit_only = r#"{"format": "calibration-report/1", "kind": "robot", "ok": true,
+            "residuals": {"sigma_center_um": 2.5, "sigma_normal_deg": 0.02}, "validation": null}"#;
+        assert_eq!(read(fit_only).unwrap(), crate::robot::PoseUncertainty { center_um: 2.5, normal_deg: 0.02 });
+    }
+
+    #[test]
+    fn a_refused_foreign_or_incomplete_report_is_refused_by_name() {
+        let cases = [
+            (
+                r#"{"format": "calibration-report/1", "kind": "sensor", "ok": true}"#,
+                "not a calibration-report/1 of kind robot",
+            ),
+            (r#"{"format": "calibration-report/1", "kind": "robot", "ok": false}"#, "the calibration was refused"),
+            (
+                r#"{"format": "calibration-report/1", "kind": "robot", "ok": true, "residuals": {"sigma_center_um": -1}}"#,
+                "residuals.sigma_center_um is not a non-negative number",
+            ),
+            ("{", "robot calibration report R: EOF"),
+        ];
+        for (text, expected) in cases {
+            let e = read(text).unwrap_err();
+            assert!(e.starts_with("robot calibration report R") && e.contains(expected), "{e}");
+        }
+    }
+}

@@ -268,6 +268,10 @@ struct ReplayArgs {
         value_parser = holesight::replay::parse_tolerance_mm
     )]
     tolerance_mm: Option<holesight::replay::GaugeTolerance>,
+    /// The robot calibration's report (calibration-report/1, kind robot): its stated pose
+    /// uncertainty enters the uncertainty in the base frame (and the error over it).
+    #[arg(long)]
+    robot_report: Option<PathBuf>,
 }
 
 #[derive(Args, Clone)]
@@ -284,6 +288,10 @@ struct RobotArgs {
     /// Flange link (for flange poses and base_from_flange).
     #[arg(long, default_value = LinkNames::FLANGE)]
     flange_link: String,
+    /// The robot calibration's report (calibration-report/1, kind robot): its stated pose
+    /// uncertainty enters the measurement's uncertainty in the base frame.
+    #[arg(long, requires = "urdf")]
+    robot_report: Option<PathBuf>,
     /// Joint positions as JSON by name: rad (mm for prismatic joints), e.g. '{"shoulder_pan_joint":0.1,...}'.
     #[arg(long, conflicts_with_all = ["joints_deg", "flange_pose"])]
     joints: Option<String>,
@@ -315,11 +323,13 @@ impl RobotArgs {
     }
 
     fn robot(&self) -> Result<Option<Robot>> {
-        self.urdf
-            .as_ref()
-            .map(|path| Robot::load(path, &self.base_link, &self.sensor_link, &self.flange_link))
-            .transpose()
-            .map_err(Into::into)
+        let Some(path) = &self.urdf else { return Ok(None) };
+        let mut robot = Robot::load(path, &self.base_link, &self.sensor_link, &self.flange_link)?;
+        if let Some(report) = &self.robot_report {
+            robot.pose_uncertainty =
+                Some(holesight::dataset::read_pose_uncertainty(report).map_err(anyhow::Error::msg)?);
+        }
+        Ok(Some(robot))
     }
 }
 
@@ -677,7 +687,13 @@ fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
     use holesight::replay::{ReplayOptions, Replayer, format_tables, render_html};
     use std::io::IsTerminal;
     use std::sync::atomic::{AtomicUsize, Ordering};
-    let replayer = Replayer::open(&args.dataset)?;
+    let mut replayer = Replayer::open(&args.dataset)?;
+    if let Some(report) = &args.robot_report {
+        if replayer.robot().is_none() {
+            bail!("--robot-report: the dataset {} has no robot", args.dataset.display());
+        }
+        replayer.set_pose_uncertainty(holesight::dataset::read_pose_uncertainty(report).map_err(anyhow::Error::msg)?);
+    }
     for w in replayer.warnings() {
         eprintln!("warning: {w}");
     }
@@ -788,7 +804,18 @@ fn load_settings(config: Option<&Path>, overrides: &Overrides) -> Result<(Settin
     // A misspelt link is named with its setting and where that came from.
     settings.check_links(&|link| model.has_link(link))?;
     let links = &settings.links;
-    let robot = Robot::from_model(model, &links.base_link, &links.sensor_link, &links.flange_link)?;
+    let mut robot = Robot::from_model(model, &links.base_link, &links.sensor_link, &links.flange_link)?;
+    if let Some(report) = &settings.robot_report {
+        let pose = holesight::dataset::read_pose_uncertainty(report)
+            .map_err(|e| anyhow::anyhow!("{e} (setting `robot_report`)"))?;
+        tracing::info!(
+            "pose uncertainty from {}: {:.1} um per coordinate, {:.4} deg per axis",
+            report.display(),
+            pose.center_um,
+            pose.normal_deg
+        );
+        robot.pose_uncertainty = Some(pose);
+    }
     let plan_toml = read_setting_file("features", "feature plan", &settings.features)?;
     let plan = holesight::plan::FeaturePlan::from_toml(&plan_toml, &settings.features.display().to_string())?;
     Ok((settings, Loaded { calib, robot, plan, calibration: StoredCalibration { sensor_toml, urdf } }))

@@ -17,7 +17,7 @@ use crate::calib::SensorCalibration;
 use crate::dataset::CaptureOutcome;
 use crate::dataset::{Capture, DatasetDir, DatasetError, Frame, Truth};
 use crate::measure::record::{DEFAULT_MAX_PIXELS, frames_at, measure_capture};
-use crate::measure::{ErrorKind, MeasureError, MeasureOptions, Method, Stage, Timings};
+use crate::measure::{ErrorKind, HoleUncertainty, MeasureError, MeasureOptions, Method, Stage, Timings};
 use crate::robot::{Robot, RobotPose};
 use crate::spc::gauge::{CAPABLE, MIN_N, RECOMMENDED_N, type1};
 use crate::wire::{GaugeStudyJson, MeasurementRecord};
@@ -56,6 +56,37 @@ pub struct ReportCapture {
     /// Measured minus true diameter, mm.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub diameter_error_mm: Option<f64>,
+    /// The errors over their standard uncertainties, when truth is given and it was measured.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error_over_uncertainty: Option<ErrorOverUncertainty>,
+}
+
+/// A capture's errors over the standard uncertainties its measurement states (each near 1 in
+/// RMS over many captures when the uncertainty is right); in the base frame with the pose's
+/// share where the robot's calibration states one (`--robot-report`), so that without it a
+/// robot's error shows here.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ErrorOverUncertainty {
+    /// The length of the in-plane centre error over `√2 · center_inplane_um`.
+    pub center_inplane: f64,
+    /// The centre error along the measured normal over `center_along_normal_um` (signed).
+    pub center_along_normal: f64,
+    /// The diameter error over `diameter_um` (signed).
+    pub diameter: f64,
+}
+
+impl ErrorOverUncertainty {
+    fn of(error_mm: [f64; 3], diameter_error_mm: f64, normal: [f64; 3], t: &HoleUncertainty) -> Self {
+        let e = nalgebra::Vector3::from(error_mm) * 1000.0;
+        let n = nalgebra::Vector3::from(normal).normalize();
+        let along = e.dot(&n);
+        let inplane = (e - n * along).norm();
+        Self {
+            center_inplane: inplane / (std::f64::consts::SQRT_2 * t.center_inplane_um),
+            center_along_normal: along / t.center_along_normal_um,
+            diameter: 1000.0 * diameter_error_mm / t.diameter_um,
+        }
+    }
 }
 
 impl ReportCapture {
@@ -376,6 +407,14 @@ pub struct Replayer {
 }
 
 impl Replayer {
+    /// The pose uncertainty of the dataset's robot, as its calibration report states it
+    /// ([`crate::dataset::read_pose_uncertainty`]); nothing without a robot.
+    pub fn set_pose_uncertainty(&mut self, pose: crate::robot::PoseUncertainty) {
+        if let Some(robot) = &mut self.robot {
+            robot.pose_uncertainty = Some(pose);
+        }
+    }
+
     /// Opens a dataset as a whole: `dataset.json`, the sensor calibration, the URDF.
     ///
     /// # Errors
@@ -417,6 +456,7 @@ impl Replayer {
                     outcome: CaptureOutcome::failure(&e),
                     error_mm: None,
                     diameter_error_mm: None,
+                    error_over_uncertainty: None,
                 },
                 None,
             )
@@ -459,6 +499,12 @@ impl Replayer {
             Err(e) => fail(e),
             Ok(captured) => {
                 let mut record = MeasurementRecord::from(&captured);
+                // In the base frame the pose's share counts too, where the robot states one.
+                let uncertainty = match frame {
+                    Frame::Base => record.uncertainty.in_base(),
+                    Frame::Sensor => None,
+                }
+                .unwrap_or(record.uncertainty.budget.total);
                 let timings = record.timings.take();
                 let outcome = CaptureOutcome::from_result(Ok(record), frame);
                 let (error_mm, diameter_error_mm) = match (&capture.truth, outcome.center_mm, outcome.diameter_mm) {
@@ -468,6 +514,10 @@ impl Replayer {
                     ),
                     _ => (None, None),
                 };
+                let error_over_uncertainty = match (error_mm, diameter_error_mm, outcome.normal) {
+                    (Some(e), Some(d), Some(n)) => Some(ErrorOverUncertainty::of(e, d, n, &uncertainty)),
+                    _ => None,
+                };
                 (
                     ReportCapture {
                         id: capture.id.clone(),
@@ -475,6 +525,7 @@ impl Replayer {
                         outcome,
                         error_mm,
                         diameter_error_mm,
+                        error_over_uncertainty,
                     },
                     timings,
                 )
@@ -616,10 +667,32 @@ pub fn format_tables(report: &Report) -> String {
         section(&mut out, &format!("feature {name}"), t);
     }
     section(&mut out, "all", &report.summary.all);
+    format_error_over_uncertainty(&mut out, &report.captures);
     for c in report.captures.iter().filter(|c| !c.outcome.ok) {
         let _ = writeln!(out, "not measured: {}: {}", c.id, c.outcome.error.as_deref().unwrap_or(""));
     }
     out
+}
+
+/// One line: the RMS of the errors over their stated uncertainties, and how many lie within
+/// 3σ (for the in-plane error, its length within 3 √2 σ); nothing without truth.
+fn format_error_over_uncertainty(out: &mut String, captures: &[ReportCapture]) {
+    use std::fmt::Write;
+    let z: Vec<&ErrorOverUncertainty> = captures.iter().filter_map(|c| c.error_over_uncertainty.as_ref()).collect();
+    if z.is_empty() {
+        return;
+    }
+    let rms = |f: &dyn Fn(&ErrorOverUncertainty) -> f64| crate::numeric::rms(z.iter().map(|e| f(e)));
+    let within =
+        z.iter().filter(|e| e.center_inplane.max(e.center_along_normal.abs()).max(e.diameter.abs()) <= 3.0).count();
+    let _ = writeln!(
+        out,
+        "error over uncertainty (k = 1): RMS in-plane {:.2}, along the normal {:.2}, diameter {:.2}; all three within 3 sigma: {within} of {}",
+        rms(&|e| e.center_inplane),
+        rms(&|e| e.center_along_normal),
+        rms(&|e| e.diameter),
+        z.len()
+    );
 }
 
 /// The gauge-study rows of a table that has a study: per quantity the study (reference and mean

@@ -313,6 +313,8 @@ pub struct SettingsFile {
     pub sensor: Option<PathBuf>,
     /// `urdf`: robot URDF file.
     pub urdf: Option<PathBuf>,
+    /// `robot_report`: the robot calibration's report (its stated pose uncertainty).
+    pub robot_report: Option<PathBuf>,
     /// `features`: feature plan file.
     pub features: Option<PathBuf>,
     /// `base_link`.
@@ -382,6 +384,10 @@ pub struct Settings {
     pub sensor: PathBuf,
     /// Robot URDF file (`urdf`).
     pub urdf: PathBuf,
+    /// The robot calibration's report (`robot_report`, `calibration-report/1` of kind robot):
+    /// its pose uncertainty enters every measurement's uncertainty in the base frame; none by
+    /// default (a nominal robot states none).
+    pub robot_report: Option<PathBuf>,
     /// Feature plan file (`features`).
     pub features: PathBuf,
     /// The links of the chain (`base_link`, `sensor_link`, `flange_link`).
@@ -695,6 +701,13 @@ impl Settings {
 
         let sensor = path_given("sensor", l.file("sensor", DEFAULT_SENSOR.into(), file.sensor))?;
         let urdf = path_given("urdf", l.file("urdf", DEFAULT_URDF.into(), file.urdf))?;
+        let robot_report = match file.robot_report {
+            Some(p) => {
+                let (p, origin) = l.file("robot_report", PathBuf::new(), Some(p));
+                Some(path_given("robot_report", (p, origin))?)
+            }
+            None => None,
+        };
         let features = path_given("features", l.file("features", DEFAULT_FEATURES.into(), file.features))?;
 
         let links = LinkNames {
@@ -755,6 +768,7 @@ impl Settings {
             inspection_retention,
             sensor,
             urdf,
+            robot_report,
             features,
             links,
             max_body_bytes,
@@ -871,6 +885,7 @@ mod tests {
         // Every key of the example is a setting, and every setting is in the example.
         let file: SettingsFile = toml::from_str(example).unwrap();
         assert!(file.images_dir.is_none(), "images_dir is commented out: its default depends on the database");
+        assert!(file.robot_report.is_none(), "robot_report is commented out: a nominal robot has none");
         let given = [
             file.bind.is_some(),
             file.database.is_some(),

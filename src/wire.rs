@@ -10,6 +10,7 @@ use crate::measure::record::Captured;
 use crate::measure::{
     Diagnostics, ErrorKind, HoleUncertainty, LineDiagnostics, Method, Stage, Timings, UncertaintyBudget,
 };
+use crate::robot::PoseUncertainty;
 use crate::robot::pose::to_matrix_rows;
 use serde::Serialize;
 use serde::ser::{SerializeStruct, Serializer};
@@ -35,7 +36,7 @@ pub struct MeasurementRecord {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub base_from_sensor: Option<[[f64; 4]; 4]>,
     /// Standard uncertainties (k = 1) of the hole, with their sources.
-    pub uncertainty: UncertaintyBudget,
+    pub uncertainty: UncertaintyJson,
     /// What the measurement saw.
     pub diagnostics: Diagnostics,
     /// Time per stage, ms (left out where results must compare equal, as in replay reports).
@@ -55,7 +56,10 @@ impl From<&Captured> for MeasurementRecord {
             center_in_base_mm: c.in_base.as_ref().map(|b| b.center_in_base.coords.into()),
             normal_in_base: c.in_base.as_ref().map(|b| b.normal_in_base.into_inner().into()),
             base_from_sensor: c.in_base.as_ref().map(|b| to_matrix_rows(&b.base_from_sensor)),
-            uncertainty: m.uncertainty,
+            uncertainty: UncertaintyJson {
+                budget: m.uncertainty,
+                pose_in_base: c.in_base.as_ref().and_then(|b| b.pose_uncertainty),
+            },
             diagnostics: m.diagnostics.clone(),
             timings: Some(m.timings.clone()),
         }
@@ -90,6 +94,59 @@ macro_rules! fields {
 fields!(LineDiagnostics, "LineDiagnostics", [points_detected, points_used, peak_level_dn, clipped_px, gap_mismatch_px]);
 fields!(Timings, "Timings", [decode_ms, laser_ms, hole_ms, rim_ms, plane_ms, fit_ms, uncertainty_ms, total_ms]);
 fields!(HoleUncertainty, "HoleUncertainty", [center_inplane_um, center_along_normal_um, diameter_um, normal_deg]);
+
+/// The measurement's uncertainty: the sensor's budget and, with a robot whose calibration
+/// states it, the pose's share in the base frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UncertaintyJson {
+    /// The sensor-frame budget.
+    pub budget: UncertaintyBudget,
+    /// The pose's share in the base frame (`None` without a robot, for a nominal robot and for a
+    /// flange pose).
+    pub pose_in_base: Option<PoseUncertainty>,
+}
+
+impl UncertaintyJson {
+    /// The totals in the base frame: the sensor's with the pose's share (per coordinate, so it
+    /// adds to the in-plane and the along-normal parts alike); `None` without a pose share.
+    pub fn in_base(&self) -> Option<HoleUncertainty> {
+        let p = self.pose_in_base?;
+        let t = &self.budget.total;
+        Some(HoleUncertainty {
+            center_inplane_um: t.center_inplane_um.hypot(p.center_um),
+            center_along_normal_um: t.center_along_normal_um.hypot(p.center_um),
+            diameter_um: t.diameter_um,
+            normal_deg: t.normal_deg.hypot(p.normal_deg),
+        })
+    }
+}
+
+/// The sensor budget's fields, then, with a pose share, `pose_in_base` (`center_um` per
+/// coordinate, `normal_deg` per axis) and `in_base` (the totals with it).
+impl Serialize for UncertaintyJson {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        #[derive(Serialize)]
+        struct Pose {
+            center_um: f64,
+            normal_deg: f64,
+        }
+        #[derive(Serialize)]
+        struct WithPose<'a> {
+            #[serde(flatten)]
+            budget: &'a UncertaintyBudget,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            pose_in_base: Option<Pose>,
+            #[serde(skip_serializing_if = "Option::is_none")]
+            in_base: Option<HoleUncertainty>,
+        }
+        WithPose {
+            budget: &self.budget,
+            pose_in_base: self.pose_in_base.map(|p| Pose { center_um: p.center_um, normal_deg: p.normal_deg }),
+            in_base: self.in_base(),
+        }
+        .serialize(s)
+    }
+}
 
 /// The total's four fields, then `sources`: the laser plane, the rim, the calibration (`null`
 /// when the calibration states no covariance) and the method, each with the same four fields.
@@ -214,15 +271,41 @@ mod tests {
         } = Diagnostics::default();
         let LineDiagnostics { points_detected: _, points_used: _, peak_level_dn: _, clipped_px: _, gap_mismatch_px: _ } =
             laser_x;
-        let Timings { decode_ms: _, laser_ms: _, hole_ms: _, rim_ms: _, plane_ms: _, fit_ms: _, total_ms: _ } =
-            Timings::default();
+        let Timings {
+            decode_ms: _,
+            laser_ms: _,
+            hole_ms: _,
+            rim_ms: _,
+            plane_ms: _,
+            fit_ms: _,
+            uncertainty_ms: _,
+            total_ms: _,
+        } = Timings::default();
         let d = Diagnostics { rim_points: 7, warnings: vec!["w".into()], ..Diagnostics::default() };
         let json = serde_json::to_value(&d).unwrap();
         assert_eq!(json.as_object().unwrap().len(), 16);
         assert_eq!((json["rim_points"].as_u64(), json["warnings"][0].as_str()), (Some(7), Some("w")));
         assert_eq!(json["laser_y"].as_object().unwrap().len(), 5);
         assert!(json["laser_x"]["gap_mismatch_px"].is_null());
-        assert_eq!(serde_json::to_value(Timings::default()).unwrap().as_object().unwrap().len(), 7);
+        assert_eq!(serde_json::to_value(Timings::default()).unwrap().as_object().unwrap().len(), 8);
+    }
+
+    #[test]
+    fn the_uncertainty_wire_shape_names_every_field() {
+        let u =
+            HoleUncertainty { center_inplane_um: 1.0, center_along_normal_um: 2.0, diameter_um: 3.0, normal_deg: 4.0 };
+        let HoleUncertainty { center_inplane_um: _, center_along_normal_um: _, diameter_um: _, normal_deg: _ } = u;
+        let UncertaintyBudget { total: _, laser_plane: _, rim: _, calibration: _, method: _ } =
+            UncertaintyBudget::default();
+        let budget = UncertaintyBudget { total: u, rim: u, ..UncertaintyBudget::default() };
+        let json = serde_json::to_value(budget).unwrap();
+        assert_eq!(json.as_object().unwrap().len(), 5);
+        assert_eq!((json["center_inplane_um"].as_f64(), json["normal_deg"].as_f64()), (Some(1.0), Some(4.0)));
+        let sources = json["sources"].as_object().unwrap();
+        assert_eq!(sources.keys().collect::<Vec<_>>(), ["calibration", "laser_plane", "method", "rim"]);
+        assert!(sources["calibration"].is_null());
+        assert_eq!(sources["rim"]["diameter_um"].as_f64(), Some(3.0));
+        assert_eq!(sources["rim"].as_object().unwrap().len(), 4);
     }
 
     #[test]

@@ -54,6 +54,12 @@ fn synth_plate_then_measure_then_replay() {
     assert!(common::dist_um([c[0], c[1], c[2]], [t[0], t[1], t[2]]) < 10.0);
     assert_eq!(json["measurement"]["method"], "robust");
     assert!(json["measurement"]["diagnostics"]["rim_points_used"].as_u64().unwrap() > 500);
+    // The uncertainty with its sources; calib/sensor.toml states no covariance.
+    let u = &json["measurement"]["uncertainty"];
+    let sigma = |v: &serde_json::Value| v.as_f64().unwrap_or(-1.0);
+    assert!((0.15..2.0).contains(&sigma(&u["center_inplane_um"])), "{u}");
+    assert!(sigma(&u["diameter_um"]) >= sigma(&u["sources"]["method"]["diameter_um"]), "{u}");
+    assert!(sigma(&u["sources"]["rim"]["center_inplane_um"]) > 0.0 && u["sources"]["calibration"].is_null(), "{u}");
     let png = image::open(&overlay).unwrap();
     assert_eq!((png.width(), png.height()), (1300, 1030));
 
@@ -71,8 +77,11 @@ fn synth_plate_then_measure_then_replay() {
     ]);
     assert_eq!(code, 0, "{text}");
     assert!(text.contains("3D centre error: RMS"), "{text}");
+    assert!(text.contains("error over uncertainty (k = 1): RMS in-plane"), "{text}");
     let r: serde_json::Value = serde_json::from_slice(&common::read(&report)).unwrap();
     assert_eq!(r["summary"]["all"]["n_ok"], 1);
+    let z = &r["captures"][0]["error_over_uncertainty"];
+    assert!(z["center_inplane"].as_f64().is_some_and(|v| (0.0..3.0).contains(&v)), "{z}");
     assert!(String::from_utf8(common::read(&html)).unwrap().contains("<svg"));
     let (code, _, text) = holesight(&["replay", out_s, "--fail-over-um", "0.00001"]);
     assert_eq!(code, 1, "{text}");

@@ -282,6 +282,39 @@ fn the_command_line_calibrates_a_cell_and_replay_and_the_service_use_the_result(
     );
     assert!(before > 100.0 && after < 10.0, "{before} -> {after}");
 
+    // Replay with the report: the pose's share (held-out RMS / √3 per coordinate) is in every
+    // base-frame uncertainty, and the errors over it are of order one.
+    let pose_um = r["validation"]["center_err_um_rms"].as_f64().unwrap() / 3f64.sqrt();
+    let replayed = dir.join("replay-with-report.json");
+    let out = holesight(&[
+        "replay",
+        data.to_str().unwrap(),
+        "--report",
+        replayed.to_str().unwrap(),
+        "--robot-report",
+        report.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text_out = String::from_utf8_lossy(&out.stdout);
+    assert!(text_out.contains("error over uncertainty (k = 1)"), "{text_out}");
+    let rep: Value = serde_json::from_str(&std::fs::read_to_string(&replayed).unwrap()).unwrap();
+    let captures = rep["captures"].as_array().unwrap();
+    let mut z2 = Vec::new();
+    for c in captures.iter().filter(|c| c["ok"] == true) {
+        let u = &c["measurement"]["uncertainty"];
+        assert!((u["pose_in_base"]["center_um"].as_f64().unwrap() - pose_um).abs() < 1e-9, "{u}");
+        let in_base = u["in_base"]["center_inplane_um"].as_f64().unwrap();
+        assert!(in_base >= pose_um && in_base > u["center_inplane_um"].as_f64().unwrap(), "{u}");
+        let z = &c["error_over_uncertainty"];
+        z2.push(z["center_inplane"].as_f64().unwrap().powi(2) + z["center_along_normal"].as_f64().unwrap().powi(2));
+    }
+    let z_rms = (z2.iter().sum::<f64>() / (2.0 * z2.len() as f64)).sqrt();
+    eprintln!(
+        "replay with the robot report: pose share {pose_um:.2} µm per coordinate, RMS of error over σ {z_rms:.2}"
+    );
+    // Measured 0.23: these renders' errors (0.05 µm) lie well inside the method's stated share.
+    assert!(z2.len() >= 40 && (0.1..=2.0).contains(&z_rms), "{} captures, RMS of error over σ {z_rms}", z2.len());
+
     // The service, pointed at the calibrated URDF, stores another calibration hash.
     let capture = holesight::dataset::DatasetDir::open(&data).unwrap().dataset.captures[0].clone();
     let laser = common::read(&data.join(&capture.laser_image));
@@ -292,10 +325,13 @@ fn the_command_line_calibrates_a_cell_and_replay_and_the_service_use_the_result(
         if k == 0 {
             std::fs::write(&urdf_path, &nominal_text).unwrap();
         }
+        // The calibrated robot with its report: the answer states the pose's share.
+        let with_report =
+            if k == 1 { format!("robot_report = {:?}\n", report.display().to_string()) } else { String::new() };
         let config = config_file(
             &dir,
             &format!(
-                "urdf = {:?}\ntokens = [{{ token = \"cell-secret\", role = \"cell\", name = \"cell A\" }}]\n",
+                "urdf = {:?}\n{with_report}tokens = [{{ token = \"cell-secret\", role = \"cell\", name = \"cell A\" }}]\n",
                 urdf_path.display().to_string()
             ),
         );
@@ -310,6 +346,8 @@ fn the_command_line_calibrates_a_cell_and_replay_and_the_service_use_the_result(
         );
         assert_eq!(r.status, 201, "{}", r.text());
         let j = r.json();
+        let pose = &j["measurement"]["uncertainty"]["pose_in_base"];
+        assert_eq!(pose.is_null(), k == 0, "{pose}");
         hashes
             .push((j["calibration_hash"].as_str().unwrap().to_string(), j["measurement"]["center_in_base_mm"].clone()));
         server.stop();

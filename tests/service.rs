@@ -412,6 +412,18 @@ fn csv(fx: &Fixture) {
     assert_eq!(lines[0], holesight::api::CSV_COLUMNS.join(","));
     assert_eq!(lines.len(), 2);
     assert!(lines[1].contains(",PH003,fail,") && lines[1].contains('.'), "{}", lines[1]);
+    // The uncertainty columns are the measurement's stated uncertainty.
+    let (header, row): (Vec<&str>, Vec<&str>) = (lines[0].split(',').collect(), lines[1].split(',').collect());
+    let u = &json.json()["items"][0]["measurement"]["uncertainty"];
+    for key in ["center_inplane_um", "center_along_normal_um", "diameter_um", "normal_deg"] {
+        let i = header.iter().position(|h| *h == format!("u_{key}")).unwrap();
+        let stated = u[key].as_f64().unwrap_or_else(|| panic!("{key} in {u}"));
+        assert!(
+            stated > 0.0 && (row[i].parse::<f64>().unwrap() - stated).abs() < 1e-6,
+            "{key}: {} against {stated}",
+            row[i]
+        );
+    }
     assert_eq!(fx.client.get("/v1/inspections?format=csv").text().lines().count(), fx.stored + 1);
 }
 

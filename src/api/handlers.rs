@@ -244,7 +244,7 @@ pub(super) fn window(since: Option<&str>, until: Option<&str>) -> Result<TimeWin
 }
 
 /// The CSV columns, in order (units in the names).
-pub const CSV_COLUMNS: [&str; 19] = [
+pub const CSV_COLUMNS: [&str; 23] = [
     "id",
     "created_at_utc",
     "cell",
@@ -262,9 +262,22 @@ pub const CSV_COLUMNS: [&str; 19] = [
     "true_position_mm",
     "diameter_dev_mm",
     "normal_dev_deg",
+    "u_center_inplane_um",
+    "u_center_along_normal_um",
+    "u_diameter_um",
+    "u_normal_deg",
     "calibration_hash",
     "spc",
 ];
+
+/// The measurement's standard uncertainties as stored in its answer (`measurement.uncertainty`):
+/// four CSV fields, empty for a refusal or an answer stored before uncertainties were stated.
+fn uncertainty_fields(response_json: &str) -> [String; 4] {
+    let value: serde_json::Value = serde_json::from_str(response_json).unwrap_or_default();
+    let u = &value["measurement"]["uncertainty"];
+    ["center_inplane_um", "center_along_normal_um", "diameter_um", "normal_deg"]
+        .map(|k| u[k].as_f64().map(|v| format!("{v:.6}")).unwrap_or_default())
+}
 
 fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
@@ -287,6 +300,7 @@ pub(super) fn to_csv(rows: &[StoredInspection], flags: &BTreeMap<i64, String>) -
             r.record.verdict.name().to_string(),
         ];
         fields.extend(Numbers::COLUMNS.map(|(_, f)| num(f)));
+        fields.extend(uncertainty_fields(&r.response_json));
         fields.push(r.record.calibration_hash.clone());
         fields.push(csv_field(flags.get(&r.id).map_or("", String::as_str)));
         out += &(fields.join(",") + "\r\n");

@@ -119,6 +119,8 @@ pub struct HoleInBase {
     pub normal_in_base: Unit<Vector3<f64>>,
     /// The sensor pose of the capture (translation in mm).
     pub base_from_sensor: Isometry3<f64>,
+    /// What the robot's calibration states of that pose.
+    pub pose_uncertainty: Option<crate::robot::PoseUncertainty>,
 }
 
 impl HoleInBase {
@@ -129,6 +131,7 @@ impl HoleInBase {
             center_in_base: t * m.hole.center_in_sensor,
             normal_in_base: t.rotation * m.hole.normal_in_sensor,
             base_from_sensor: t,
+            pose_uncertainty: frames.pose_uncertainty,
         }
     }
 }

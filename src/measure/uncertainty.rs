@@ -378,9 +378,10 @@ mod tests {
         // A slow sine: ρ near 1, clamped to 0.9 → 19.
         let smooth: Vec<f64> = (0..400).map(|k| (k as f64 * 0.01).sin()).collect();
         assert!((correlation_inflation([smooth.as_slice()]) - 19.0).abs() < 1e-9);
-        // Pairs are taken within each sequence only: two constant sequences of opposite sign.
+        // Pairs are taken within each sequence only: two constant pairs of opposite sign give
+        // ρ = 2 / 4 and (1 + ½) / (1 - ½) = 3 (across them, the pair (1, -1) would make it 5/3).
         let (a, b) = (vec![1.0; 2], vec![-1.0; 2]);
-        assert!((correlation_inflation([a.as_slice(), b.as_slice()]) - 19.0).abs() < 1e-9);
+        assert!((correlation_inflation([a.as_slice(), b.as_slice()]) - 3.0).abs() < 1e-9);
         assert_eq!(correlation_inflation(std::iter::empty::<&[f64]>()), 1.0);
     }
 

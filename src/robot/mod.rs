@@ -64,7 +64,19 @@ pub struct Robot {
     pub flange_link: String,
     /// Limit tolerance.
     pub limits: LimitTolerance,
+    /// What the robot's calibration states of its poses (none for a nominal robot).
+    pub pose_uncertainty: Option<PoseUncertainty>,
     movable: Vec<String>,
+}
+
+/// The standard uncertainty (k = 1) a robot calibration states for the sensor poses it gives:
+/// what it adds to a hole in the base frame, the same for every pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseUncertainty {
+    /// Of a centre, per base-frame coordinate, µm.
+    pub center_um: f64,
+    /// Of a normal, per axis, degrees.
+    pub normal_deg: f64,
 }
 
 /// The farthest from its base a pose may put the sensor, mm: ten times the reach of the
@@ -78,6 +90,9 @@ pub struct RobotFrames {
     pub base_from_sensor: Isometry3<f64>,
     /// `base_from_flange`, mm, when the flange link is on the chain.
     pub base_from_flange: Option<Isometry3<f64>>,
+    /// The robot's stated pose uncertainty ([`Robot::pose_uncertainty`]), for poses given as
+    /// joint positions.
+    pub pose_uncertainty: Option<PoseUncertainty>,
 }
 
 impl Robot {
@@ -116,6 +131,7 @@ impl Robot {
             sensor_link: sensor_link.into(),
             flange_link: flange_link.into(),
             limits: LimitTolerance::default(),
+            pose_uncertainty: None,
             movable,
         })
     }
@@ -164,9 +180,12 @@ impl Robot {
                 let base_from_frame = self.model.chain(&self.base_link, frame_link)?.rigid()?;
                 let flange_from_sensor = self.model.chain(flange_link, &self.sensor_link)?.rigid()?;
                 let base_from_flange = base_from_frame * frame_from_flange;
+                // The flange pose is the controller's own: the calibration's pose uncertainty
+                // is of the URDF chain at joint positions, so none is stated here.
                 Ok(RobotFrames {
                     base_from_sensor: base_from_flange * flange_from_sensor,
                     base_from_flange: Some(base_from_flange),
+                    pose_uncertainty: None,
                 })
             }
         }
@@ -184,6 +203,6 @@ impl Robot {
             .ok()
             .and_then(|c| c.rigid().ok())
             .map(|sensor_from_flange| base_from_sensor * sensor_from_flange);
-        Ok(RobotFrames { base_from_sensor, base_from_flange })
+        Ok(RobotFrames { base_from_sensor, base_from_flange, pose_uncertainty: self.pose_uncertainty })
     }
 }
