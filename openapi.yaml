@@ -410,6 +410,9 @@ components:
         diagnostics:
           $ref: '#/components/schemas/Diagnostics'
           description: what the measurement saw up to the failing stage (absent when it stopped at decoding)
+        reaim:
+          $ref: '#/components/schemas/ReAim'
+          description: where the sensor would see the hole best, when the hole was located before the refusal (sensor frame only)
     Inspection:
       type: object
       additionalProperties: false
@@ -808,7 +811,7 @@ components:
     Measurement:
       type: object
       additionalProperties: false
-      required: [method, center_in_sensor_mm, normal_in_sensor, diameter_mm, uncertainty, diagnostics]
+      required: [method, center_in_sensor_mm, normal_in_sensor, diameter_mm, uncertainty, reaim, diagnostics]
       properties:
         method: { type: string, enum: [robust, paper] }
         center_in_sensor_mm: { $ref: '#/components/schemas/Vec3' }
@@ -820,8 +823,30 @@ components:
         normal_in_base: { $ref: '#/components/schemas/Vec3' }
         base_from_sensor: { $ref: '#/components/schemas/Matrix4' }
         uncertainty: { $ref: '#/components/schemas/Uncertainty' }
+        reaim: { $ref: '#/components/schemas/ReAim' }
         diagnostics: { $ref: '#/components/schemas/Diagnostics' }
         timings: { $ref: '#/components/schemas/Timings' }
+    ReAim:
+      description: >-
+        The re-aim hint: the sensor pose from which the hole would be seen at the image centre,
+        along its normal, at the calibrated stand-off (where the laser lines cross on the optical
+        axis); of the turns about the optical axis, the one nearest the current orientation.
+      type: object
+      additionalProperties: false
+      required: [sensor_from_target, standoff_mm, offset_px, view_angle_deg]
+      properties:
+        sensor_from_target:
+          description: The suggested sensor pose in the current sensor frame (maps the suggested frame into the current one), translation in mm.
+          $ref: '#/components/schemas/Matrix4'
+        standoff_mm: { type: number }
+        offset_px: { type: number, description: How far from the principal point the hole is seen now. }
+        view_angle_deg: { type: number, description: The angle between the hole's normal and the line of sight now. }
+        flange_pose_in_base:
+          description: >-
+            With a robot: the flange pose (base frame, the configured links) that puts the sensor
+            there, in the request's rotation convention (quaternion_wxyz for joints); it can be
+            sent back as a request's flange_pose. Absent in a refusal.
+          $ref: '#/components/schemas/FlangePose'
     HoleUncertainty:
       description: Standard uncertainties (k = 1) of the hole, sensor frame.
       type: object

@@ -129,46 +129,7 @@ fn default_sensor_link() -> String {
     crate::robot::LinkNames::SENSOR.into()
 }
 
-/// A flange pose as JSON (`frame_from_flange`, `gauge-dataset.md` and `openapi.yaml`): the
-/// wire form of [`crate::robot::FlangePose`], which knows no serde.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FlangePoseJson {
-    /// The URDF link the pose is expressed in; the configured base link when absent.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub frame_link: Option<String>,
-    /// The URDF link of the flange; the configured flange link when absent.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub flange_link: Option<String>,
-    /// Position of the flange in the frame, mm.
-    pub position_mm: [f64; 3],
-    /// ABB: unit quaternion `[w, x, y, z]`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub quaternion_wxyz: Option<[f64; 4]>,
-    /// KUKA: `[A, B, C]` deg.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub kuka_abc_deg: Option<[f64; 3]>,
-    /// FANUC: `[W, P, R]` deg.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub fanuc_wpr_deg: Option<[f64; 3]>,
-    /// Universal Robots: rotation vector, rad.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub rotation_vector: Option<[f64; 3]>,
-}
-
-impl From<FlangePoseJson> for crate::robot::FlangePose {
-    fn from(j: FlangePoseJson) -> Self {
-        Self {
-            frame_link: j.frame_link,
-            flange_link: j.flange_link,
-            position_mm: j.position_mm,
-            quaternion_wxyz: j.quaternion_wxyz,
-            kuka_abc_deg: j.kuka_abc_deg,
-            fanuc_wpr_deg: j.fanuc_wpr_deg,
-            rotation_vector: j.rotation_vector,
-        }
-    }
-}
+pub use crate::wire::FlangePoseJson;
 
 /// One recorded capture.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

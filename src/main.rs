@@ -683,17 +683,23 @@ fn run_synth_calib(args: &SynthCalibArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
-    use holesight::replay::{ReplayOptions, Replayer, format_tables, render_html};
-    use std::io::IsTerminal;
-    use std::sync::atomic::{AtomicUsize, Ordering};
-    let mut replayer = Replayer::open(&args.dataset)?;
+/// The dataset, with the pose uncertainty of `--robot-report` when given.
+fn open_replayer(args: &ReplayArgs) -> Result<holesight::replay::Replayer> {
+    let mut replayer = holesight::replay::Replayer::open(&args.dataset)?;
     if let Some(report) = &args.robot_report {
         if replayer.robot().is_none() {
             bail!("--robot-report: the dataset {} has no robot", args.dataset.display());
         }
         replayer.set_pose_uncertainty(holesight::dataset::read_pose_uncertainty(report).map_err(anyhow::Error::msg)?);
     }
+    Ok(replayer)
+}
+
+fn run_replay(args: &ReplayArgs) -> Result<ExitCode> {
+    use holesight::replay::{ReplayOptions, format_tables, render_html};
+    use std::io::IsTerminal;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let replayer = open_replayer(args)?;
     for w in replayer.warnings() {
         eprintln!("warning: {w}");
     }

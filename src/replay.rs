@@ -61,6 +61,36 @@ pub struct ReportCapture {
     pub error_over_uncertainty: Option<ErrorOverUncertainty>,
 }
 
+/// The report entry of a measured capture: its outcome in `frame`, and against the capture's
+/// truth (when given) its errors and their ratios to the stated uncertainty — in the base
+/// frame with the pose's share, where the robot states one.
+fn against_truth(capture: &Capture, record: MeasurementRecord, frame: Frame) -> ReportCapture {
+    let uncertainty = match frame {
+        Frame::Base => record.uncertainty.in_base(),
+        Frame::Sensor => None,
+    }
+    .unwrap_or(record.uncertainty.budget.total);
+    let outcome = CaptureOutcome::from_result(Ok(record), frame);
+    let (error_mm, diameter_error_mm) = match (&capture.truth, outcome.center_mm, outcome.diameter_mm) {
+        (Some(t), Some(c), Some(d)) => {
+            (Some([c[0] - t.center_mm[0], c[1] - t.center_mm[1], c[2] - t.center_mm[2]]), Some(d - t.diameter_mm))
+        }
+        _ => (None, None),
+    };
+    let error_over_uncertainty = match (error_mm, diameter_error_mm, outcome.normal) {
+        (Some(e), Some(d), Some(n)) => Some(ErrorOverUncertainty::of(e, d, n, &uncertainty)),
+        _ => None,
+    };
+    ReportCapture {
+        id: capture.id.clone(),
+        feature: capture.feature.clone(),
+        outcome,
+        error_mm,
+        diameter_error_mm,
+        error_over_uncertainty,
+    }
+}
+
 /// A capture's errors over the standard uncertainties its measurement states (each near 1 in
 /// RMS over many captures when the uncertainty is right); in the base frame with the pose's
 /// share where the robot's calibration states one (`--robot-report`), so that without it a
@@ -499,36 +529,8 @@ impl Replayer {
             Err(e) => fail(e),
             Ok(captured) => {
                 let mut record = MeasurementRecord::from(&captured);
-                // In the base frame the pose's share counts too, where the robot states one.
-                let uncertainty = match frame {
-                    Frame::Base => record.uncertainty.in_base(),
-                    Frame::Sensor => None,
-                }
-                .unwrap_or(record.uncertainty.budget.total);
                 let timings = record.timings.take();
-                let outcome = CaptureOutcome::from_result(Ok(record), frame);
-                let (error_mm, diameter_error_mm) = match (&capture.truth, outcome.center_mm, outcome.diameter_mm) {
-                    (Some(t), Some(c), Some(d)) => (
-                        Some([c[0] - t.center_mm[0], c[1] - t.center_mm[1], c[2] - t.center_mm[2]]),
-                        Some(d - t.diameter_mm),
-                    ),
-                    _ => (None, None),
-                };
-                let error_over_uncertainty = match (error_mm, diameter_error_mm, outcome.normal) {
-                    (Some(e), Some(d), Some(n)) => Some(ErrorOverUncertainty::of(e, d, n, &uncertainty)),
-                    _ => None,
-                };
-                (
-                    ReportCapture {
-                        id: capture.id.clone(),
-                        feature: capture.feature.clone(),
-                        outcome,
-                        error_mm,
-                        diameter_error_mm,
-                        error_over_uncertainty,
-                    },
-                    timings,
-                )
+                (against_truth(capture, record, frame), timings)
             }
         }
     }

@@ -8,7 +8,7 @@
 
 use crate::measure::record::Captured;
 use crate::measure::{
-    Diagnostics, ErrorKind, HoleUncertainty, LineDiagnostics, Method, Stage, Timings, UncertaintyBudget,
+    Diagnostics, ErrorKind, HoleUncertainty, LineDiagnostics, Method, ReAim, Stage, Timings, UncertaintyBudget,
 };
 use crate::robot::PoseUncertainty;
 use crate::robot::pose::to_matrix_rows;
@@ -37,6 +37,8 @@ pub struct MeasurementRecord {
     pub base_from_sensor: Option<[[f64; 4]; 4]>,
     /// Standard uncertainties (k = 1) of the hole, with their sources.
     pub uncertainty: UncertaintyJson,
+    /// Where the sensor would see the hole best.
+    pub reaim: ReAimJson,
     /// What the measurement saw.
     pub diagnostics: Diagnostics,
     /// Time per stage, ms (left out where results must compare equal, as in replay reports).
@@ -56,12 +58,101 @@ impl From<&Captured> for MeasurementRecord {
             center_in_base_mm: c.in_base.as_ref().map(|b| b.center_in_base.coords.into()),
             normal_in_base: c.in_base.as_ref().map(|b| b.normal_in_base.into_inner().into()),
             base_from_sensor: c.in_base.as_ref().map(|b| to_matrix_rows(&b.base_from_sensor)),
+            reaim: ReAimJson::of(&m.reaim, c.in_base.as_ref()),
             uncertainty: UncertaintyJson {
                 budget: m.uncertainty,
                 pose_in_base: c.in_base.as_ref().and_then(|b| b.pose_uncertainty),
             },
             diagnostics: m.diagnostics.clone(),
             timings: Some(m.timings.clone()),
+        }
+    }
+}
+
+/// A flange pose as JSON (`frame_from_flange`, `gauge-dataset.md` and `openapi.yaml`): the
+/// wire form of [`crate::robot::FlangePose`], which knows no serde.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlangePoseJson {
+    /// The URDF link the pose is expressed in; the configured base link when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame_link: Option<String>,
+    /// The URDF link of the flange; the configured flange link when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub flange_link: Option<String>,
+    /// Position of the flange in the frame, mm.
+    pub position_mm: [f64; 3],
+    /// ABB: unit quaternion `[w, x, y, z]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quaternion_wxyz: Option<[f64; 4]>,
+    /// KUKA: `[A, B, C]` deg.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kuka_abc_deg: Option<[f64; 3]>,
+    /// FANUC: `[W, P, R]` deg.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fanuc_wpr_deg: Option<[f64; 3]>,
+    /// Universal Robots: rotation vector, rad.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotation_vector: Option<[f64; 3]>,
+}
+
+impl From<FlangePoseJson> for crate::robot::FlangePose {
+    fn from(j: FlangePoseJson) -> Self {
+        Self {
+            frame_link: j.frame_link,
+            flange_link: j.flange_link,
+            position_mm: j.position_mm,
+            quaternion_wxyz: j.quaternion_wxyz,
+            kuka_abc_deg: j.kuka_abc_deg,
+            fanuc_wpr_deg: j.fanuc_wpr_deg,
+            rotation_vector: j.rotation_vector,
+        }
+    }
+}
+
+impl From<crate::robot::FlangePose> for FlangePoseJson {
+    fn from(f: crate::robot::FlangePose) -> Self {
+        Self {
+            frame_link: f.frame_link,
+            flange_link: f.flange_link,
+            position_mm: f.position_mm,
+            quaternion_wxyz: f.quaternion_wxyz,
+            kuka_abc_deg: f.kuka_abc_deg,
+            fanuc_wpr_deg: f.fanuc_wpr_deg,
+            rotation_vector: f.rotation_vector,
+        }
+    }
+}
+
+/// The re-aim hint's wire form (`reaim` of the measurement object and of a refusal).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReAimJson {
+    /// The suggested sensor pose in the current sensor frame, 4 x 4 row-major, mm.
+    pub sensor_from_target: [[f64; 4]; 4],
+    /// The calibrated stand-off the hole would be seen at, mm.
+    pub standoff_mm: f64,
+    /// How far from the principal point the hole is seen now, px.
+    pub offset_px: f64,
+    /// The view angle now, deg.
+    pub view_angle_deg: f64,
+    /// The flange pose in the base frame that puts the sensor there, in the request's rotation
+    /// convention (quaternion for joints), its links the configured ones (with a robot).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub flange_pose_in_base: Option<FlangePoseJson>,
+}
+
+impl ReAimJson {
+    /// The hint, with the flange pose when the hole was carried into the base frame.
+    pub fn of(r: &ReAim, in_base: Option<&crate::measure::record::HoleInBase>) -> Self {
+        Self {
+            sensor_from_target: to_matrix_rows(&r.sensor_from_target),
+            standoff_mm: r.standoff_mm,
+            offset_px: r.offset_px,
+            view_angle_deg: r.view_angle_deg,
+            flange_pose_in_base: in_base.and_then(|b| {
+                let pose = b.flange_pose_for(&r.sensor_from_target)?;
+                Some(crate::robot::FlangePose::of(&pose, b.convention).into())
+            }),
         }
     }
 }

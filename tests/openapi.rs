@@ -97,3 +97,38 @@ fn every_error_kind_and_stage_is_in_the_spec() {
     }
     assert_eq!(stages, all_stages.len());
 }
+
+/// With a robot whose calibration states its pose uncertainty: `pose_in_base`, `in_base` and
+/// the suggested flange pose; and a refusal after the hole was located carries its hint.
+#[test]
+fn a_measurement_with_a_robot_and_a_refusal_with_a_hint_match_the_spec() {
+    use holesight::measure::QualityGates;
+    use holesight::measure::record::frames_at;
+    use holesight::robot::{PoseUncertainty, Robot, RobotPose};
+    let Some(dir) = common::shared("datasets/sample-mitsuba/robot") else {
+        return;
+    };
+    let ds = holesight::dataset::DatasetDir::open(&dir).unwrap();
+    let r = ds.dataset.robot.as_ref().unwrap();
+    let mut robot = Robot::load(&ds.path(&r.urdf), &r.base_link, &r.sensor_link, "tool0").unwrap();
+    robot.pose_uncertainty = Some(PoseUncertainty { center_um: 12.0, normal_deg: 0.01 });
+    let calib = holesight::calib::SensorCalibration::load(&ds.path(&ds.dataset.sensor)).unwrap();
+    let capture = &ds.dataset.captures[0];
+    let (laser, led) = (common::read(&ds.path(&capture.laser_image)), common::read(&ds.path(&capture.led_image)));
+    let frames = frames_at(Some(&robot), Some(&RobotPose::Joints(capture.joints.clone().unwrap()))).unwrap();
+    let measured =
+        measure_capture(&calib, frames.as_ref(), &laser, &led, &MeasureOptions::default(), DEFAULT_MAX_PIXELS).unwrap();
+    let json = serde_json::to_value(MeasurementRecord::from(&measured)).unwrap();
+    check("Measurement", &json);
+    let u = &json["uncertainty"];
+    assert_eq!(u["pose_in_base"]["center_um"], 12.0);
+    assert!(u["in_base"]["center_inplane_um"].as_f64().unwrap() > 12.0);
+    assert!(json["reaim"]["flange_pose_in_base"]["quaternion_wxyz"].is_array());
+
+    let gates = QualityGates { max_circle_rms_um: 0.0, ..QualityGates::default() };
+    let options = MeasureOptions { gates, ..MeasureOptions::default() };
+    let refused = measure_capture(&calib, None, &laser, &led, &options, DEFAULT_MAX_PIXELS).unwrap_err();
+    let body = serde_json::to_value(holesight::app::body::Refusal::from(&refused)).unwrap();
+    check("MeasureError", &body);
+    assert!(body["reaim"]["sensor_from_target"].is_array(), "{body}");
+}

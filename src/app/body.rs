@@ -21,6 +21,9 @@ pub struct Refusal {
     /// What the measurement saw before it stopped (absent when it stopped at decoding).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub diagnostics: Option<Diagnostics>,
+    /// Where the sensor would see the hole best, when the hole was located (sensor frame only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reaim: Option<crate::wire::ReAimJson>,
 }
 
 impl From<&MeasureError> for Refusal {
@@ -30,6 +33,7 @@ impl From<&MeasureError> for Refusal {
             kind: e.kind,
             message: e.message.clone(),
             diagnostics: e.seen.as_ref().map(|s| s.diagnostics.clone()),
+            reaim: e.seen.as_ref().and_then(|s| s.reaim.as_ref()).map(|r| crate::wire::ReAimJson::of(r, None)),
         }
     }
 }

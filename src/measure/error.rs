@@ -137,6 +137,9 @@ pub struct Seen {
     pub diagnostics: Diagnostics,
     /// The observations of the stages that ran, px.
     pub observations: Observations,
+    /// The re-aim hint, once the hole was located (from the first plane until the fit, then
+    /// from the fitted hole).
+    pub reaim: Option<super::ReAim>,
 }
 
 impl PartialEq for MeasureError {
@@ -155,7 +158,7 @@ impl MeasureError {
     /// The same error, carrying what was seen up to it.
     #[must_use]
     pub fn with_seen(mut self, diagnostics: Diagnostics, observations: Observations) -> Self {
-        self.seen = Some(Box::new(Seen { diagnostics, observations }));
+        self.seen = Some(Box::new(Seen { diagnostics, observations, reaim: None }));
         self
     }
 }

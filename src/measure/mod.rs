@@ -29,6 +29,7 @@ pub mod hole_stage;
 pub mod laser_stage;
 pub mod overlay;
 pub mod plane_stage;
+pub mod reaim;
 pub mod record;
 pub mod rim_stage;
 pub mod uncertainty;
@@ -44,6 +45,7 @@ pub use hole_stage::HoleCandidate;
 pub use laser_stage::{LaserLine, LaserLines, line_run};
 use nalgebra::{Point2, Point3, Unit, Vector3};
 pub use plane_stage::{FirstPlane, SurfacePlane};
+pub use reaim::ReAim;
 pub use rim_stage::{RimShape, TopRim};
 use std::time::Instant;
 pub use uncertainty::{HoleUncertainty, UncertaintyBudget};
@@ -261,6 +263,8 @@ pub struct SensorMeasurement {
     pub plane: Plane,
     /// The hole's standard uncertainty, with its sources.
     pub uncertainty: UncertaintyBudget,
+    /// Where the sensor would see the hole best.
+    pub reaim: ReAim,
     /// Diagnostics.
     pub diagnostics: Diagnostics,
     /// Time per stage.
@@ -302,7 +306,7 @@ pub fn measure(
     let expected_px = options.expected_px.unwrap_or(Point2::new(cam.cx, cam.cy));
     let (hole, hole_ms) = timed(|| hole_stage::locate_hole(calib, led, &first.plane, expected_px, options));
     let hole = hole.map_err(|e| seen.refusal(e))?;
-    seen.note_hole(&hole);
+    seen.note_hole(&hole, calib, &first.plane);
     let (rim, rim_ms) = timed(|| rim_stage::trace_top_rim(led, &hole, &options.rim));
     seen.note_rim(&rim);
     rim.check(&hole).map_err(|e| seen.refusal(e))?;
@@ -319,6 +323,8 @@ pub fn measure(
     let (fitted, fit_ms) = timed(|| fit_stage::fit_hole(calib, led, &surface.plane, &rim.edgels, options));
     let fitted = fitted.map_err(|e| seen.refusal(e))?;
     seen.note_fit(&fitted);
+    let reaim = reaim::re_aim(calib, &fitted.hole.center_in_sensor, &fitted.hole.normal_in_sensor);
+    seen.reaim = Some(reaim);
     let (uncertainty, uncertainty_ms) = timed(|| uncertainty::hole_uncertainty(calib, &lines, &surface, &fitted));
 
     // 6. Consistency of the two images, then the quality gates.
@@ -337,12 +343,13 @@ pub fn measure(
     consistency::check_gap_mismatches(&seen.diagnostics, &options.gates)
         .and_then(|()| gates::check_quality_gates(&seen.diagnostics, &options.gates))
         .map_err(|e| seen.refusal(e))?;
-    let Seen { diagnostics, observations } = seen;
+    let Seen { diagnostics, observations, .. } = seen;
     Ok(SensorMeasurement {
         method: options.method,
         hole: fitted.hole,
         plane: surface.plane,
         uncertainty,
+        reaim,
         diagnostics,
         timings,
         observations,
@@ -377,12 +384,17 @@ impl Seen {
         Self {
             diagnostics: Diagnostics { full_scale_dn: f64::from(full_scale), ..Default::default() },
             observations: Observations::default(),
+            reaim: None,
         }
     }
 
     /// `e` with a copy of what was seen so far.
     fn refusal(&self, e: MeasureError) -> MeasureError {
-        e.with_seen(self.diagnostics.clone(), self.observations.clone())
+        let mut e = e.with_seen(self.diagnostics.clone(), self.observations.clone());
+        if let Some(seen) = e.seen.as_mut() {
+            seen.reaim = self.reaim;
+        }
+        e
     }
 
     fn line_mut(&mut self, id: LaserId) -> &mut LineDiagnostics {
@@ -403,8 +415,12 @@ impl Seen {
         }
     }
 
-    fn note_hole(&mut self, hole: &HoleCandidate) {
+    /// The other blobs, and a first re-aim hint: the blob's centre on the first plane.
+    fn note_hole(&mut self, hole: &HoleCandidate, calib: &SensorCalibration, first_plane: &Plane) {
         self.diagnostics.other_holes_px = hole.other_holes.iter().map(|b| b.centroid_px).collect();
+        let [u, v] = hole.blob.centroid_px;
+        let center = calib.camera.ray_in_sensor(Point2::new(u, v)).and_then(|ray| first_plane.intersect_ray(&ray));
+        self.reaim = center.map(|c| reaim::re_aim(calib, &c, &first_plane.normal));
     }
 
     fn note_rim(&mut self, rim: &TopRim) {
@@ -484,6 +500,14 @@ mod tests {
         assert!(o.rim_px.len() > 300 && o.fitted_rim_px.len() == 180 && o.center_px.is_some());
         let d = &seen.diagnostics;
         assert!(d.plane_rms_um > 0.0 && d.fit_rms_um > 0.0 && d.rim_coverage > 0.9);
+        // The hole was located and fitted: the re-aim hint is the fitted hole's.
+        let reaim = seen.reaim.expect("a re-aim hint once the hole is located");
+        assert!(
+            (reaim.offset_px
+                - (Point2::from(d.hole_center_px) - Point2::new(calib().camera.cx, calib().camera.cy)).norm())
+            .abs()
+                < 1.0
+        );
         let max_gap_px = QualityGates::default().max_gap_mismatch_px;
         assert!([d.laser_x.gap_mismatch_px, d.laser_y.gap_mismatch_px].iter().flatten().any(|m| *m > max_gap_px));
         let rgb = overlay::draw_refusal(laser, led, &err).expect("an overlay of the refusal");
@@ -500,7 +524,10 @@ mod tests {
         let gates = QualityGates { max_circle_rms_um: 0.0, ..QualityGates::default() };
         let err = measure(calib(), laser, led, &MeasureOptions { gates, ..MeasureOptions::default() }).unwrap_err();
         assert_eq!((err.stage, err.kind), (Stage::QualityGate, ErrorKind::CircleResidualHigh));
-        assert_eq!(err.seen.as_deref(), Some(&Seen { diagnostics: m.diagnostics, observations: m.observations }));
+        assert_eq!(
+            err.seen.as_deref(),
+            Some(&Seen { diagnostics: m.diagnostics, observations: m.observations, reaim: Some(m.reaim) })
+        );
     }
 
     #[test]
@@ -514,6 +541,7 @@ mod tests {
         assert_eq!(seen.observations.laser_px[1].len(), seen.diagnostics.laser_y.points_detected);
         assert!(seen.observations.laser_px.iter().flatten().all(|(_, used)| !used), "no plane fitted yet");
         assert!(seen.observations.rim_px.is_empty() && seen.observations.fitted_rim_px.is_empty());
+        assert!(seen.reaim.is_none(), "refused before the hole was located: no hint");
         assert_eq!(seen.diagnostics.full_scale_dn, 255.0);
         assert!(overlay::draw_refusal(laser, led, &err).is_some());
     }

@@ -211,7 +211,7 @@ fn plane_covariance(
         Plane::through(&(centroid + frame.normal * delta), normal)
     };
     let start = Circle { center: Point2::origin(), radius_mm };
-    let hole = |p: &Plane| hole_on_rays(frame, p, rim, start);
+    let hole = |p: &Plane| hole_on_rays(frame, p, rim, Some(start));
     let steps = [1e-6, 1e-6, 1e-5];
     let mut jacobian = SMatrix::<f64, 6, 3>::zeros();
     for (k, h) in steps.iter().enumerate() {
@@ -226,15 +226,19 @@ fn plane_covariance(
 }
 
 /// The hole the rim's rays (the rim points, whose rays start at the sensor origin) give on
-/// `plane`: the circle fitted in it (Gauss-Newton from `start`, in the frame's coordinates),
-/// as quantities in `frame`.
-fn hole_on_rays(frame: &HoleFrame, plane: &Plane, rays: &[Point3<f64>], start: Circle) -> Option<Quantities> {
+/// `plane`: the circle fitted in it (Gauss-Newton from `start`, in the frame's coordinates, or
+/// from the algebraic fit), as quantities in `frame`.
+fn hole_on_rays(frame: &HoleFrame, plane: &Plane, rays: &[Point3<f64>], start: Option<Circle>) -> Option<Quantities> {
     let (e1, e2) = plane.basis(&frame.e1);
     let origin = plane.project(&frame.center);
     let local: Vec<Point2<f64>> = rays
         .iter()
         .map(|r| plane.intersect_ray(&r.coords).map(|p| Point2::new((p - origin).dot(&e1), (p - origin).dot(&e2))))
         .collect::<Option<_>>()?;
+    let start = match start {
+        Some(s) => s,
+        None => fit_circle_algebraic(&local)?,
+    };
     let circle = fit_circle_geometric(&local, &vec![true; local.len()], start)?;
     let center = origin + e1 * circle.center.x + e2 * circle.center.y;
     Some(frame.quantities(&center, 2.0 * circle.radius_mm, &plane.normal))
@@ -354,16 +358,7 @@ fn hole_through(
     };
     let rays: Vec<Point3<f64>> =
         rim_px.iter().map(|px| cam.ray_in_sensor(*px).map(Point3::from)).collect::<Option<_>>()?;
-    let (e1, e2) = plane.basis(&frame.e1);
-    let origin = plane.project(&frame.center);
-    let local: Vec<Point2<f64>> = rays
-        .iter()
-        .map(|r| plane.intersect_ray(&r.coords).map(|p| Point2::new((p - origin).dot(&e1), (p - origin).dot(&e2))))
-        .collect::<Option<_>>()?;
-    let start = fit_circle_algebraic(&local)?;
-    let circle = fit_circle_geometric(&local, &vec![true; local.len()], start)?;
-    let center = origin + e1 * circle.center.x + e2 * circle.center.y;
-    Some(frame.quantities(&center, 2.0 * circle.radius_mm, &plane.normal))
+    hole_on_rays(frame, &plane, &rays, None)
 }
 
 #[cfg(test)]

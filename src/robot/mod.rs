@@ -7,7 +7,7 @@ pub mod pose;
 
 pub use chain::{Chain, JointPositions, LimitTolerance, RobotError, UrdfModel};
 pub use correct::{Corrections, JointCorrection, PathJoint};
-pub use pose::{FlangePose, PoseConventions};
+pub use pose::{FlangePose, PoseConventions, RotationConvention};
 
 use nalgebra::Isometry3;
 use std::collections::BTreeMap;
@@ -93,6 +93,9 @@ pub struct RobotFrames {
     /// The robot's stated pose uncertainty ([`Robot::pose_uncertainty`]), for poses given as
     /// joint positions.
     pub pose_uncertainty: Option<PoseUncertainty>,
+    /// The convention of the pose asked for (a flange pose's; the default for joints), in
+    /// which a suggested flange pose is written back.
+    pub convention: RotationConvention,
 }
 
 impl Robot {
@@ -186,6 +189,7 @@ impl Robot {
                     base_from_sensor: base_from_flange * flange_from_sensor,
                     base_from_flange: Some(base_from_flange),
                     pose_uncertainty: None,
+                    convention: f.convention(),
                 })
             }
         }
@@ -203,6 +207,11 @@ impl Robot {
             .ok()
             .and_then(|c| c.rigid().ok())
             .map(|sensor_from_flange| base_from_sensor * sensor_from_flange);
-        Ok(RobotFrames { base_from_sensor, base_from_flange, pose_uncertainty: self.pose_uncertainty })
+        Ok(RobotFrames {
+            base_from_sensor,
+            base_from_flange,
+            pose_uncertainty: self.pose_uncertainty,
+            convention: RotationConvention::default(),
+        })
     }
 }

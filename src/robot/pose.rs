@@ -47,7 +47,56 @@ pub fn zyx_rotation(z: f64, y: f64, x: f64) -> UnitQuaternion<f64> {
     super::chain::rpy_to_quaternion(x, y, z)
 }
 
+/// How a flange pose writes its orientation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RotationConvention {
+    /// ABB: `quaternion_wxyz`.
+    #[default]
+    QuaternionWxyz,
+    /// KUKA: `kuka_abc_deg`.
+    KukaAbcDeg,
+    /// FANUC: `fanuc_wpr_deg`.
+    FanucWprDeg,
+    /// Universal Robots: `rotation_vector`.
+    RotationVector,
+}
+
 impl FlangePose {
+    /// The convention its orientation is written in (the first given).
+    pub fn convention(&self) -> RotationConvention {
+        if self.kuka_abc_deg.is_some() {
+            RotationConvention::KukaAbcDeg
+        } else if self.fanuc_wpr_deg.is_some() {
+            RotationConvention::FanucWprDeg
+        } else if self.rotation_vector.is_some() {
+            RotationConvention::RotationVector
+        } else {
+            RotationConvention::QuaternionWxyz
+        }
+    }
+
+    /// `pose` (in the configured base link, of the configured flange link) written in one
+    /// convention, the links left to their defaults.
+    pub fn of(pose: &Isometry3<f64>, convention: RotationConvention) -> Self {
+        let all = PoseConventions::of(pose);
+        let mut out = Self {
+            frame_link: None,
+            flange_link: None,
+            position_mm: all.position_mm,
+            quaternion_wxyz: None,
+            kuka_abc_deg: None,
+            fanuc_wpr_deg: None,
+            rotation_vector: None,
+        };
+        match convention {
+            RotationConvention::QuaternionWxyz => out.quaternion_wxyz = Some(all.quaternion_wxyz),
+            RotationConvention::KukaAbcDeg => out.kuka_abc_deg = Some(all.kuka_abc_deg),
+            RotationConvention::FanucWprDeg => out.fanuc_wpr_deg = Some(all.fanuc_wpr_deg),
+            RotationConvention::RotationVector => out.rotation_vector = Some(all.rotation_vector),
+        }
+        out
+    }
+
     /// `frame_from_flange`, mm.
     ///
     /// # Errors
