@@ -574,4 +574,67 @@ offset_mm = 44.72136
         let bad = SPEC_EXAMPLE.replace("[0.8944272, 0.0, 0.4472136]", "[1.0, 0.0, 1.0]");
         assert!(SensorCalibration::from_toml(&bad, "f").unwrap_err().to_string().contains("not a unit vector"));
     }
+
+    const SIGMAS: &str = r#"
+[uncertainty]
+date = "2026-12-17"
+dataset = "d"
+fx_px = 0.2
+fy_px = 0.2
+cx_px = 0.4
+cy_px = 0.0
+distortion = [0.001, 0.1, 0.0, 0.0, 0.0]
+laser_x_normal_deg = 0.005
+laser_x_offset_um = 1.5
+laser_y_normal_deg = 0.005
+laser_y_offset_um = 1.5
+hole_center_um = 12.0
+"#;
+
+    #[test]
+    fn a_calibrated_file_states_its_covariance_and_sigmas_alone_give_an_uncorrelated_one() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sensor-calibrated.toml");
+        let calibrated = SensorCalibration::load(&path).unwrap();
+        let c = calibrated.covariance.expect("the calibrated file states its covariance");
+        assert_eq!(c.parameters.len(), 14, "8 free intrinsics (k3 held), 3 per sheet");
+        assert_eq!(
+            (c.parameters[0], c.parameters[13]),
+            (CalibParameter::Intrinsic(0), CalibParameter::SheetOffset(LaserId::Y))
+        );
+        assert!(
+            c.covariance[(0, 1)] / (c.covariance[(0, 0)] * c.covariance[(1, 1)]).sqrt() > 0.9,
+            "fx and fy go together"
+        );
+        // σ only: the held-fixed cy and the zero distortion terms are left out; a sheet's whole
+        // tilt σ is split over its two axes.
+        let text = format!("{SPEC_EXAMPLE}{SIGMAS}");
+        let c = SensorCalibration::from_toml(&text, "f").unwrap().covariance.unwrap();
+        assert_eq!(c.parameters.len(), 3 + 2 + 6);
+        let i = c.parameters.iter().position(|p| *p == CalibParameter::SheetTilt(LaserId::X, 1)).unwrap();
+        assert!((c.covariance[(i, i)].sqrt() - 0.005f64.to_radians() / 2f64.sqrt()).abs() < 1e-15);
+        assert_eq!(c.covariance[(0, 1)], 0.0);
+        assert!(SensorCalibration::from_toml(SPEC_EXAMPLE, "f").unwrap().covariance.is_none());
+    }
+
+    #[test]
+    fn a_covariance_that_is_no_covariance_is_refused_by_name() {
+        let with = |extra: &str| format!("{SPEC_EXAMPLE}{SIGMAS}{extra}");
+        let refused = |text: String| SensorCalibration::from_toml(&text, "f").unwrap_err().to_string();
+        let cases = [
+            ("parameters = [\"fx\", \"fz\"]\ncovariance = [[1.0, 0.0], [0.0, 1.0]]", "unknown parameter \"fz\""),
+            ("parameters = [\"fx\", \"fy\"]\ncovariance = [[1.0, 0.0]]", "covariance must be 2 x 2"),
+            (
+                "parameters = [\"fx\", \"fy\"]\ncovariance = [[1.0, 0.5], [0.4, 1.0]]",
+                "not finite and symmetric at (0, 1)",
+            ),
+            ("parameters = [\"fx\", \"fy\"]\ncovariance = [[1.0, nan], [nan, 1.0]]", "not finite and symmetric"),
+            ("parameters = [\"fx\", \"fy\"]\ncovariance = [[1.0, 2.0], [2.0, 1.0]]", "not positive semi-definite"),
+        ];
+        for (extra, expected) in cases {
+            let e = refused(with(extra));
+            assert!(e.starts_with("sensor calibration f: uncertainty: ") && e.contains(expected), "{e}");
+        }
+        let e = refused(format!("{SPEC_EXAMPLE}{}", SIGMAS.replace("fx_px = 0.2", "fx_px = -0.2")));
+        assert!(e.contains("σ of fx is -0.2"), "{e}");
+    }
 }

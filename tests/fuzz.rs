@@ -1432,6 +1432,16 @@ fn check_calibration(result: Result<SensorCalibration, holesight::calib::CalibEr
                 prop_assert!((plane.normal.norm() - 1.0).abs() < 1e-9 && plane.offset_mm.is_finite(), "{plane:?}");
             }
             prop_assert!(c.to_toml().is_ok(), "an accepted calibration cannot be written: {:?}", c.to_toml());
+            if let Some(cov) = &c.covariance {
+                let n = cov.parameters.len();
+                prop_assert!(
+                    cov.covariance.shape() == (n, n),
+                    "{n} parameters, covariance {:?}",
+                    cov.covariance.shape()
+                );
+                prop_assert!(cov.covariance.iter().all(|v| v.is_finite()), "a non-finite covariance accepted");
+                prop_assert!((0..n).all(|i| cov.covariance[(i, i)] >= 0.0), "a negative variance accepted");
+            }
         }
         Err(e) => {
             let text = e.to_string();
@@ -1444,7 +1454,7 @@ fn check_calibration(result: Result<SensorCalibration, holesight::calib::CalibEr
 #[test]
 fn the_sensor_calibration_reader_refuses_naming_the_file() {
     let seeds = seeds(
-        &["calib/sensor.toml", "calib/sensor-wd150.toml"],
+        &["calib/sensor.toml", "calib/sensor-wd150.toml", "tests/data/sensor-calibrated.toml"],
         &["datasets/sample-mitsuba/sensor/sensor.toml", "datasets/sample-mitsuba/calib/sensor-nominal.toml"],
     );
     fuzz("sensor_calibration", 256, text_case(seeds.len()), |(i, ops)| {
