@@ -811,7 +811,7 @@ components:
     Measurement:
       type: object
       additionalProperties: false
-      required: [method, center_in_sensor_mm, normal_in_sensor, diameter_mm, uncertainty, reaim, diagnostics]
+      required: [method, center_in_sensor_mm, normal_in_sensor, diameter_mm, diagnostics]
       properties:
         method: { type: string, enum: [robust, paper] }
         center_in_sensor_mm: { $ref: '#/components/schemas/Vec3' }
@@ -822,15 +822,20 @@ components:
         center_in_base_mm: { $ref: '#/components/schemas/Vec3' }
         normal_in_base: { $ref: '#/components/schemas/Vec3' }
         base_from_sensor: { $ref: '#/components/schemas/Matrix4' }
-        uncertainty: { $ref: '#/components/schemas/Uncertainty' }
-        reaim: { $ref: '#/components/schemas/ReAim' }
+        uncertainty:
+          description: Always present in new measurements; absent in inspections stored before the service stated it.
+          $ref: '#/components/schemas/Uncertainty'
+        reaim:
+          description: Always present in new measurements; absent in inspections stored before the service stated it.
+          $ref: '#/components/schemas/ReAim'
         diagnostics: { $ref: '#/components/schemas/Diagnostics' }
         timings: { $ref: '#/components/schemas/Timings' }
     ReAim:
       description: >-
         The re-aim hint: the sensor pose from which the hole would be seen at the image centre,
         along its normal, at the calibrated stand-off (where the laser lines cross on the optical
-        axis); of the turns about the optical axis, the one nearest the current orientation.
+        axis), turned from the current orientation by the smallest rotation that takes the
+        optical axis there.
       type: object
       additionalProperties: false
       required: [sensor_from_target, standoff_mm, offset_px, view_angle_deg]
@@ -843,9 +848,10 @@ components:
         view_angle_deg: { type: number, description: The angle between the hole's normal and the line of sight now. }
         flange_pose_in_base:
           description: >-
-            With a robot: the flange pose (base frame, the configured links) that puts the sensor
-            there, in the request's rotation convention (quaternion_wxyz for joints); it can be
-            sent back as a request's flange_pose. Absent in a refusal.
+            With a robot: the pose of the configured flange link (base frame) that puts the
+            sensor there, in the request's rotation convention (quaternion_wxyz for joints), the
+            links left out (the configured ones); it can be sent back as a request's flange_pose.
+            Absent in a refusal.
           $ref: '#/components/schemas/FlangePose'
     HoleUncertainty:
       description: Standard uncertainties (k = 1) of the hole, sensor frame.

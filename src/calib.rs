@@ -176,6 +176,25 @@ impl CalibParameter {
     }
 }
 
+/// Refuses a σ that is not a number, negative, or beyond what any calibration could mean (a
+/// tenth of a focal length, an image's width, a distortion coefficient of 1, 0.1 rad of tilt,
+/// 10 mm of offset): such a value would only break the propagation.
+fn check_sigma(p: CalibParameter, sigma: f64) -> Result<(), String> {
+    let most = match p {
+        CalibParameter::Intrinsic(0 | 1) => 500.0,
+        CalibParameter::Intrinsic(2 | 3) => 2000.0,
+        CalibParameter::Intrinsic(_) => 1.0,
+        CalibParameter::SheetTilt(..) => 0.1,
+        CalibParameter::SheetOffset(_) => 10.0,
+    };
+    if sigma.is_finite() && (0.0..=most).contains(&sigma) {
+        Ok(())
+    } else {
+        let shown = if sigma.abs() >= 1e6 { format!("{sigma:e}") } else { sigma.to_string() };
+        Err(format!("σ of {} is {shown}, not a number from 0 to {most} {}", p.name(), p.unit()))
+    }
+}
+
 /// The stated uncertainty of a calibration: the covariance of its parameters' increments.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CalibCovariance {
@@ -202,6 +221,9 @@ impl CalibCovariance {
         if u.covariance.len() != n || u.covariance.iter().any(|row| row.len() != n) {
             return Err(format!("covariance must be {n} x {n}, one row and column per parameter"));
         }
+        if let Some((k, p)) = parameters.iter().enumerate().find(|(k, p)| parameters[..*k].contains(p)) {
+            return Err(format!("parameter {} is named twice (at {k})", p.name()));
+        }
         let covariance = nalgebra::DMatrix::from_fn(n, n, |i, j| u.covariance[i][j]);
         for i in 0..n {
             for j in 0..n {
@@ -211,7 +233,15 @@ impl CalibCovariance {
                 }
             }
         }
-        if n > 0 && nalgebra::SymmetricEigen::new(covariance.clone()).eigenvalues.min() < -1e-9 * covariance.amax() {
+        for (k, p) in parameters.iter().enumerate() {
+            check_sigma(*p, covariance[(k, k)].sqrt())?;
+        }
+        // Positive semi-definite, judged on the correlations (the units differ by many orders).
+        let d: Vec<f64> = (0..n).map(|k| covariance[(k, k)].sqrt()).collect();
+        let correlation = nalgebra::DMatrix::from_fn(n, n, |i, j| {
+            if d[i] > 0.0 && d[j] > 0.0 { covariance[(i, j)] / (d[i] * d[j]) } else { f64::from(u8::from(i == j)) }
+        });
+        if n > 0 && nalgebra::SymmetricEigen::new(correlation).eigenvalues.min() < -1e-9 {
             return Err("covariance is not positive semi-definite".into());
         }
         Ok(Self { parameters, covariance })
@@ -234,8 +264,8 @@ impl CalibCovariance {
                 (CalibParameter::SheetOffset(id), offset_um / 1000.0),
             ]);
         }
-        if let Some((p, s)) = sigmas.iter().find(|(_, s)| !(s.is_finite() && *s >= 0.0)) {
-            return Err(format!("σ of {} is {s}, not a finite non-negative number", p.name()));
+        for (p, s) in &sigmas {
+            check_sigma(*p, *s)?;
         }
         sigmas.retain(|(_, s)| *s > 0.0);
         let covariance = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(
@@ -411,6 +441,12 @@ impl SensorCalibration {
             .map(CalibCovariance::from_file)
             .transpose()
             .map_err(|message| CalibError::Uncertainty { path, message })?;
+        let mut warnings = warnings;
+        if file.uncertainty.as_ref().is_some_and(|u| u.covariance.is_empty()) {
+            warnings.push(
+                "[uncertainty] states σ without their covariance: the calibration's share of every hole's uncertainty is propagated as if the parameters were uncorrelated, which overstates it where they are correlated (calibrate again to state the covariance)".into(),
+            );
+        }
         Ok(Self { serial: file.serial.clone(), camera, lasers: [x, y], warnings, covariance })
     }
 
@@ -595,6 +631,7 @@ hole_center_um = 12.0
     fn a_calibrated_file_states_its_covariance_and_sigmas_alone_give_an_uncorrelated_one() {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sensor-calibrated.toml");
         let calibrated = SensorCalibration::load(&path).unwrap();
+        assert!(calibrated.warnings.is_empty(), "{:?}", calibrated.warnings);
         let c = calibrated.covariance.expect("the calibrated file states its covariance");
         assert_eq!(c.parameters.len(), 14, "8 free intrinsics (k3 held), 3 per sheet");
         assert_eq!(
@@ -608,7 +645,9 @@ hole_center_um = 12.0
         // σ only: the held-fixed cy and the zero distortion terms are left out; a sheet's whole
         // tilt σ is split over its two axes.
         let text = format!("{SPEC_EXAMPLE}{SIGMAS}");
-        let c = SensorCalibration::from_toml(&text, "f").unwrap().covariance.unwrap();
+        let read = SensorCalibration::from_toml(&text, "f").unwrap();
+        assert!(read.warnings.iter().any(|w| w.contains("without their covariance")), "{:?}", read.warnings);
+        let c = read.covariance.unwrap();
         assert_eq!(c.parameters.len(), 3 + 2 + 6);
         let i = c.parameters.iter().position(|p| *p == CalibParameter::SheetTilt(LaserId::X, 1)).unwrap();
         assert!((c.covariance[(i, i)].sqrt() - 0.005f64.to_radians() / 2f64.sqrt()).abs() < 1e-15);
@@ -635,6 +674,17 @@ hole_center_um = 12.0
             assert!(e.starts_with("sensor calibration f: uncertainty: ") && e.contains(expected), "{e}");
         }
         let e = refused(format!("{SPEC_EXAMPLE}{}", SIGMAS.replace("fx_px = 0.2", "fx_px = -0.2")));
-        assert!(e.contains("σ of fx is -0.2"), "{e}");
+        assert!(e.contains("σ of fx is -0.2, not a number from 0 to 500 px"), "{e}");
+        let e = refused(format!("{SPEC_EXAMPLE}{}", SIGMAS.replace("fx_px = 0.2", "fx_px = 1e200")));
+        assert!(e.contains("σ of fx is 1e200"), "{e}");
+        let e = refused(with("parameters = [\"fx\", \"fx\"]\ncovariance = [[1.0, 1.0], [1.0, 1.0]]"));
+        assert!(e.contains("parameter fx is named twice"), "{e}");
+        let e = refused(with("parameters = [\"laser_x_tilt_a\"]\ncovariance = [[1.0]]"));
+        assert!(e.contains("σ of laser_x_tilt_a is 1, not a number from 0 to 0.1 rad"), "{e}");
+        // A tiny negative eigenvalue in the small-unit block is found on the correlations.
+        let e = refused(with(
+            "parameters = [\"fx\", \"laser_x_tilt_a\", \"laser_x_tilt_b\"]\ncovariance = [[1.0, 0.0, 0.0], [0.0, 1e-8, 2e-8], [0.0, 2e-8, 1e-8]]",
+        ));
+        assert!(e.contains("not positive semi-definite"), "{e}");
     }
 }

@@ -115,4 +115,18 @@ fn the_suggested_flange_pose_in_the_requests_convention_gives_the_suggested_sens
     let frames = robot.frames(&RobotPose::FlangePose(back.into())).unwrap();
     let off = wanted.inverse() * frames.base_from_sensor;
     assert!(off.translation.vector.norm() < 1e-6 && off.rotation.angle() < 1e-9, "{off}");
+    // A flange pose of another link than the configured one: the suggestion is of the
+    // configured flange, so that it can be sent back without links.
+    let other = Robot::load(&ds.path(&r.urdf), &r.base_link, &r.sensor_link, "flange").unwrap();
+    let base_from_other =
+        other.frames(&RobotPose::Joints(capture.joints.clone().unwrap())).unwrap().base_from_flange.unwrap();
+    let mut of_other: holesight::dataset::FlangePoseJson =
+        holesight::robot::FlangePose::of(&base_from_other, holesight::robot::RotationConvention::FanucWprDeg).into();
+    of_other.flange_link = Some("flange".into());
+    let (_, json) = measured(&RobotPose::FlangePose(of_other.into()));
+    let suggested = &json["reaim"]["flange_pose_in_base"];
+    assert!(suggested["fanuc_wpr_deg"].is_array() && suggested.get("flange_link").is_none(), "{suggested}");
+    let back: holesight::dataset::FlangePoseJson = serde_json::from_value(suggested.clone()).unwrap();
+    let off = wanted.inverse() * robot.frames(&RobotPose::FlangePose(back.into())).unwrap().base_from_sensor;
+    assert!(off.translation.vector.norm() < 1e-6 && off.rotation.angle() < 1e-9, "{off}");
 }

@@ -304,7 +304,10 @@ fn the_command_line_calibrates_a_cell_and_replay_and_the_service_use_the_result(
         let u = &c["measurement"]["uncertainty"];
         assert!((u["pose_in_base"]["center_um"].as_f64().unwrap() - pose_um).abs() < 1e-9, "{u}");
         let in_base = u["in_base"]["center_inplane_um"].as_f64().unwrap();
-        assert!(in_base >= pose_um && in_base > u["center_inplane_um"].as_f64().unwrap(), "{u}");
+        let along = u["in_base"]["center_along_normal_um"].as_f64().unwrap();
+        let sensor = |k: &str| u[k].as_f64().unwrap();
+        assert!((in_base - sensor("center_inplane_um").hypot(pose_um)).abs() < 1e-12, "{u}");
+        assert!((along - sensor("center_along_normal_um").hypot(pose_um)).abs() < 1e-12, "{u}");
         let z = &c["error_over_uncertainty"];
         z2.push(z["center_inplane"].as_f64().unwrap().powi(2) + z["center_along_normal"].as_f64().unwrap().powi(2));
     }

@@ -414,7 +414,9 @@ fn csv(fx: &Fixture) {
     assert!(lines[1].contains(",PH003,fail,") && lines[1].contains('.'), "{}", lines[1]);
     // The uncertainty columns are the measurement's stated uncertainty.
     let (header, row): (Vec<&str>, Vec<&str>) = (lines[0].split(',').collect(), lines[1].split(',').collect());
-    let u = &json.json()["items"][0]["measurement"]["uncertainty"];
+    let stated = &json.json()["items"][0]["measurement"]["uncertainty"];
+    assert!(stated["in_base"].is_null(), "no robot_report here: the sensor's totals");
+    let u = stated;
     for key in ["center_inplane_um", "center_along_normal_um", "diameter_um", "normal_deg"] {
         let i = header.iter().position(|h| *h == format!("u_{key}")).unwrap();
         let stated = u[key].as_f64().unwrap_or_else(|| panic!("{key} in {u}"));

@@ -165,7 +165,7 @@ fn with_the_calibration_drawn_from_its_covariance_errors_stay_within_three_sigma
     let calibs: Vec<SensorCalibration> = (0..DRAWS).map(|_| drawn(&truth, &stated, &mut rng)).collect();
     let cases: Vec<(usize, usize)> = (0..rendered.len()).flat_map(|v| (0..DRAWS).map(move |d| (v, d))).collect();
     // Per case and quantity: error over stated σ (in-plane coordinates, along the normal, diameter).
-    let normalised: Vec<[f64; 4]> = cases
+    let normalised: Vec<[f64; 6]> = cases
         .par_iter()
         .map(|&(v, d)| {
             let (case, r) = &rendered[v];
@@ -175,16 +175,20 @@ fn with_the_calibration_drawn_from_its_covariance_errors_stay_within_three_sigma
             let u = m.uncertainty.total;
             assert!(m.uncertainty.calibration.is_some(), "the calibration's share is stated");
             let diameter_err = q[3] - 1000.0 * case.scene.diameter_mm;
+            // The normal's tilts against the truth's normal (q[4], q[5] are its components along
+            // the true in-plane axes, degrees).
             [
                 q[0] / u.center_inplane_um,
                 q[1] / u.center_inplane_um,
                 q[2] / u.center_along_normal_um,
                 diameter_err / u.diameter_um,
+                q[4] / u.normal_deg,
+                q[5] / u.normal_deg,
             ]
         })
         .collect();
-    let names = ["centre e1", "centre e2", "centre along normal", "diameter"];
-    for k in 0..4 {
+    let names = ["centre e1", "centre e2", "centre along normal", "diameter", "normal e1", "normal e2"];
+    for k in 0..6 {
         let within = normalised.iter().filter(|z| z[k].abs() <= 3.0).count() as f64 / normalised.len() as f64;
         let rms = (normalised.iter().map(|z| z[k] * z[k]).sum::<f64>() / normalised.len() as f64).sqrt();
         let worst = normalised.iter().map(|z| z[k].abs()).fold(0.0, f64::max);

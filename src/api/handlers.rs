@@ -270,11 +270,14 @@ pub const CSV_COLUMNS: [&str; 23] = [
     "spc",
 ];
 
-/// The measurement's standard uncertainties as stored in its answer (`measurement.uncertainty`):
-/// four CSV fields, empty for a refusal or an answer stored before uncertainties were stated.
+/// The measurement's standard uncertainties as stored in its answer, in the base frame of the
+/// other columns (`measurement.uncertainty.in_base`, with the pose's share, where the robot
+/// states one; the sensor's totals otherwise): four CSV fields, empty for a refusal or an
+/// answer stored before uncertainties were stated.
 fn uncertainty_fields(response_json: &str) -> [String; 4] {
     let value: serde_json::Value = serde_json::from_str(response_json).unwrap_or_default();
-    let u = &value["measurement"]["uncertainty"];
+    let stated = &value["measurement"]["uncertainty"];
+    let u = if stated["in_base"].is_object() { &stated["in_base"] } else { stated };
     ["center_inplane_um", "center_along_normal_um", "diameter_um", "normal_deg"]
         .map(|k| u[k].as_f64().map(|v| format!("{v:.6}")).unwrap_or_default())
 }

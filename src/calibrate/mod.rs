@@ -658,7 +658,9 @@ fn stated_covariance(s: &Solution) -> CalibCovariance {
             ]);
         }
     }
-    CalibCovariance { parameters, covariance: camera_and_sheets(s).0 }
+    let covariance = camera_and_sheets(s).0;
+    // Exactly symmetric, so that it reads back as written.
+    CalibCovariance { parameters, covariance: (&covariance + covariance.transpose()) / 2.0 }
 }
 
 /// The calibration moved by increments of its camera and sheets (in [`camera_and_sheets`]

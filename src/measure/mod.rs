@@ -325,7 +325,9 @@ pub fn measure(
     seen.note_fit(&fitted);
     let reaim = reaim::re_aim(calib, &fitted.hole.center_in_sensor, &fitted.hole.normal_in_sensor);
     seen.reaim = Some(reaim);
-    let (uncertainty, uncertainty_ms) = timed(|| uncertainty::hole_uncertainty(calib, &lines, &surface, &fitted));
+    let ((uncertainty, warnings), uncertainty_ms) =
+        timed(|| uncertainty::hole_uncertainty(calib, &lines, &surface, &fitted));
+    seen.diagnostics.warnings.extend(warnings);
 
     // 6. Consistency of the two images, then the quality gates.
     let fitted_rim = RimShape::from_polyline(fitted.center_px.unwrap_or(hole.search.inside_px), &fitted.fitted_rim_px);

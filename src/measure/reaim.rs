@@ -4,16 +4,15 @@
 //! better from there.
 
 use crate::calib::SensorCalibration;
-use crate::geometry::Plane;
-use nalgebra::{Isometry3, Point2, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 
 /// Where to look from.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReAim {
     /// The suggested sensor pose in the current sensor frame (mm): a point given in the
     /// suggested frame, mapped into the current one. Its optical axis runs along the hole's
-    /// normal through the hole's centre, which lies at `standoff_mm` on it; of the turns
-    /// about that axis, the one nearest the current orientation.
+    /// normal through the hole's centre, which lies at `standoff_mm` on it; its orientation
+    /// is the current one turned by the smallest rotation that takes the optical axis there.
     pub sensor_from_target: Isometry3<f64>,
     /// The calibrated stand-off, mm.
     pub standoff_mm: f64,
@@ -45,14 +44,16 @@ pub fn standoff_mm(calib: &SensorCalibration) -> f64 {
 pub fn re_aim(calib: &SensorCalibration, center: &Point3<f64>, normal: &Unit<Vector3<f64>>) -> ReAim {
     let standoff = standoff_mm(calib);
     let axis = -normal.into_inner();
-    // The current x axis projected across the new optical axis, and z × x.
-    let (x, y) = Plane { normal: Unit::new_unchecked(axis), offset_mm: 0.0 }.basis(&Vector3::x());
-    let rotation = Rotation3::from_basis_unchecked(&[x, y, axis]);
+    // The smallest turn that takes the optical axis onto the new one (about x when they are
+    // opposite, which a hole facing away from the sensor would need).
+    let rotation = UnitQuaternion::rotation_between(&Vector3::z(), &axis)
+        .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
     let origin = center - axis * standoff;
-    let sensor_from_target =
-        Isometry3::from_parts(Translation3::from(origin.coords), UnitQuaternion::from_rotation_matrix(&rotation));
+    let sensor_from_target = Isometry3::from_parts(Translation3::from(origin.coords), rotation);
     let cam = &calib.camera;
-    let offset_px = cam.project(center).map_or(f64::INFINITY, |p| (p - Point2::new(cam.cx, cam.cy)).norm());
+    // Where the projection fails (a centre outside the model's reach), its pinhole estimate.
+    let pinhole_px = cam.fx * center.coords.xy().norm() / center.z.abs().max(1e-9);
+    let offset_px = cam.project(center).map_or(pinhole_px, |p| (p - Point2::new(cam.cx, cam.cy)).norm());
     let sight = -center.coords.normalize();
     ReAim {
         sensor_from_target,
@@ -83,10 +84,10 @@ mod tests {
         assert!((seen - Point3::new(0.0, 0.0, hint.standoff_mm)).norm() < 1e-9, "{seen}");
         let n = target_from_sensor.rotation * normal.into_inner();
         assert!((n + Vector3::z()).norm() < 1e-12, "{n}");
-        // The nearest turn about the axis: the new x axis has no y component in the old frame
-        // beyond what the tilt forces, and stays close to the old x.
-        let x = hint.sensor_from_target.rotation * Vector3::x();
-        assert!(x.x > 0.95 && x.dot(&normal).abs() < 1e-12, "{x}");
+        // The smallest turn: by the angle between the two optical axes, about an axis across both.
+        let turn = hint.sensor_from_target.rotation;
+        assert!((turn.angle() - Vector3::z().angle(&-normal.into_inner())).abs() < 1e-12, "{}", turn.angle());
+        assert!(turn.axis().unwrap().dot(&Vector3::z()).abs() < 1e-12);
         assert!(hint.offset_px > 300.0 && hint.view_angle_deg > 10.0, "{hint:?}");
         // A hole already there: no move.
         let there = re_aim(calib(), &Point3::new(0.0, 0.0, 100.0), &-Vector3::z_axis());

@@ -121,19 +121,18 @@ pub struct HoleInBase {
     pub base_from_sensor: Isometry3<f64>,
     /// What the robot's calibration states of that pose.
     pub pose_uncertainty: Option<crate::robot::PoseUncertainty>,
-    /// `base_from_flange` of the capture, when the flange is on the chain.
-    pub base_from_flange: Option<Isometry3<f64>>,
+    /// The configured flange link seen from the sensor, when the mount is rigid.
+    pub sensor_from_flange: Option<Isometry3<f64>>,
     /// The pose's rotation convention (for the suggested flange pose).
     pub convention: crate::robot::RotationConvention,
 }
 
 impl HoleInBase {
-    /// The flange pose (base frame) that puts the sensor at `sensor_from_target` from where
-    /// it was: `base_from_sensor · sensor_from_target · sensor_from_flange`.
+    /// The pose of the configured flange link (base frame) that puts the sensor at
+    /// `sensor_from_target` from where it was: `base_from_sensor · sensor_from_target ·
+    /// sensor_from_flange`.
     pub fn flange_pose_for(&self, sensor_from_target: &Isometry3<f64>) -> Option<Isometry3<f64>> {
-        let base_from_flange = self.base_from_flange?;
-        let sensor_from_flange = self.base_from_sensor.inverse() * base_from_flange;
-        Some(self.base_from_sensor * sensor_from_target * sensor_from_flange)
+        Some(self.base_from_sensor * sensor_from_target * self.sensor_from_flange?)
     }
 }
 
@@ -146,7 +145,7 @@ impl HoleInBase {
             normal_in_base: t.rotation * m.hole.normal_in_sensor,
             base_from_sensor: t,
             pose_uncertainty: frames.pose_uncertainty,
-            base_from_flange: frames.base_from_flange,
+            sensor_from_flange: frames.sensor_from_flange,
             convention: frames.convention,
         }
     }

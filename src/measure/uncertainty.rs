@@ -22,7 +22,7 @@
 use super::fit_stage::FittedHole;
 use super::laser_stage::LaserLines;
 use super::plane_stage::SurfacePlane;
-use crate::calib::SensorCalibration;
+use crate::calib::{CalibParameter, SensorCalibration};
 use crate::geometry::Plane;
 use crate::geometry::circle::{Circle, fit_circle_algebraic, fit_circle_geometric};
 use crate::geometry::plane::fit_plane_tls;
@@ -119,31 +119,50 @@ impl HoleFrame {
 }
 
 /// The hole's uncertainty budget from what the measurement fitted: the laser points the
-/// surface plane used, the rim points the circle used, and the calibration's covariance.
+/// surface plane used, the rim points the circle used, and the calibration's covariance; with
+/// a warning for each share that could not be computed (left out of the total, and for the
+/// calibration `None`, so that it is never taken for a share that is not there).
 pub fn hole_uncertainty(
     calib: &SensorCalibration,
     lines: &LaserLines,
     surface: &SurfacePlane,
     fitted: &FittedHole,
-) -> UncertaintyBudget {
+) -> (UncertaintyBudget, Vec<String>) {
     let plane = &surface.plane;
     let (e1, e2) = plane.basis(&Vector3::x());
     let frame = HoleFrame { center: fitted.hole.center_in_sensor, e1, e2, normal: plane.normal.into_inner() };
     let rim: Vec<Point3<f64>> =
         fitted.rim_in_sensor.iter().zip(&fitted.inliers).filter(|(_, k)| **k).map(|(p, _)| *p).collect();
     let radius_mm = fitted.hole.diameter_mm / 2.0;
-    let laser_plane = plane_covariance(&frame, plane, lines, surface, &rim, radius_mm);
-    let rim_cov = rim_covariance(&frame, &rim, radius_mm);
-    let calibration =
-        calib.covariance.as_ref().and_then(|_| calibration_covariance(calib, &frame, lines, surface, fitted));
-    let total = laser_plane + rim_cov + calibration.unwrap_or_else(Covariance6::zeros) + diagonal(&METHOD);
-    UncertaintyBudget {
+    let mut warnings = Vec::new();
+    let mut share = |c: Option<Covariance6>, what: &str| match c.filter(|c| c.iter().all(|v| v.is_finite())) {
+        Some(c) => Some(c),
+        None => {
+            warnings.push(format!("the uncertainty leaves out {what}: it could not be computed"));
+            None
+        }
+    };
+    let laser_plane =
+        share(plane_covariance(&frame, plane, lines, surface, &rim, radius_mm), "the laser plane's share");
+    let rim_cov = share(rim_covariance(&frame, &rim, radius_mm), "the rim's share");
+    let calibration = match calib.covariance {
+        Some(_) => share(
+            calibration_covariance(calib, &frame, lines, surface, fitted),
+            "the calibration's share (its stated covariance could not be propagated)",
+        ),
+        None => None,
+    };
+    let zero = Covariance6::zeros;
+    let (laser_plane, rim_cov) = (laser_plane.unwrap_or_else(zero), rim_cov.unwrap_or_else(zero));
+    let total = laser_plane + rim_cov + calibration.unwrap_or_else(zero) + diagonal(&METHOD);
+    let budget = UncertaintyBudget {
         total: summarise(&total),
         laser_plane: summarise(&laser_plane),
         rim: summarise(&rim_cov),
         calibration: calibration.as_ref().map(summarise),
         method: METHOD,
-    }
+    };
+    (budget, warnings)
 }
 
 fn summarise(c: &Covariance6) -> HoleUncertainty {
@@ -177,7 +196,7 @@ fn plane_covariance(
     surface: &SurfacePlane,
     rim: &[Point3<f64>],
     radius_mm: f64,
-) -> Covariance6 {
+) -> Option<Covariance6> {
     let used: Vec<Vec<Point3<f64>>> = lines
         .lines
         .iter()
@@ -187,7 +206,7 @@ fn plane_covariance(
     let points: Vec<Point3<f64>> = used.iter().flatten().copied().collect();
     let n = points.len();
     if n < 4 || rim.len() < 3 {
-        return Covariance6::zeros();
+        return None;
     }
     let residuals: Vec<Vec<f64>> =
         used.iter().map(|line| line.iter().map(|p| plane.signed_distance(p)).collect()).collect();
@@ -200,7 +219,7 @@ fn plane_covariance(
         let uv = nalgebra::Vector2::new(d.dot(&frame.e1), d.dot(&frame.e2));
         spread += uv * uv.transpose();
     }
-    let Some(tilt_cov) = spread.try_inverse() else { return Covariance6::zeros() };
+    let tilt_cov = spread.try_inverse()?;
     let mut params = Matrix3::zeros();
     params.fixed_view_mut::<2, 2>(0, 0).copy_from(&(tilt_cov * variance));
     params[(2, 2)] = variance / n as f64;
@@ -219,10 +238,10 @@ fn plane_covariance(
         d[k] = *h;
         let plus = hole(&moved(d[0], d[1], d[2]));
         let minus = hole(&moved(-d[0], -d[1], -d[2]));
-        let (Some(plus), Some(minus)) = (plus, minus) else { return Covariance6::zeros() };
+        let (plus, minus) = (plus?, minus?);
         jacobian.set_column(k, &((plus - minus) / (2.0 * h)));
     }
-    jacobian * params * jacobian.transpose()
+    Some(jacobian * params * jacobian.transpose())
 }
 
 /// The hole the rim's rays (the rim points, whose rays start at the sensor origin) give on
@@ -245,9 +264,9 @@ fn hole_on_rays(frame: &HoleFrame, plane: &Plane, rays: &[Point3<f64>], start: O
 }
 
 /// The circle fit's covariance in the plane: `s² (JᵀJ)⁻¹` of the centre and radius.
-fn rim_covariance(frame: &HoleFrame, rim: &[Point3<f64>], radius_mm: f64) -> Covariance6 {
+fn rim_covariance(frame: &HoleFrame, rim: &[Point3<f64>], radius_mm: f64) -> Option<Covariance6> {
     if rim.len() < 4 {
-        return Covariance6::zeros();
+        return None;
     }
     let mut by_angle: Vec<(f64, nalgebra::Vector2<f64>)> = rim
         .iter()
@@ -271,8 +290,7 @@ fn rim_covariance(frame: &HoleFrame, rim: &[Point3<f64>], radius_mm: f64) -> Cov
     }
     let dof = residuals.len().saturating_sub(3).max(1) as f64;
     let variance = residuals.iter().map(|r| r * r).sum::<f64>() / dof * correlation_inflation([residuals.as_slice()]);
-    let Some(inverse) = normal.try_inverse() else { return Covariance6::zeros() };
-    let c3 = inverse * variance;
+    let c3 = normal.try_inverse()? * variance;
     // (u, v, r) → (u, v, n, diameter = 2 r, tilts): the rim moves neither the plane nor its normal.
     let map = SMatrix::<f64, 6, 3>::from_row_slice(&[
         1.0, 0.0, 0.0, //
@@ -282,7 +300,7 @@ fn rim_covariance(frame: &HoleFrame, rim: &[Point3<f64>], radius_mm: f64) -> Cov
         0.0, 0.0, 0.0, //
         0.0, 0.0, 0.0,
     ]);
-    map * c3 * map.transpose()
+    Some(map * c3 * map.transpose())
 }
 
 /// At most this many laser pixels per line and rim pixels enter the calibration's Jacobian:
@@ -292,7 +310,7 @@ const CALIBRATION_RIM_POINTS: usize = 72;
 
 /// The calibration's covariance moved into the hole: the whole geometry through the
 /// calibration stepped by ± one σ of each parameter (the stated covariance's diagonal), on
-/// a subsample of the used pixels.
+/// a subsample of the used pixels (each step at most [`linear_step`]).
 fn calibration_covariance(
     calib: &SensorCalibration,
     frame: &HoleFrame,
@@ -317,16 +335,28 @@ fn calibration_covariance(
     let m = stated.parameters.len();
     let mut jacobian = nalgebra::DMatrix::<f64>::zeros(6, m);
     for (k, parameter) in stated.parameters.iter().enumerate() {
-        let sigma = stated.covariance[(k, k)].max(0.0).sqrt();
-        if sigma == 0.0 {
+        // One σ, but no farther than the geometry stays linear over.
+        let step = stated.covariance[(k, k)].max(0.0).sqrt().min(linear_step(*parameter));
+        if step == 0.0 {
             continue;
         }
-        let plus = through(&calib.stepped(*parameter, sigma)?)?;
-        let minus = through(&calib.stepped(*parameter, -sigma)?)?;
-        jacobian.set_column(k, &((plus - minus) / (2.0 * sigma)));
+        let plus = through(&calib.stepped(*parameter, step)?)?;
+        let minus = through(&calib.stepped(*parameter, -step)?)?;
+        jacobian.set_column(k, &((plus - minus) / (2.0 * step)));
     }
     let c = &jacobian * &stated.covariance * jacobian.transpose();
     Some(Covariance6::from_fn(|i, j| c[(i, j)]))
+}
+
+/// The largest step of a parameter for the calibration's Jacobian: far below what would move
+/// a hole by more than a few hundredths of a millimetre, where the geometry is linear.
+fn linear_step(parameter: CalibParameter) -> f64 {
+    match parameter {
+        CalibParameter::Intrinsic(i) if i < 4 => 1.0,
+        CalibParameter::Intrinsic(_) => 1e-3,
+        CalibParameter::SheetTilt(..) => 1e-4,
+        CalibParameter::SheetOffset(_) => 0.01,
+    }
 }
 
 /// About `max` of `points`, evenly spaced in their order.
@@ -398,7 +428,7 @@ mod tests {
                 Point3::new(rr * a.cos(), rr * a.sin(), 100.0)
             })
             .collect();
-        let c = rim_covariance(&frame, &rim, r);
+        let c = rim_covariance(&frame, &rim, r).unwrap();
         let scale = m as f64 / (m - 3) as f64;
         assert!((c[(0, 0)] / (2.0 * s * s / m as f64 * scale) - 1.0).abs() < 1e-6, "{}", c[(0, 0)]);
         assert!((c[(3, 3)] / (4.0 * s * s / m as f64 * scale) - 1.0).abs() < 1e-6, "{}", c[(3, 3)]);

@@ -96,6 +96,9 @@ pub struct RobotFrames {
     /// The convention of the pose asked for (a flange pose's; the default for joints), in
     /// which a suggested flange pose is written back.
     pub convention: RotationConvention,
+    /// The configured flange link seen from the sensor (the rigid mount), whatever link a
+    /// flange pose named; `None` when a movable joint lies between them.
+    pub sensor_from_flange: Option<Isometry3<f64>>,
 }
 
 impl Robot {
@@ -190,6 +193,7 @@ impl Robot {
                     base_from_flange: Some(base_from_flange),
                     pose_uncertainty: None,
                     convention: f.convention(),
+                    sensor_from_flange: self.sensor_from_configured_flange(),
                 })
             }
         }
@@ -201,17 +205,19 @@ impl Robot {
         // The flange is usually on the way to the sensor: its pose is the sensor's times
         // the rigid mount, when that part of the chain is rigid (the link itself was checked
         // when the robot was built; a movable joint in between means no flange pose).
-        let base_from_flange = self
-            .model
-            .chain(&self.sensor_link, &self.flange_link)
-            .ok()
-            .and_then(|c| c.rigid().ok())
-            .map(|sensor_from_flange| base_from_sensor * sensor_from_flange);
+        let sensor_from_flange = self.sensor_from_configured_flange();
+        let base_from_flange = sensor_from_flange.map(|sensor_from_flange| base_from_sensor * sensor_from_flange);
         Ok(RobotFrames {
             base_from_sensor,
             base_from_flange,
             pose_uncertainty: self.pose_uncertainty,
             convention: RotationConvention::default(),
+            sensor_from_flange,
         })
+    }
+
+    /// The configured flange link seen from the sensor, when the chain between is rigid.
+    fn sensor_from_configured_flange(&self) -> Option<Isometry3<f64>> {
+        self.model.chain(&self.sensor_link, &self.flange_link).ok().and_then(|c| c.rigid().ok())
     }
 }
