@@ -259,7 +259,10 @@ paths:
             A page of inspections. CSV columns, in order: id, created_at_utc, cell, request_id,
             part_serial, feature, verdict, center_x_base_mm, center_y_base_mm, center_z_base_mm,
             diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, true_position_mm, diameter_dev_mm,
-            normal_dev_deg, calibration_hash, spc ('.' decimals, UTC timestamps, CRLF lines). `spc`
+            normal_dev_deg, u_center_inplane_um, u_center_along_normal_um, u_diameter_um,
+            u_normal_deg, calibration_hash, spc ('.' decimals, UTC timestamps, CRLF lines). The u_
+            columns are the measurement's standard uncertainties (k = 1), in the base frame with the
+            pose's share where the robot states one, empty for a refusal. `spc`
             lists the run rules the inspection is involved in and the shifts that start at it
             (`we-4 dev_x_mm; shift dev_y_mm`), from the default analysis of its feature's whole
             history.

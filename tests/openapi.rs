@@ -132,3 +132,14 @@ fn a_measurement_with_a_robot_and_a_refusal_with_a_hint_match_the_spec() {
     check("MeasureError", &body);
     assert!(body["reaim"]["sensor_from_target"].is_array(), "{body}");
 }
+
+/// The CSV columns the spec lists are the ones the history writes, in order.
+#[test]
+fn the_csv_columns_of_the_spec_are_the_ones_written() {
+    let spec = spec();
+    let text = spec["paths"]["/v1/inspections"]["get"]["responses"]["200"]["description"].as_str().unwrap();
+    let start = text.find("CSV columns, in order:").expect("the CSV columns") + "CSV columns, in order:".len();
+    let end = start + text[start..].find(" (").unwrap();
+    let listed: Vec<String> = text[start..end].split(',').map(|c| c.trim().to_string()).collect();
+    assert_eq!(listed, holesight::api::CSV_COLUMNS.map(String::from).to_vec());
+}
