@@ -503,6 +503,9 @@ struct SynthPlateArgs {
     /// Read noise sigma, grey levels.
     #[arg(long, default_value_t = 2.0)]
     noise_dn: f64,
+    /// Laser stripe peak on a frontal plate at 100 mm, grey levels (above 255 the core saturates).
+    #[arg(long, default_value_t = holesight::synth::plate::RenderOptions::default().laser_peak_dn)]
+    laser_peak_dn: f64,
 }
 
 fn parse_pixel(s: &str) -> std::result::Result<Point2<f64>, String> {
@@ -625,7 +628,12 @@ fn run_synth_plate(args: &SynthPlateArgs) -> Result<ExitCode> {
             if !rim_fits(&calib, &scene, 0.0) {
                 eprintln!("warning: the hole's rim does not fit in the image");
             }
-            let options = RenderOptions { seed: args.seed, read_noise_dn: args.noise_dn, ..RenderOptions::default() };
+            let options = RenderOptions {
+                seed: args.seed,
+                read_noise_dn: args.noise_dn,
+                laser_peak_dn: args.laser_peak_dn,
+                ..RenderOptions::default()
+            };
             vec![PlateCase { id: "P001".into(), scene, options }]
         }
     };

@@ -1,15 +1,17 @@
 //! Accuracy of the measurement against independent truth: a fixed, seeded set of synthetic
-//! captures rendered once per run, and the independent physically based renders of
-//! `shared/datasets/sample-mitsuba/sensor`.
+//! captures rendered once per run, steep views of thick plates, and the independent
+//! physically based renders of `shared/datasets/sample-mitsuba/sensor`.
 
 mod common;
 
 use holesight::calib::SensorCalibration;
 use holesight::dataset::DatasetDir;
 use holesight::measure::record::{DEFAULT_MAX_PIXELS, measure_capture};
+use holesight::measure::uncertainty::{HoleUncertainty, method_at};
 use holesight::measure::{MeasureOptions, Method, measure};
 use holesight::numeric::{mean, rms};
-use holesight::synth::{PlateCase, SetSpec, seeded_plate_set, seeded_plate_set_with};
+use holesight::synth::plate::RenderOptions;
+use holesight::synth::{PlateCase, PlateParams, SetSpec, scene_from_params, seeded_plate_set, seeded_plate_set_with};
 use holesight::vision::Gray;
 use holesight::wire::MeasurementRecord;
 use rayon::prelude::*;
@@ -47,16 +49,6 @@ struct Rendered {
 fn seeded() -> &'static [Rendered] {
     static SET: OnceLock<Vec<Rendered>> = OnceLock::new();
     SET.get_or_init(|| {
-        let render = |calib: SensorCalibration, cases: Vec<PlateCase>| {
-            let cases = cases
-                .into_par_iter()
-                .map(|case| {
-                    let r = case.render(&calib);
-                    (case, r.laser, r.led)
-                })
-                .collect();
-            Rendered { calib, cases }
-        };
         let wd100 = common::calib("sensor.toml");
         let wd150 = common::calib("sensor-wd150.toml");
         let large = SetSpec { diameter_mm: (16.0, 20.0), distance_mm: (140.0, 160.0), ..SetSpec::wd100(4, 11) };
@@ -89,7 +81,10 @@ impl Errors {
 /// The method's stated uncertainty (`measure::uncertainty::METHOD`) covers the RMS errors with
 /// an exact calibration: per in-plane coordinate, along the normal, in diameter, per normal axis.
 fn assert_within_the_method_uncertainty(errors: &[&Errors], set: &str) {
-    let m = holesight::measure::uncertainty::METHOD;
+    assert_within(errors, set, holesight::measure::uncertainty::METHOD);
+}
+
+fn assert_within(errors: &[&Errors], set: &str, m: HoleUncertainty) {
     let inplane = rms(errors.iter().map(|e| e.inplane_per_axis_um()));
     let along = rms(errors.iter().map(|e| e.along_normal_um));
     let diameter = rms(errors.iter().map(|e| e.diameter_um));
@@ -103,9 +98,49 @@ fn assert_within_the_method_uncertainty(errors: &[&Errors], set: &str) {
     assert!(normal <= m.normal_deg, "{set}: normal RMS {normal} deg beyond the method's {m:?}");
 }
 
+/// Steep views of thick plates: 2.5 and 3 mm, tilted 38-45° at azimuths all round, both laser
+/// lines crossing the hole with saturated cores, so that the inner wall is in view over much of
+/// the rim. Rendered once for this test binary.
+fn steep() -> &'static [Rendered] {
+    static SET: OnceLock<Vec<Rendered>> = OnceLock::new();
+    SET.get_or_init(|| {
+        let calib = common::calib("sensor.toml");
+        let cases: Vec<PlateCase> = (0..16)
+            .map(|k| {
+                let params = PlateParams {
+                    diameter_mm: [8.0, 6.0, 10.0, 8.0][k % 4],
+                    thickness_mm: [2.5, 3.0][k % 2],
+                    tilt_deg: 38.0 + 7.0 * ((k / 2) % 4) as f64 / 3.0,
+                    tilt_azimuth_deg: 22.5 * k as f64,
+                    distance_mm: 100.0,
+                    offset_px: [0.0, 0.0],
+                };
+                let options = RenderOptions { seed: 500 + k as u64, laser_peak_dn: 400.0, ..RenderOptions::default() };
+                PlateCase { id: format!("T{:02}", k + 1), scene: scene_from_params(&calib, &params), options }
+            })
+            .collect();
+        vec![render(calib, cases)]
+    })
+}
+
+/// The cases rendered for `calib`, in parallel.
+fn render(calib: SensorCalibration, cases: Vec<PlateCase>) -> Rendered {
+    let cases = cases
+        .into_par_iter()
+        .map(|case| {
+            let r = case.render(&calib);
+            (case, r.laser, r.led)
+        })
+        .collect();
+    Rendered { calib, cases }
+}
+
 fn errors(method: Method) -> Vec<Result<Errors, String>> {
-    seeded()
-        .iter()
+    errors_of(seeded(), method)
+}
+
+fn errors_of(sets: &'static [Rendered], method: Method) -> Vec<Result<Errors, String>> {
+    sets.iter()
         .flat_map(|set| {
             set.cases
                 .par_iter()
@@ -184,6 +219,47 @@ fn seeded_set_meets_the_accuracy_bounds_and_beats_the_paper() {
     assert!(paper_rms <= PAPER_CENTER_RMS_UM, "paper's method: centre RMS {paper_rms} um");
     assert!(robust_on_same <= paper_rms, "the default must be at least as accurate as the paper's method");
     assert_within_the_method_uncertainty(&robust, "seeded set");
+}
+
+#[test]
+fn steep_views_of_thick_plates_are_measured_within_the_seeded_bounds() {
+    let all: Vec<Errors> = errors_of(steep(), Method::Robust).into_iter().map(|e| e.unwrap()).collect();
+    for e in &all {
+        println!(
+            "{}: centre {:.3} um, diameter {:+.3} um, normal {:.5} deg",
+            e.id, e.center_um, e.diameter_um, e.normal_deg
+        );
+    }
+    let centre_rms = rms(all.iter().map(|e| e.center_um));
+    let worst = all.iter().map(|e| e.center_um).fold(0.0, f64::max);
+    let worst_d = all.iter().map(|e| e.diameter_um.abs()).fold(0.0, f64::max);
+    let worst_n = all.iter().map(|e| e.normal_deg).fold(0.0, f64::max);
+    println!(
+        "steep: centre RMS {centre_rms:.3} um, worst {worst:.3} um, diameter worst {worst_d:.3} um, normal worst {worst_n:.5} deg"
+    );
+    assert!(centre_rms <= CENTER_RMS_UM, "centre RMS {centre_rms} um");
+    assert!(worst <= CENTER_MAX_UM, "worst centre error {worst} um");
+    assert!(worst_d <= DIAMETER_MAX_UM, "worst diameter error {worst_d} um");
+    assert!(worst_n <= NORMAL_MAX_DEG, "worst normal error {worst_n} deg");
+    // The method's stated share at each capture's view angle covers the set's RMS.
+    let stated: Vec<HoleUncertainty> = steep()[0]
+        .cases
+        .iter()
+        .map(|(case, _, _)| {
+            let t = case.truth();
+            let sight = t.center_mm.map(|x| -x / common::dist_um(t.center_mm, [0.0; 3]) * 1000.0);
+            let cos = (0..3).map(|k| sight[k] * t.normal[k]).sum::<f64>();
+            method_at(cos.clamp(-1.0, 1.0).acos().to_degrees())
+        })
+        .collect();
+    let m = HoleUncertainty {
+        center_inplane_um: rms(stated.iter().map(|m| m.center_inplane_um)),
+        center_along_normal_um: rms(stated.iter().map(|m| m.center_along_normal_um)),
+        diameter_um: rms(stated.iter().map(|m| m.diameter_um)),
+        normal_deg: rms(stated.iter().map(|m| m.normal_deg)),
+    };
+    println!("steep set: the method's stated share, RMS over the captures: {m:?}");
+    assert_within(&all.iter().collect::<Vec<_>>(), "steep set", m);
 }
 
 #[test]

@@ -2,6 +2,7 @@
 //!
 //! Pure functions over plain data, in millimetres and the sensor frame; no I/O.
 
+pub mod bore;
 pub mod camera;
 pub mod circle;
 pub mod conic;

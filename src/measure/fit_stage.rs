@@ -1,29 +1,37 @@
 //! Stage 5: the rim edgels back-projected onto the surface plane, and the hole fitted to
-//! them: a robust geometric circle in the plane's own coordinates, then a second rim pass
-//! across the edge along the fitted rim's normals and the circle again (robust method), or
+//! them: a robust bore (the top rim a circle in the plane's own coordinates, the outline of
+//! what is seen through the hole its top or bottom rim, `geometry::bore`), then a second rim
+//! pass across the edges along the fitted rims' normals and the bore again (robust method), or
 //! the paper's conic on the X-Y projection with its centre lifted onto the plane.
 
+use super::rim_stage::{RimShape, TopRim};
 use super::{ErrorKind, MeasureError, MeasureOptions, Method, SensorHole, Stage};
 use crate::calib::SensorCalibration;
 use crate::geometry::Plane;
-use crate::geometry::circle::{CircleFitOptions, fit_circle_robust};
+use crate::geometry::bore::{Bore, BoreFit, RimBranch, RimKind, RimRay, fit_bore_robust, rim_ray};
+use crate::geometry::circle::CircleFitOptions;
 use crate::geometry::conic::fit_ellipse_paper;
 use crate::numeric::rms;
 use crate::vision::Gray;
-use crate::vision::rim::{RimEdgel, refine_along_normals};
-use nalgebra::{Point2, Point3, Vector3};
+use crate::vision::rim::{RimEdgeKind, RimEdgel, edgel_at, subpixel_rise};
+use nalgebra::{Point2, Point3, Vector2, Vector3};
 
 /// The hole fitted to the rim, with the rim points it was fitted to.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FittedHole {
     /// The hole, sensor frame.
     pub hole: SensorHole,
-    /// The rim points fitted: edgels back-projected onto the plane, mm, sensor frame.
+    /// The rim points fitted: edgels back-projected onto the plane (or, for the bottom rim,
+    /// onto the plane the bore's depth below it), mm, sensor frame.
     pub rim_in_sensor: Vec<Point3<f64>>,
     /// Their edgels, px.
     pub rim_px: Vec<Point2<f64>>,
     /// Per rim point: used by the fit.
     pub inliers: Vec<bool>,
+    /// Per rim point: the rim it was fitted to (all top for the paper's method).
+    pub branches: Vec<RimBranch>,
+    /// Depth of the bottom rim below the surface, mm, when the fit used it.
+    pub depth_mm: Option<f64>,
     /// RMS of the used rim points about the circle (conic: about the rim), mm.
     pub rms_mm: f64,
     /// Fraction of 10° sectors around the centre (in the plane) holding used rim points.
@@ -36,51 +44,107 @@ pub struct FittedHole {
     pub center_px: Option<Point2<f64>>,
 }
 
-/// A fit of the hole to rim points: the hole, per point used, and the RMS, mm.
+/// A fit of the hole to rim points: the hole, per point used and its rim, the bore's depth
+/// and the RMS, mm.
 struct RimFit {
     hole: SensorHole,
     inliers: Vec<bool>,
+    branches: Vec<RimBranch>,
+    depth_mm: Option<f64>,
     rms_mm: f64,
 }
 
-/// Fits the hole to the rim `edgels` (px) back-projected onto the surface `plane` (sensor
-/// frame), by the method of `options`; the robust method then traces the rim again in the
-/// LED image along the fitted rim's normals and fits again.
+/// The plane's own 2D coordinates: the foot of the perpendicular from the sensor origin and
+/// two in-plane axes.
+#[derive(Debug, Clone, Copy)]
+pub struct PlaneFrame {
+    /// The plane.
+    pub plane: Plane,
+    /// The origin of the coordinates, mm, sensor frame.
+    pub origin: Point3<f64>,
+    /// The in-plane axes.
+    pub e1: Vector3<f64>,
+    /// The second in-plane axis.
+    pub e2: Vector3<f64>,
+}
+
+impl PlaneFrame {
+    /// The coordinates of `plane`, `e1` along the sensor's x axis projected into it.
+    pub fn of(plane: &Plane) -> Self {
+        Self::about(plane, &Point3::from(plane.normal.into_inner() * plane.offset_mm), &Vector3::x())
+    }
+
+    /// The coordinates of `plane` about the foot of `point` on it, `e1` along `hint`
+    /// projected into it.
+    pub fn about(plane: &Plane, point: &Point3<f64>, hint: &Vector3<f64>) -> Self {
+        let (e1, e2) = plane.basis(hint);
+        Self { plane: *plane, origin: plane.project(point), e1, e2 }
+    }
+
+    /// The ray along `direction` (sensor frame, from the origin) in these coordinates.
+    pub fn ray(&self, direction: &Vector3<f64>, kind: RimKind) -> Option<RimRay> {
+        let n = self.plane.normal.into_inner();
+        rim_ray(direction, kind, &n, self.plane.offset_mm, (&self.origin.coords, &self.e1, &self.e2))
+    }
+
+    /// The point of plane coordinates `p` at `depth_mm` below the plane, mm, sensor frame.
+    pub fn point(&self, p: &Point2<f64>, depth_mm: f64) -> Point3<f64> {
+        self.origin + self.e1 * p.x + self.e2 * p.y - self.plane.normal.into_inner() * depth_mm
+    }
+
+    /// The point where `ray` meets the rim `branch` of `bore`, mm, sensor frame.
+    pub fn on_branch(&self, ray: &RimRay, branch: RimBranch, bore: &Bore) -> Point3<f64> {
+        match (branch, bore.depth_mm) {
+            (RimBranch::Bottom, Some(depth)) => self.point(&ray.at_depth(depth), depth),
+            _ => self.point(&ray.on_top, 0.0),
+        }
+    }
+}
+
+/// Fits the hole to the `rim` (px) back-projected onto the surface `plane` (sensor frame), by
+/// the method of `options`; the robust method then traces the rim again in the LED image
+/// along the fitted rims' normals and fits again.
 ///
 /// # Errors
-/// [`ErrorKind::FitFailed`] at [`Stage::Fit`] when the circle fit does not converge or the
-/// conic is not an ellipse.
+/// [`ErrorKind::FitFailed`] at [`Stage::Fit`] when the fit does not converge or the conic
+/// is not an ellipse.
 pub fn fit_hole(
     calib: &SensorCalibration,
     led: &Gray,
     plane: &Plane,
-    edgels: &[RimEdgel],
+    rim: &TopRim,
     options: &MeasureOptions,
 ) -> Result<FittedHole, MeasureError> {
-    let (mut rim_in_sensor, mut rim_px) = back_project(calib, plane, edgels);
     let fit_failed = |why: &str| MeasureError::new(Stage::Fit, ErrorKind::FitFailed, why.to_string());
-    let mut fit = match options.method {
+    let frame = PlaneFrame::of(plane);
+    let (rim_in_sensor, rim_px, fit) = match options.method {
         Method::Robust => {
-            fit_hole_robust(plane, &rim_in_sensor).ok_or_else(|| fit_failed("the rim circle fit did not converge"))?
+            let edgels: Vec<RimEdgel> =
+                rim.edgels.iter().filter(|e| e.kind != RimEdgeKind::FaintTop).copied().collect();
+            let (rays, pixels) = rim_rays(calib, &frame, &edgels);
+            let first = fit_bore_robust(&rays, &CircleFitOptions::default(), None)
+                .ok_or_else(|| fit_failed("the rim circle fit did not converge"))?;
+            // Second pass: the rims again, across the edges along the normals of the fitted
+            // rims, then the bore again.
+            let (refined, angles_found) = refine_bore(calib, led, &frame, &first.bore, rim.span_dn, options);
+            let (rays2, pixels2) = rim_rays(calib, &frame, &refined);
+            let second = (angles_found * 2 >= options.rim.refine_points)
+                .then(|| fit_bore_robust(&rays2, &CircleFitOptions::default(), Some(first.bore)))
+                .flatten();
+            let (rays, pixels, fit) = match second {
+                Some(second) => (rays2, pixels2, second),
+                None => (rays, pixels, first),
+            };
+            let points = rays.iter().zip(&fit.branches).map(|(r, b)| frame.on_branch(r, *b, &fit.bore)).collect();
+            (points, pixels, rim_fit(&frame, fit))
         }
         Method::Paper => {
-            fit_hole_paper(plane, &rim_in_sensor).ok_or_else(|| fit_failed("the rim conic is not an ellipse"))?
+            let (points, pixels) = back_project(calib, plane, &rim.outermost());
+            let fit = fit_hole_paper(plane, &points).ok_or_else(|| fit_failed("the rim conic is not an ellipse"))?;
+            (points, pixels, fit)
         }
     };
-    if options.method == Method::Robust {
-        // Second pass: the rim again, across the edge along the normals of the fitted rim,
-        // then the circle again.
-        let predicted = project_circle(calib, plane, &fit.hole, options.rim.refine_points);
-        let refined = refine_along_normals(led, &predicted, 2.5, &options.rim);
-        if refined.len() * 2 >= options.rim.refine_points {
-            let (points, pixels) = back_project(calib, plane, &refined);
-            if let Some(second) = fit_hole_robust(plane, &points) {
-                fit = second;
-                (rim_in_sensor, rim_px) = (points, pixels);
-            }
-        }
-    }
-    let RimFit { hole, inliers, rms_mm } = fit;
+    let RimFit { hole, inliers, branches, depth_mm, rms_mm } = fit;
     let rim_coverage = sector_coverage(plane, &hole.center_in_sensor, &rim_in_sensor, &inliers);
     let line_of_sight = -hole.center_in_sensor.coords.normalize();
     let view_angle_deg = hole.normal_in_sensor.dot(&line_of_sight).clamp(-1.0, 1.0).acos().to_degrees();
@@ -91,12 +155,155 @@ pub fn fit_hole(
         rim_in_sensor,
         rim_px,
         inliers,
+        branches,
+        depth_mm,
         rms_mm,
         rim_coverage,
         view_angle_deg,
         fitted_rim_px,
         center_px,
     })
+}
+
+/// The top rim's shape in the image from a bore fitted on `plane` (the first plane), when
+/// that bore's bottom rim was seen; `None` when it was not (the traced rim is then the top
+/// rim all round) or the fit fails.
+pub fn top_rim_shape(calib: &SensorCalibration, plane: &Plane, rim: &TopRim) -> Option<RimShape> {
+    let frame = PlaneFrame::of(plane);
+    let edgels: Vec<RimEdgel> = rim.edgels.iter().filter(|e| e.kind != RimEdgeKind::FaintTop).copied().collect();
+    let (rays, _) = rim_rays(calib, &frame, &edgels);
+    let fit = fit_bore_robust(&rays, &CircleFitOptions::default(), None)?;
+    fit.bore.depth_mm?;
+    let hole = rim_fit(&frame, fit).hole;
+    let outline = project_circle(calib, plane, &hole, 360);
+    Some(RimShape::from_polyline(calib.camera.project(&hole.center_in_sensor)?, &outline))
+}
+
+/// The edgels' rays in the plane's coordinates, with their pixels (edgels whose rays miss the
+/// plane left out).
+fn rim_rays(calib: &SensorCalibration, frame: &PlaneFrame, edgels: &[RimEdgel]) -> (Vec<RimRay>, Vec<Point2<f64>>) {
+    edgels
+        .iter()
+        .filter_map(|e| {
+            let kind = if e.kind == RimEdgeKind::Outline { RimKind::Outline } else { RimKind::Top };
+            let ray = calib.camera.ray_in_sensor(e.pixel).and_then(|d| frame.ray(&d, kind))?;
+            Some((ray, e.pixel))
+        })
+        .unzip()
+}
+
+/// The hole of a bore fit.
+fn rim_fit(frame: &PlaneFrame, fit: BoreFit) -> RimFit {
+    let BoreFit { bore, inliers, branches, rms_mm } = fit;
+    RimFit {
+        hole: SensorHole {
+            center_in_sensor: frame.point(&bore.circle.center, 0.0),
+            normal_in_sensor: frame.plane.normal,
+            diameter_mm: 2.0 * bore.circle.radius_mm,
+        },
+        inliers,
+        branches,
+        depth_mm: bore.depth_mm,
+        rms_mm,
+    }
+}
+
+/// The second rim pass: the rims of `bore` projected into the LED image at
+/// `options.rim.refine_points` angles, and the rise across each edge along its normal. A top
+/// rim point whose ray passes through the bottom disc is on the outline; elsewhere a wall lies
+/// inside it, and the top rim is taken within half the wall's width and only where its step
+/// from the wall is more than faint (`options.rim.top_contrast_fraction` of `span_dn`), and
+/// the bottom rim, where its ray passes through the top disc, within half that width outwards.
+/// Returns the edgels and the number of angles that gave one.
+fn refine_bore(
+    calib: &SensorCalibration,
+    led: &Gray,
+    frame: &PlaneFrame,
+    bore: &Bore,
+    span_dn: f32,
+    options: &MeasureOptions,
+) -> (Vec<RimEdgel>, usize) {
+    const REACH_PX: f64 = 2.5;
+    let n = options.rim.refine_points;
+    let clip = led.full_scale - 0.5;
+    let depth = bore.depth_mm;
+    let at = |k: usize| {
+        let a = std::f64::consts::TAU * k as f64 / n as f64;
+        bore.circle.center + Vector2::new(a.cos(), a.sin()) * bore.circle.radius_mm
+    };
+    let project = |p: &Point3<f64>| calib.camera.project(p);
+    let top_px: Vec<Option<Point2<f64>>> = (0..n).map(|k| project(&frame.point(&at(k), 0.0))).collect();
+    let bottom_px: Vec<Option<Point2<f64>>> =
+        (0..n).map(|k| depth.and_then(|d| project(&frame.point(&at(k), d)))).collect();
+    let inside = |p: Point2<f64>| (p - bore.circle.center).norm() < bore.circle.radius_mm;
+    let mut edgels = Vec::with_capacity(2 * n);
+    let mut angles_found = 0;
+    let (top_centroid, bottom_centroid) = (centroid(&top_px), centroid(&bottom_px));
+    for k in 0..n {
+        let before = edgels.len();
+        'angle: {
+            let (Some(top), Some(normal)) = (top_px[k], outward_normal(&top_px, k, top_centroid)) else { break 'angle };
+            let rise = |from: &Point2<f64>, dir: Vector2<f64>, lo: f64, hi: f64| {
+                subpixel_rise(led, *from, dir, lo, hi, options.rim.fine_step_px)
+            };
+            let edgel = |from: &Point2<f64>, dir: Vector2<f64>, r: f64, kind| {
+                edgel_at(led, *from, dir, r, dir.y.atan2(dir.x), clip, kind)
+            };
+            // The top point's ray at the bottom rim's depth: inside the bottom disc, no wall is
+            // in view there and the top rim is the outline.
+            let ray = calib.camera.ray_in_sensor(top).and_then(|d| frame.ray(&d, RimKind::Outline));
+            let wall_px = match (depth, bottom_px[k], ray) {
+                (Some(d), Some(bottom), Some(ray)) if !inside(ray.at_depth(d)) => (bottom - top).dot(&normal).abs(),
+                _ => 0.0,
+            };
+            if wall_px < SAME_EDGE_PX {
+                if let Some(r) = rise(&top, normal, -REACH_PX, REACH_PX) {
+                    edgels.push(edgel(&top, normal, r, RimEdgeKind::Outline));
+                }
+                break 'angle;
+            }
+            let half = (wall_px / 2.0).min(REACH_PX);
+            if let Some(r) = rise(&top, normal, -half, REACH_PX) {
+                let e = edgel(&top, normal, r, RimEdgeKind::Top);
+                let wall = led.sample(top + normal * (r - wall_px / 2.0)).unwrap_or(0.0);
+                if e.outer_level - wall >= options.rim.top_contrast_fraction * span_dn {
+                    edgels.push(e);
+                }
+            }
+            // The bottom rim where it is the outline: its ray crosses the surface inside the top disc.
+            let (Some(bottom), Some(bottom_normal)) = (bottom_px[k], outward_normal(&bottom_px, k, bottom_centroid))
+            else {
+                break 'angle;
+            };
+            let bottom_ray = calib.camera.ray_in_sensor(bottom).and_then(|d| frame.ray(&d, RimKind::Outline));
+            if bottom_ray.is_some_and(|r| inside(r.on_top)) {
+                if let Some(r) = rise(&bottom, bottom_normal, -REACH_PX, half) {
+                    edgels.push(edgel(&bottom, bottom_normal, r, RimEdgeKind::Outline));
+                }
+            }
+        }
+        angles_found += usize::from(edgels.len() > before);
+    }
+    (edgels, angles_found)
+}
+
+/// Two edges nearer than this across the rim are one, px.
+const SAME_EDGE_PX: f64 = 1.5;
+
+/// The centroid of a polyline's points, px (the origin without points).
+fn centroid(polyline: &[Option<Point2<f64>>]) -> Vector2<f64> {
+    let (sum, count) = polyline.iter().flatten().fold((Vector2::zeros(), 0usize), |(s, c), p| (s + p.coords, c + 1));
+    sum / count.max(1) as f64
+}
+
+/// The outward unit normal at point `k` of a closed polyline (away from its `centroid`), from
+/// its neighbours; `None` where a neighbour is missing.
+fn outward_normal(polyline: &[Option<Point2<f64>>], k: usize, centroid: Vector2<f64>) -> Option<Vector2<f64>> {
+    let n = polyline.len();
+    let (prev, next, here) = (polyline[(k + n - 1) % n]?, polyline[(k + 1) % n]?, polyline[k]?);
+    let tangent = next - prev;
+    let normal = Vector2::new(tangent.y, -tangent.x).try_normalize(1e-12)?;
+    Some(if normal.dot(&(here.coords - centroid)) < 0.0 { -normal } else { normal })
 }
 
 /// The edgels whose rays meet the plane: the points there (mm, sensor frame) and the edgels' pixels.
@@ -107,26 +314,6 @@ fn back_project(calib: &SensorCalibration, plane: &Plane, edgels: &[RimEdgel]) -
             calib.camera.ray_in_sensor(e.pixel).and_then(|ray| plane.intersect_ray(&ray)).map(|p| (p, e.pixel))
         })
         .unzip()
-}
-
-/// Robust method: circle in the plane's own coordinates.
-fn fit_hole_robust(plane: &Plane, rim: &[Point3<f64>]) -> Option<RimFit> {
-    let origin = plane.project(&Point3::from(plane.normal.into_inner() * plane.offset_mm));
-    let (e1, e2) = plane.basis(&Vector3::x());
-    let local: Vec<Point2<f64>> =
-        rim.iter().map(|p| Point2::new((p - origin).dot(&e1), (p - origin).dot(&e2))).collect();
-    let fit = fit_circle_robust(&local, &CircleFitOptions::default())?;
-    let c = fit.circle.center;
-    let center = origin + e1 * c.x + e2 * c.y;
-    Some(RimFit {
-        hole: SensorHole {
-            center_in_sensor: center,
-            normal_in_sensor: plane.normal,
-            diameter_mm: 2.0 * fit.circle.radius_mm,
-        },
-        inliers: fit.inliers,
-        rms_mm: fit.rms_mm,
-    })
 }
 
 /// The paper's method: conic on the X-Y projection, centre lifted onto the plane.
@@ -145,6 +332,8 @@ fn fit_hole_paper(plane: &Plane, rim: &[Point3<f64>]) -> Option<RimFit> {
     Some(RimFit {
         hole: SensorHole { center_in_sensor: center, normal_in_sensor: plane.normal, diameter_mm: 2.0 * r },
         inliers: vec![true; rim.len()],
+        branches: vec![RimBranch::Top; rim.len()],
+        depth_mm: None,
         rms_mm: rms(rim.iter().map(|p| (p - center).norm() - r)),
     })
 }
@@ -195,9 +384,21 @@ mod tests {
                 let a = std::f64::consts::TAU * k as f64 / count as f64;
                 let p = Point3::new(1.0, -2.0, 100.0) + (e1 * a.cos() + e2 * a.sin()) * 3.0;
                 let pixel = calib().camera.project(&p).unwrap();
-                RimEdgel { pixel, angle_rad: a, outer_level: 200.0, inner_level: 20.0, outer_clipped: false }
+                RimEdgel {
+                    pixel,
+                    angle_rad: a,
+                    outer_level: 200.0,
+                    inner_level: 20.0,
+                    outer_clipped: false,
+                    kind: RimEdgeKind::Outline,
+                }
             })
             .collect()
+    }
+
+    /// The first pass's rim of `edgels`, one per ray.
+    fn traced(edgels: Vec<RimEdgel>) -> TopRim {
+        TopRim { rays: edgels.len(), edgels, rays_leaving_image: 0, span_dn: 180.0 }
     }
 
     #[test]
@@ -208,7 +409,7 @@ mod tests {
         let rim = RimOptions { refine_points: 0, ..RimOptions::default() };
         for method in [Method::Robust, Method::Paper] {
             let options = MeasureOptions { method, rim, ..MeasureOptions::default() };
-            let fitted = fit_hole(calib(), &led, &plane, &exact_edgels(&plane, 360), &options).unwrap();
+            let fitted = fit_hole(calib(), &led, &plane, &traced(exact_edgels(&plane, 360)), &options).unwrap();
             let c = fitted.hole.center_in_sensor;
             assert!((c - Point3::new(1.0, -2.0, 100.0)).norm() < 1e-7, "{method:?}: {c}");
             assert!((fitted.hole.diameter_mm - 6.0).abs() < 1e-7, "{method:?}: {}", fitted.hole.diameter_mm);
@@ -228,7 +429,7 @@ mod tests {
     fn two_rim_points_are_no_circle() {
         let plane = tilted();
         let led = Gray::new(1300, 1030, 100.0, 255.0);
-        let edgels = exact_edgels(&plane, 2);
+        let edgels = traced(exact_edgels(&plane, 2));
         let err = fit_hole(calib(), &led, &plane, &edgels, &MeasureOptions::default()).unwrap_err();
         assert_eq!(
             (err.stage, err.kind, err.message.as_str()),

@@ -178,7 +178,7 @@ pub struct Timings {
     pub laser_ms: f64,
     /// Blob analysis and FCCSP.
     pub hole_ms: f64,
-    /// Rim tracing.
+    /// Rim tracing, and the bore on the first plane where the wall hides the top rim.
     pub rim_ms: f64,
     /// Plane fits.
     pub plane_ms: f64,
@@ -203,7 +203,7 @@ pub struct Diagnostics {
     pub plane_rms_um: f64,
     /// Rays traced for the rim.
     pub rim_rays: usize,
-    /// Rim edgels found.
+    /// Rays of the first pass that found the rim (the outline of the see-through region).
     pub rim_points: usize,
     /// Rim edgels used by the fit.
     pub rim_points_used: usize,
@@ -311,7 +311,10 @@ pub fn measure(
     seen.note_rim(&rim);
     rim.check(&hole).map_err(|e| seen.refusal(e))?;
     seen.note_rim_levels(&rim);
-    let rim_shape = rim.shape(&hole);
+    // Where a wall hides the top rim from the tracer, the shape is the top rim of the bore
+    // fitted on the first plane.
+    let (rim_shape, shape_ms) =
+        timed(|| fit_stage::top_rim_shape(calib, &first.plane, &rim).unwrap_or_else(|| rim.shape(&hole)));
 
     // 4. Surface plane from the laser points around the hole.
     let (surface, surface_ms) = timed(|| plane_stage::fit_surface_plane(&lines, &rim_shape, options));
@@ -320,7 +323,7 @@ pub fn measure(
     surface.check_on_surface(&lines, &rim_shape, options.gates.min_points_per_line).map_err(|e| seen.refusal(e))?;
 
     // 5. Back-projection and fit.
-    let (fitted, fit_ms) = timed(|| fit_stage::fit_hole(calib, led, &surface.plane, &rim.edgels, options));
+    let (fitted, fit_ms) = timed(|| fit_stage::fit_hole(calib, led, &surface.plane, &rim, options));
     let fitted = fitted.map_err(|e| seen.refusal(e))?;
     seen.note_fit(&fitted);
     let reaim = reaim::re_aim(calib, &fitted.hole.center_in_sensor, &fitted.hole.normal_in_sensor);
@@ -336,7 +339,7 @@ pub fn measure(
         decode_ms: 0.0,
         laser_ms,
         hole_ms,
-        rim_ms,
+        rim_ms: rim_ms + shape_ms,
         plane_ms: first_plane_ms + surface_ms,
         fit_ms,
         uncertainty_ms,
@@ -427,7 +430,7 @@ impl Seen {
 
     fn note_rim(&mut self, rim: &TopRim) {
         self.diagnostics.rim_rays = rim.rays;
-        self.diagnostics.rim_points = rim.edgels.len();
+        self.diagnostics.rim_points = rim.outline().count();
         self.observations.rim_px = rim.edgels.iter().map(|e| (e.pixel, false)).collect();
     }
 

@@ -1,28 +1,37 @@
-//! Stage 3b: the top rim of the located hole, traced along rays in the LED image, and the
-//! rim as a polar function of the image ([`RimShape`]) for "inside / near the rim" tests.
+//! Stage 3b: the rim of the located hole, traced along rays in the LED image (the outline of
+//! what is seen through it, and the top rim where a wall lies inside it), and the rim as a
+//! polar function of the image ([`RimShape`]) for "inside / near the rim" tests.
 
 use super::hole_stage::HoleCandidate;
 use super::{ErrorKind, MeasureError, Stage};
 use crate::numeric::median_of;
 use crate::vision::Gray;
-use crate::vision::rim::{RimEdgel, RimOptions, trace_rim};
+use crate::vision::rim::{RimEdgeKind, RimEdgel, RimOptions, trace_rim};
 use nalgebra::Point2;
 
-/// The top rim found by the first pass (rays from inside the hole).
+/// The rim found by the first pass (rays from inside the hole).
 #[derive(Debug, Clone, PartialEq)]
 pub struct TopRim {
-    /// The sub-pixel rim edgels, px.
+    /// The sub-pixel rim edgels, px, in ray order: each ray's outline edgel, then its top-rim
+    /// edgel where it has one.
     pub edgels: Vec<RimEdgel>,
     /// Rays traced.
     pub rays: usize,
     /// Rays that left the image before reaching the surface.
     pub rays_leaving_image: usize,
+    /// The surface's level above the hole's, grey levels (the search's).
+    pub span_dn: f32,
 }
 
 /// Traces the top rim of `hole` in the LED image along `options.rays` rays.
 pub fn trace_top_rim(led: &Gray, hole: &HoleCandidate, options: &RimOptions) -> TopRim {
     let trace = trace_rim(led, &hole.search, options);
-    TopRim { edgels: trace.edgels, rays: options.rays, rays_leaving_image: trace.rays_leaving_image }
+    TopRim {
+        edgels: trace.edgels,
+        rays: options.rays,
+        rays_leaving_image: trace.rays_leaving_image,
+        span_dn: hole.search.surface_level - hole.search.dark_level,
+    }
 }
 
 impl TopRim {
@@ -43,29 +52,50 @@ impl TopRim {
                 ),
             ));
         }
-        if self.edgels.len() * 2 < self.rays {
+        let found = self.outline().count();
+        if found * 2 < self.rays {
             return Err(MeasureError::new(
                 Stage::Rim,
                 ErrorKind::RimCoverageLow,
-                format!("top rim found on only {} of {} rays", self.edgels.len(), self.rays),
+                format!("top rim found on only {found} of {} rays", self.rays),
             ));
         }
         Ok(())
     }
 
-    /// Median rim contrast (surface minus inside), grey levels; 0 without edgels.
+    /// The outline edgels, one per ray that found the rim.
+    pub fn outline(&self) -> impl Iterator<Item = &RimEdgel> {
+        self.edgels.iter().filter(|e| e.kind == RimEdgeKind::Outline)
+    }
+
+    /// Each ray's outermost edgel: its top-rim edgel where it has one, else its outline.
+    pub fn outermost(&self) -> Vec<RimEdgel> {
+        let mut out: Vec<RimEdgel> = Vec::with_capacity(self.rays);
+        for e in &self.edgels {
+            match out.last_mut() {
+                Some(last) if last.angle_rad == e.angle_rad => *last = *e,
+                _ => out.push(*e),
+            }
+        }
+        out
+    }
+
+    /// Median rim contrast of the outline (outside minus inside), grey levels; 0 without
+    /// edgels.
     pub fn contrast_dn(&self) -> f64 {
-        median_of(self.edgels.iter().map(|e| f64::from(e.outer_level - e.inner_level)).collect())
+        median_of(self.outline().map(|e| f64::from(e.outer_level - e.inner_level)).collect())
     }
 
-    /// Fraction of the edgels whose outer side is clipped; NaN without edgels.
+    /// Fraction of the rays whose outermost edgel's outer side is clipped; NaN without edgels.
     pub fn clipped_fraction(&self) -> f64 {
-        self.edgels.iter().filter(|e| e.outer_clipped).count() as f64 / self.edgels.len() as f64
+        let outermost = self.outermost();
+        outermost.iter().filter(|e| e.outer_clipped).count() as f64 / outermost.len() as f64
     }
 
-    /// The rim as a polar function around the point inside `hole` its rays left from.
+    /// The rim as a polar function around the point inside `hole` its rays left from (each
+    /// ray's outermost edgel).
     pub fn shape(&self, hole: &HoleCandidate) -> RimShape {
-        RimShape::from_polyline(hole.search.inside_px, &self.edgels.iter().map(|e| e.pixel).collect::<Vec<_>>())
+        RimShape::from_polyline(hole.search.inside_px, &self.outermost().iter().map(|e| e.pixel).collect::<Vec<_>>())
     }
 }
 
@@ -164,7 +194,14 @@ mod tests {
     }
 
     fn edgel(u: f64, v: f64, outer_level: f32, outer_clipped: bool) -> RimEdgel {
-        RimEdgel { pixel: Point2::new(u, v), angle_rad: 0.0, outer_level, inner_level: 20.0, outer_clipped }
+        RimEdgel {
+            pixel: Point2::new(u, v),
+            angle_rad: u,
+            outer_level,
+            inner_level: 20.0,
+            outer_clipped,
+            kind: RimEdgeKind::Outline,
+        }
     }
 
     #[test]
@@ -208,7 +245,12 @@ mod tests {
     #[test]
     fn a_rim_found_on_few_rays_or_leaving_the_image_is_refused() {
         let hole = candidate(Point2::new(300.0, 200.0), 50.0);
-        let few = TopRim { edgels: vec![edgel(350.0, 200.0, 200.0, false); 179], rays: 360, rays_leaving_image: 18 };
+        let few = TopRim {
+            edgels: vec![edgel(350.0, 200.0, 200.0, false); 179],
+            rays: 360,
+            rays_leaving_image: 18,
+            span_dn: 180.0,
+        };
         let err = few.check(&hole).unwrap_err();
         assert_eq!((err.stage, err.kind), (Stage::Rim, ErrorKind::RimCoverageLow));
         assert_eq!(err.message, "top rim found on only 179 of 360 rays");
@@ -226,12 +268,13 @@ mod tests {
         let rim = TopRim {
             edgels: vec![
                 edgel(0.0, 0.0, 100.0, false),
-                edgel(0.0, 0.0, 255.0, true),
-                edgel(0.0, 0.0, 150.0, false),
-                edgel(0.0, 0.0, 120.0, false),
+                edgel(1.0, 0.0, 255.0, true),
+                edgel(2.0, 0.0, 150.0, false),
+                edgel(3.0, 0.0, 120.0, false),
             ],
             rays: 4,
             rays_leaving_image: 0,
+            span_dn: 180.0,
         };
         // Outer minus inner: 80, 235, 130, 100; the element of rank 2 is 130.
         assert_eq!(rim.contrast_dn(), 130.0);

@@ -5,26 +5,27 @@
 //!   tilt and its offset at their centroid, from their residuals), moved into the hole by the
 //!   Jacobian of the back-projection and the circle fit (central differences, the rim's rays
 //!   and inliers held);
-//! - the **rim**: the covariance of the geometric circle fit in the plane, from the rim
-//!   points' residuals;
+//! - the **rim**: the covariance of the geometric fit in the plane (the circle, or the bore
+//!   with its depth where the bottom rim was used), from the rim points' residuals;
 //! - the **calibration**, where its file states a covariance (`[uncertainty]`): the Jacobian of
 //!   the whole geometry (pixels → rays → laser points → plane → rim → circle, on a subsample
 //!   of the pixels) by central differences at ± one σ of each parameter;
 //! - the **method**: what the residuals cannot see — the sub-pixel bias of the rim edge and of
 //!   the stripe centres, which moves a whole rim or line at once — a type B evaluation from
-//!   the method's validation ([`METHOD`]).
+//!   the method's validation ([`METHOD`], growing beyond 35° of view angle: [`method_at`]).
 //!
 //! Residuals next to each other along a laser line or around the rim share pixels and blur,
 //! so they are not independent; each source's variance is scaled by `(1 + ρ) / (1 - ρ)`, with
 //! `ρ` the lag-one autocorrelation of its residuals in their order along the line or rim (0
 //! when negative, at most 0.9): the effective number of independent points.
 
-use super::fit_stage::FittedHole;
+use super::fit_stage::{FittedHole, PlaneFrame};
 use super::laser_stage::LaserLines;
 use super::plane_stage::SurfacePlane;
 use crate::calib::{CalibParameter, SensorCalibration};
 use crate::geometry::Plane;
-use crate::geometry::circle::{Circle, fit_circle_algebraic, fit_circle_geometric};
+use crate::geometry::bore::{Bore, RimBranch, RimKind, RimRay, circle_covariance, fit_bore_fixed, residual_gradient};
+use crate::geometry::circle::Circle;
 use crate::geometry::plane::fit_plane_tls;
 use nalgebra::{Matrix2, Matrix3, Point2, Point3, SMatrix, SVector, Unit, Vector3};
 
@@ -51,6 +52,26 @@ pub struct HoleUncertainty {
 pub const METHOD: HoleUncertainty =
     HoleUncertainty { center_inplane_um: 0.15, center_along_normal_um: 0.15, diameter_um: 0.4, normal_deg: 0.002 };
 
+/// The view angle up to which [`METHOD`] was validated, deg.
+pub const METHOD_VALIDATED_TO_DEG: f64 = 35.0;
+
+/// The method's type B uncertainty at a view angle: [`METHOD`] up to
+/// [`METHOD_VALIDATED_TO_DEG`], beyond it growing by 15 % per degree. Steeper views of thick
+/// plates fit the far side to the bottom rim, and the rim edges are foreshortened: on the
+/// steep set of `tests/accuracy.rs` (38-45°, 2.5-3 mm plates) the diameter comes out
+/// +0.06 ... +1.3 µm large, the centre within 0.51 µm; that test fails when the errors there
+/// outgrow this.
+pub fn method_at(view_angle_deg: f64) -> HoleUncertainty {
+    let f = 1.0 + 0.15 * (view_angle_deg - METHOD_VALIDATED_TO_DEG).max(0.0);
+    let m = METHOD;
+    HoleUncertainty {
+        center_inplane_um: m.center_inplane_um * f,
+        center_along_normal_um: m.center_along_normal_um * f,
+        diameter_um: m.diameter_um * f,
+        normal_deg: m.normal_deg * f,
+    }
+}
+
 /// The uncertainty of a hole with its sources.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct UncertaintyBudget {
@@ -62,7 +83,7 @@ pub struct UncertaintyBudget {
     pub rim: HoleUncertainty,
     /// The calibration's stated covariance; `None` when its file states none.
     pub calibration: Option<HoleUncertainty>,
-    /// The method's validated residual error ([`METHOD`]).
+    /// The method's validated residual error at the view angle ([`method_at`]).
     pub method: HoleUncertainty,
 }
 
@@ -131,9 +152,7 @@ pub fn hole_uncertainty(
     let plane = &surface.plane;
     let (e1, e2) = plane.basis(&Vector3::x());
     let frame = HoleFrame { center: fitted.hole.center_in_sensor, e1, e2, normal: plane.normal.into_inner() };
-    let rim: Vec<Point3<f64>> =
-        fitted.rim_in_sensor.iter().zip(&fitted.inliers).filter(|(_, k)| **k).map(|(p, _)| *p).collect();
-    let radius_mm = fitted.hole.diameter_mm / 2.0;
+    let held = HeldRim::of(fitted);
     let mut warnings = Vec::new();
     let mut share = |c: Option<Covariance6>, what: &str| match c.filter(|c| c.iter().all(|v| v.is_finite())) {
         Some(c) => Some(c),
@@ -142,25 +161,25 @@ pub fn hole_uncertainty(
             None
         }
     };
-    let laser_plane =
-        share(plane_covariance(&frame, plane, lines, surface, &rim, radius_mm), "the laser plane's share");
-    let rim_cov = share(rim_covariance(&frame, &rim, radius_mm), "the rim's share");
+    let laser_plane = share(plane_covariance(&frame, plane, lines, surface, &held), "the laser plane's share");
+    let rim_cov = share(rim_covariance(&frame, plane, &held), "the rim's share");
     let calibration = match calib.covariance {
         Some(_) => share(
-            calibration_covariance(calib, &frame, lines, surface, fitted),
+            calibration_covariance(calib, &frame, lines, surface, fitted, &held),
             "the calibration's share (its stated covariance could not be propagated)",
         ),
         None => None,
     };
     let zero = Covariance6::zeros;
     let (laser_plane, rim_cov) = (laser_plane.unwrap_or_else(zero), rim_cov.unwrap_or_else(zero));
-    let total = laser_plane + rim_cov + calibration.unwrap_or_else(zero) + diagonal(&METHOD);
+    let method = method_at(fitted.view_angle_deg);
+    let total = laser_plane + rim_cov + calibration.unwrap_or_else(zero) + diagonal(&method);
     let budget = UncertaintyBudget {
         total: summarise(&total),
         laser_plane: summarise(&laser_plane),
         rim: summarise(&rim_cov),
         calibration: calibration.as_ref().map(summarise),
-        method: METHOD,
+        method,
     };
     (budget, warnings)
 }
@@ -194,8 +213,7 @@ fn plane_covariance(
     plane: &Plane,
     lines: &LaserLines,
     surface: &SurfacePlane,
-    rim: &[Point3<f64>],
-    radius_mm: f64,
+    held: &HeldRim,
 ) -> Option<Covariance6> {
     let used: Vec<Vec<Point3<f64>>> = lines
         .lines
@@ -205,7 +223,7 @@ fn plane_covariance(
         .collect();
     let points: Vec<Point3<f64>> = used.iter().flatten().copied().collect();
     let n = points.len();
-    if n < 4 || rim.len() < 3 {
+    if n < 4 || held.rays.len() < 3 {
         return None;
     }
     let residuals: Vec<Vec<f64>> =
@@ -229,8 +247,7 @@ fn plane_covariance(
         let normal = Unit::new_normalize(frame.normal + frame.e1 * a + frame.e2 * b);
         Plane::through(&(centroid + frame.normal * delta), normal)
     };
-    let start = Circle { center: Point2::origin(), radius_mm };
-    let hole = |p: &Plane| hole_on_rays(frame, p, rim, Some(start));
+    let hole = |p: &Plane| hole_on_rays(frame, p, &held.rays, held);
     let steps = [1e-6, 1e-6, 1e-5];
     let mut jacobian = SMatrix::<f64, 6, 3>::zeros();
     for (k, h) in steps.iter().enumerate() {
@@ -244,53 +261,69 @@ fn plane_covariance(
     Some(jacobian * params * jacobian.transpose())
 }
 
-/// The hole the rim's rays (the rim points, whose rays start at the sensor origin) give on
-/// `plane`: the circle fitted in it (Gauss-Newton from `start`, in the frame's coordinates, or
-/// from the algebraic fit), as quantities in `frame`.
-fn hole_on_rays(frame: &HoleFrame, plane: &Plane, rays: &[Point3<f64>], start: Option<Circle>) -> Option<Quantities> {
-    let (e1, e2) = plane.basis(&frame.e1);
-    let origin = plane.project(&frame.center);
-    let local: Vec<Point2<f64>> = rays
-        .iter()
-        .map(|r| plane.intersect_ray(&r.coords).map(|p| Point2::new((p - origin).dot(&e1), (p - origin).dot(&e2))))
-        .collect::<Option<_>>()?;
-    let start = match start {
-        Some(s) => s,
-        None => fit_circle_algebraic(&local)?,
-    };
-    let circle = fit_circle_geometric(&local, &vec![true; local.len()], start)?;
-    let center = origin + e1 * circle.center.x + e2 * circle.center.y;
-    Some(frame.quantities(&center, 2.0 * circle.radius_mm, &plane.normal))
+/// The rim the fit used, held for the propagation: each used rim point's ray (its point,
+/// whose ray starts at the sensor origin), the rim it was fitted to, and the bore in the hole
+/// frame's coordinates (centre at the origin).
+struct HeldRim {
+    rays: Vec<Point3<f64>>,
+    branches: Vec<RimBranch>,
+    bore: Bore,
 }
 
-/// The circle fit's covariance in the plane: `s² (JᵀJ)⁻¹` of the centre and radius.
-fn rim_covariance(frame: &HoleFrame, rim: &[Point3<f64>], radius_mm: f64) -> Option<Covariance6> {
-    if rim.len() < 4 {
+impl HeldRim {
+    fn of(fitted: &FittedHole) -> Self {
+        let used = |i: &usize| fitted.inliers[*i];
+        let indices: Vec<usize> = (0..fitted.inliers.len()).filter(used).collect();
+        Self {
+            rays: indices.iter().map(|&i| fitted.rim_in_sensor[i]).collect(),
+            branches: indices.iter().map(|&i| fitted.branches[i]).collect(),
+            bore: Bore {
+                circle: Circle { center: Point2::origin(), radius_mm: fitted.hole.diameter_mm / 2.0 },
+                depth_mm: fitted.depth_mm,
+            },
+        }
+    }
+}
+
+/// The rays in the coordinates of `plane` about the foot of `frame`'s centre on it.
+fn rays_on(frame: &HoleFrame, plane: &Plane, rays: &[Point3<f64>]) -> Option<(Vec<RimRay>, PlaneFrame)> {
+    let coords = PlaneFrame::about(plane, &frame.center, &frame.e1);
+    let local = rays.iter().map(|r| coords.ray(&r.coords, RimKind::Outline)).collect::<Option<Vec<_>>>()?;
+    Some((local, coords))
+}
+
+/// The hole the rays (points whose rays start at the sensor origin) give on `plane`: the
+/// bore fitted in it with each ray on its held rim (Gauss-Newton from the held bore), as
+/// quantities in `frame`.
+fn hole_on_rays(frame: &HoleFrame, plane: &Plane, rays: &[Point3<f64>], held: &HeldRim) -> Option<Quantities> {
+    let (local, coords) = rays_on(frame, plane, rays)?;
+    let bore = fit_bore_fixed(&local, &held.branches, &vec![true; local.len()], held.bore)?;
+    let center = coords.point(&bore.circle.center, 0.0);
+    Some(frame.quantities(&center, 2.0 * bore.circle.radius_mm, &plane.normal))
+}
+
+/// The rim fit's covariance in the plane: `s² (JᵀJ)⁻¹` of the centre and radius (the
+/// bore's depth marginalised where it was fitted).
+fn rim_covariance(frame: &HoleFrame, plane: &Plane, held: &HeldRim) -> Option<Covariance6> {
+    let params = if held.bore.depth_mm.is_some() { 4 } else { 3 };
+    if held.rays.len() <= params {
         return None;
     }
-    let mut by_angle: Vec<(f64, nalgebra::Vector2<f64>)> = rim
+    let (local, _) = rays_on(frame, plane, &held.rays)?;
+    // Residuals in their order around the rim, for the correlation.
+    let mut by_angle: Vec<(f64, f64)> = local
         .iter()
-        .map(|p| {
-            let d = p - frame.center;
-            let q = nalgebra::Vector2::new(d.dot(&frame.e1), d.dot(&frame.e2));
-            (q.y.atan2(q.x), q)
+        .zip(&held.branches)
+        .map(|(r, b)| {
+            let (residual, _) = residual_gradient(r, *b, &held.bore);
+            (r.on_top.y.atan2(r.on_top.x), residual)
         })
         .collect();
     by_angle.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut normal = Matrix3::zeros();
-    let mut residuals = Vec::with_capacity(by_angle.len());
-    for (_, q) in &by_angle {
-        let dist = q.norm();
-        if dist < 1e-12 {
-            continue;
-        }
-        let j = Vector3::new(-q.x / dist, -q.y / dist, -1.0);
-        normal += j * j.transpose();
-        residuals.push(dist - radius_mm);
-    }
-    let dof = residuals.len().saturating_sub(3).max(1) as f64;
+    let residuals: Vec<f64> = by_angle.iter().map(|(_, r)| *r).collect();
+    let dof = (residuals.len() - params) as f64;
     let variance = residuals.iter().map(|r| r * r).sum::<f64>() / dof * correlation_inflation([residuals.as_slice()]);
-    let c3 = normal.try_inverse()? * variance;
+    let c3 = circle_covariance(&local, &held.branches, &vec![true; local.len()], &held.bore, variance)?;
     // (u, v, r) → (u, v, n, diameter = 2 r, tilts): the rim moves neither the plane nor its normal.
     let map = SMatrix::<f64, 6, 3>::from_row_slice(&[
         1.0, 0.0, 0.0, //
@@ -317,6 +350,7 @@ fn calibration_covariance(
     lines: &LaserLines,
     surface: &SurfacePlane,
     fitted: &FittedHole,
+    held: &HeldRim,
 ) -> Option<Covariance6> {
     let stated = calib.covariance.as_ref()?;
     let laser: Vec<Vec<Point2<f64>>> = lines
@@ -331,7 +365,9 @@ fn calibration_covariance(
     let rim_px: Vec<Point2<f64>> =
         fitted.rim_px.iter().zip(&fitted.inliers).filter(|(_, k)| **k).map(|(p, _)| *p).collect();
     let rim_px = every_nth(&rim_px, CALIBRATION_RIM_POINTS);
-    let through = |c: &SensorCalibration| hole_through(c, frame, &laser, &rim_px);
+    let held =
+        HeldRim { branches: every_nth(&held.branches, CALIBRATION_RIM_POINTS), rays: Vec::new(), bore: held.bore };
+    let through = |c: &SensorCalibration| hole_through(c, frame, &laser, &rim_px, &held);
     let m = stated.parameters.len();
     let mut jacobian = nalgebra::DMatrix::<f64>::zeros(6, m);
     for (k, parameter) in stated.parameters.iter().enumerate() {
@@ -360,7 +396,7 @@ fn linear_step(parameter: CalibParameter) -> f64 {
 }
 
 /// About `max` of `points`, evenly spaced in their order.
-fn every_nth(points: &[Point2<f64>], max: usize) -> Vec<Point2<f64>> {
+fn every_nth<T: Copy>(points: &[T], max: usize) -> Vec<T> {
     let stride = points.len().div_ceil(max).max(1);
     points.iter().step_by(stride).copied().collect()
 }
@@ -372,6 +408,7 @@ fn hole_through(
     frame: &HoleFrame,
     laser: &[Vec<Point2<f64>>],
     rim_px: &[Point2<f64>],
+    held: &HeldRim,
 ) -> Option<Quantities> {
     let cam = &calib.camera;
     let mut points = Vec::new();
@@ -388,7 +425,7 @@ fn hole_through(
     };
     let rays: Vec<Point3<f64>> =
         rim_px.iter().map(|px| cam.ray_in_sensor(*px).map(Point3::from)).collect::<Option<_>>()?;
-    hole_on_rays(frame, &plane, &rays, None)
+    hole_on_rays(frame, &plane, &rays, held)
 }
 
 #[cfg(test)]
@@ -428,7 +465,13 @@ mod tests {
                 Point3::new(rr * a.cos(), rr * a.sin(), 100.0)
             })
             .collect();
-        let c = rim_covariance(&frame, &rim, r).unwrap();
+        let plane = Plane::through(&frame.center, -Vector3::z_axis());
+        let held = HeldRim {
+            branches: vec![RimBranch::Top; m],
+            rays: rim,
+            bore: Bore { circle: Circle { center: Point2::origin(), radius_mm: r }, depth_mm: None },
+        };
+        let c = rim_covariance(&frame, &plane, &held).unwrap();
         let scale = m as f64 / (m - 3) as f64;
         assert!((c[(0, 0)] / (2.0 * s * s / m as f64 * scale) - 1.0).abs() < 1e-6, "{}", c[(0, 0)]);
         assert!((c[(3, 3)] / (4.0 * s * s / m as f64 * scale) - 1.0).abs() < 1e-6, "{}", c[(3, 3)]);

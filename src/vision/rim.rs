@@ -1,14 +1,21 @@
-//! Sub-pixel top-rim edgels of the hole in the LED image.
+//! Sub-pixel rim edgels of the hole in the LED image.
 //!
 //! Rays leave a point inside the hole. Walking outwards, the profile is dark (the hole,
 //! or the background seen through it), may rise to an intermediate level (the inner wall
-//! that a tilted, thick plate shows), and finally rises to the lit surface. The top rim is
-//! that last rise, from whatever lies inside to the surface: the first point outwards where
-//! the profile reaches most of the surface level, refined to the peak of the derivative
-//! just inside it. Its sub-pixel position is the centroid of the derivative over that one
-//! edge (bounded where the derivative stops falling away from its peak, so that a nearby
-//! bottom-rim edge does not pull it): for a box-filtered step, the centroid of the
-//! derivative of the interpolated profile is the step itself, whatever its phase.
+//! that a tilted, thick plate shows), and finally rises to the lit surface. Two edges are
+//! taken from it: the first rise out of the dark, the outline of what is seen through the
+//! hole ([`RimEdgeKind::Outline`]: the top rim where no wall is in view, the bottom rim where
+//! it is), and the top rim, the first point outwards where the profile reaches most of the
+//! surface level, refined to the peak of the derivative just inside it. Where the two are
+//! one edge the edgel is the outline; where a wall lies between them the top rim is a
+//! separate edgel ([`RimEdgeKind::Top`], or [`RimEdgeKind::FaintTop`] when the wall is nearly
+//! as bright as the surface and its edge cannot be trusted). Which rim an outline edgel is on
+//! is for the fit to decide, with the plane (`geometry::bore`).
+//!
+//! The sub-pixel position of an edge is the centroid of the derivative over that one edge
+//! (bounded where the derivative stops falling away from its peak, so that a nearby edge does
+//! not pull it): for a box-filtered step, the centroid of the derivative of the interpolated
+//! profile is the step itself, whatever its phase.
 
 use super::image::Gray;
 use nalgebra::{Point2, Vector2};
@@ -20,18 +27,28 @@ pub struct RimOptions {
     pub rays: usize,
     /// Number of points of the second pass, along the normals of the fitted rim.
     pub refine_points: usize,
-    /// The rise that counts as "reaching the surface", as a fraction from the dark level to
-    /// the surface level.
-    pub surface_fraction: f32,
+    /// The rise that counts as leaving the dark (the outline of what is seen through the
+    /// hole, a lit wall or the surface), as a fraction from the dark level to the surface level.
+    pub outline_fraction: f32,
     /// The level of the surface plateau outside the rim, as the same fraction.
     pub plateau_fraction: f32,
     /// Sample step along the ray for the sub-pixel refinement, px.
     pub fine_step_px: f64,
+    /// The smallest step from the wall to the surface that makes a top-rim edgel more than
+    /// faint, as the same fraction.
+    pub top_contrast_fraction: f32,
 }
 
 impl Default for RimOptions {
     fn default() -> Self {
-        Self { rays: 360, refine_points: 720, surface_fraction: 0.6, plateau_fraction: 0.85, fine_step_px: 0.25 }
+        Self {
+            rays: 360,
+            refine_points: 720,
+            outline_fraction: 0.15,
+            plateau_fraction: 0.85,
+            fine_step_px: 0.25,
+            top_contrast_fraction: 0.15,
+        }
     }
 }
 
@@ -50,7 +67,18 @@ pub struct RimSearch {
     pub dark_level: f32,
 }
 
-/// One top-rim edgel.
+/// What an edgel is an edge of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RimEdgeKind {
+    /// The outline of the dark region seen through the hole.
+    Outline,
+    /// The top rim, with a wall inside it.
+    Top,
+    /// The top rim where the wall inside it is nearly as bright as the surface.
+    FaintTop,
+}
+
+/// One rim edgel.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RimEdgel {
     /// Sub-pixel position, px.
@@ -63,20 +91,30 @@ pub struct RimEdgel {
     pub inner_level: f32,
     /// The surface just outside the edge is clipped.
     pub outer_clipped: bool,
+    /// What it is an edge of.
+    pub kind: RimEdgeKind,
 }
 
 /// The rim search over all rays.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RimTrace {
-    /// The edgels found.
+    /// The edgels found: one outline edgel per ray that found one, and a top-rim edgel
+    /// beside it where a wall lies between them.
     pub edgels: Vec<RimEdgel>,
     /// Rays that left the image before reaching the surface.
     pub rays_leaving_image: usize,
-    /// Rays that found no rise to the surface.
+    /// Rays that found no rise out of the dark.
     pub rays_without_edge: usize,
 }
 
-/// Traces the top rim along `options.rays` rays.
+impl RimTrace {
+    /// The outline edgels (one per ray that found an edge).
+    pub fn outline_count(&self) -> usize {
+        self.edgels.iter().filter(|e| e.kind == RimEdgeKind::Outline).count()
+    }
+}
+
+/// Traces the rim along `options.rays` rays.
 pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTrace {
     let span = search.surface_level - search.dark_level;
     let clip = img.full_scale - 0.5;
@@ -101,20 +139,11 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
             radii.push(r);
             r += 1.0;
         }
-        // The surface level of this ray is taken from its outer quarter (LED shading varies
-        // across a tilted plate), never below the global level's half.
-        outer.clear();
-        outer.extend(radii[radii.len() * 3 / 4..].iter().map(|&r| at(r)));
-        let ray_surface = if outer.len() >= 4 {
-            let mid = outer.len() / 2;
-            (*outer.select_nth_unstable_by(mid, f32::total_cmp).1).max(search.dark_level + 0.5 * span)
-        } else {
-            search.surface_level
-        };
-        let rise_level = search.dark_level + options.surface_fraction * (ray_surface - search.dark_level);
-        // The first place where three consecutive samples are lit; a bright inner wall can
-        // pass that test, so go on to where five consecutive samples reach the surface
-        // plateau: the top rim is the rise just before it.
+        let ray_surface = ray_surface_level(&mut outer, &radii, &at, search, span);
+        let rise_level = search.dark_level + options.outline_fraction * (ray_surface - search.dark_level);
+        // The first place where three consecutive samples leave the dark is the outline; go
+        // on to where five consecutive samples reach the surface plateau: the top rim is the
+        // rise just before it.
         let plateau_level = search.dark_level + options.plateau_fraction * (ray_surface - search.dark_level);
         // Samples are read lazily (NaN: not read yet); a window of `len` samples at or
         // above a level cannot contain a sample below it, so the search jumps past one.
@@ -136,27 +165,103 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
             }
             None
         };
-        let found = first_run(0, 3, rise_level).and_then(|k| first_run(k, 5, plateau_level));
-        let found = found.map(|k| search.min_radius_px + k as f64);
-        let Some(r_lit) = found else {
-            if left {
-                trace.rays_leaving_image += 1;
-            } else {
-                trace.rays_without_edge += 1;
-            }
+        let k_rise = first_run(0, 3, rise_level);
+        let r_lit = k_rise.and_then(|k| first_run(k, 5, plateau_level)).map(|k| search.min_radius_px + k as f64);
+        let (Some(k_rise), Some(r_lit)) = (k_rise, r_lit) else {
+            *(if left { &mut trace.rays_leaving_image } else { &mut trace.rays_without_edge }) += 1;
             continue;
         };
-        let Some(r_edge) = subpixel_rise(img, search.inside_px, dir, r_lit - 4.0, r_lit + 1.0, options.fine_step_px)
-        else {
-            trace.rays_without_edge += 1;
-            continue;
-        };
-        trace.edgels.push(edgel_at(img, search.inside_px, dir, r_edge, angle, clip));
+        let r_rise = search.min_radius_px + k_rise as f64;
+        // The derivative's peak lies outwards of where the rise starts, by up to the blur.
+        let r_dark =
+            subpixel_rise(img, search.inside_px, dir, r_rise - 2.0, (r_rise + 3.0).min(r_lit), options.fine_step_px);
+        let r_top = subpixel_rise(img, search.inside_px, dir, r_lit - 4.0, r_lit + 1.0, options.fine_step_px);
+        let ray = Ray { origin: search.inside_px, dir, angle, clip };
+        match (r_dark, r_top) {
+            (None, None) => trace.rays_without_edge += 1,
+            _ => ray.push_edgels(
+                img,
+                r_dark,
+                r_top,
+                options.top_contrast_fraction * (ray_surface - search.dark_level),
+                &mut trace.edgels,
+            ),
+        }
     }
     trace
 }
 
-fn edgel_at(img: &Gray, origin: Point2<f64>, dir: Vector2<f64>, r_edge: f64, angle: f64, clip: f32) -> RimEdgel {
+/// The surface level of a ray, taken from its outer quarter (LED shading varies across a
+/// tilted plate), never below the global level's half; the global level when the ray is short.
+fn ray_surface_level(
+    outer: &mut Vec<f32>,
+    radii: &[f64],
+    at: &impl Fn(f64) -> f32,
+    search: &RimSearch,
+    span: f32,
+) -> f32 {
+    outer.clear();
+    outer.extend(radii[radii.len() * 3 / 4..].iter().map(|&r| at(r)));
+    if outer.len() >= 4 {
+        let mid = outer.len() / 2;
+        (*outer.select_nth_unstable_by(mid, f32::total_cmp).1).max(search.dark_level + 0.5 * span)
+    } else {
+        search.surface_level
+    }
+}
+
+/// One ray of the trace.
+struct Ray {
+    origin: Point2<f64>,
+    dir: Vector2<f64>,
+    angle: f64,
+    clip: f32,
+}
+
+impl Ray {
+    /// The ray's edgels from its outline (`r_dark`) and top-rim (`r_top`) edges, px along it:
+    /// one outline edgel where they are one edge or only one was found; where a wall lies
+    /// between them, both, the top rim faint when its step from the wall's level halfway is
+    /// under `min_top_step`.
+    fn push_edgels(
+        &self,
+        img: &Gray,
+        r_dark: Option<f64>,
+        r_top: Option<f64>,
+        min_top_step: f32,
+        out: &mut Vec<RimEdgel>,
+    ) {
+        let edgel = |r: f64, kind| edgel_at(img, self.origin, self.dir, r, self.angle, self.clip, kind);
+        match (r_dark, r_top) {
+            (Some(dark), Some(top)) if top - dark > SAME_EDGE_PX => {
+                out.push(edgel(dark, RimEdgeKind::Outline));
+                let wall = img.sample(self.origin + self.dir * (0.5 * (dark + top))).unwrap_or(0.0);
+                let mut top_edgel = edgel(top, RimEdgeKind::Top);
+                if top_edgel.outer_level - wall < min_top_step {
+                    top_edgel.kind = RimEdgeKind::FaintTop;
+                }
+                out.push(top_edgel);
+            }
+            (_, Some(top)) => out.push(edgel(top, RimEdgeKind::Outline)),
+            (Some(dark), None) => out.push(edgel(dark, RimEdgeKind::Outline)),
+            (None, None) => {}
+        }
+    }
+}
+
+/// Two edges nearer than this along a ray are one, px.
+const SAME_EDGE_PX: f64 = 1.5;
+
+/// The edgel at `r_edge` along `dir` from `origin`, with its levels.
+pub fn edgel_at(
+    img: &Gray,
+    origin: Point2<f64>,
+    dir: Vector2<f64>,
+    r_edge: f64,
+    angle: f64,
+    clip: f32,
+    kind: RimEdgeKind,
+) -> RimEdgel {
     let at = |r: f64| img.sample(origin + dir * r);
     let outer = at(r_edge + 3.0).unwrap_or(0.0);
     RimEdgel {
@@ -165,6 +270,7 @@ fn edgel_at(img: &Gray, origin: Point2<f64>, dir: Vector2<f64>, r_edge: f64, ang
         outer_level: outer,
         inner_level: at(r_edge - 3.0).unwrap_or(0.0),
         outer_clipped: outer >= clip || at(r_edge + 1.5).is_some_and(|v| v >= clip),
+        kind,
     }
 }
 
@@ -244,7 +350,7 @@ pub fn refine_along_normals(
         }
         if let Some(r) = subpixel_rise(img, predicted[k], normal, -reach_px, reach_px, options.fine_step_px) {
             let angle = normal.y.atan2(normal.x);
-            edgels.push(edgel_at(img, predicted[k], normal, r, angle, clip));
+            edgels.push(edgel_at(img, predicted[k], normal, r, angle, clip, RimEdgeKind::Outline));
         }
     }
     edgels
