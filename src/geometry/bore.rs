@@ -17,8 +17,9 @@
 //! alone, and the model's one assumption, a straight wall along the normal, matters only
 //! where nothing else is seen.
 
+use super::Plane;
 use super::circle::{Circle, CircleFitOptions};
-use nalgebra::{Matrix3, Matrix4, Point2, Vector2, Vector3, Vector4};
+use nalgebra::{Matrix3, Matrix4, Point2, Point3, Vector2, Vector3, Vector4};
 
 /// What a rim point is known to be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -237,9 +238,7 @@ pub fn fit_bore_robust(rays: &[RimRay], options: &CircleFitOptions, start: Optio
                 res
             })
             .collect();
-        let mut abs: Vec<f64> = residuals.iter().map(|r| r.abs()).collect();
-        let sigma = 1.4826 * crate::numeric::median(&mut abs);
-        let threshold = (options.reject_sigmas * sigma).max(options.min_threshold_mm);
+        let threshold = options.threshold(residuals.iter().map(|r| r.abs()).collect());
         let mut next: Vec<bool> = residuals.iter().map(|r| r.abs() <= threshold).collect();
         drop_bottom_where_top_is_seen(rays, &branches, &mut next, &bore);
         if next.iter().filter(|k| **k).count() < 4 {
@@ -297,29 +296,19 @@ fn drop_bottom_where_top_is_seen(rays: &[RimRay], branches: &[RimBranch], keep: 
     }
 }
 
-/// The ray of a rim point seen along `direction` (sensor frame, from the origin) through a
-/// plane with unit normal `normal` (towards the sensor) and offset `offset_mm`, in the plane
-/// coordinates of `origin` (a point of the plane) and axes `e1`, `e2`; `None` for a ray that
-/// misses the plane.
+/// The ray of a rim point seen along `direction` (sensor frame, from the origin) through
+/// `plane` (its normal towards the sensor), in the plane coordinates of `origin` (a point of
+/// the plane) and axes `e1`, `e2`; `None` for a ray that misses the plane.
 pub fn rim_ray(
     direction: &Vector3<f64>,
     kind: RimKind,
-    normal: &Vector3<f64>,
-    offset_mm: f64,
-    frame: (&Vector3<f64>, &Vector3<f64>, &Vector3<f64>),
+    plane: &Plane,
+    frame: (&Point3<f64>, &Vector3<f64>, &Vector3<f64>),
 ) -> Option<RimRay> {
     let (origin, e1, e2) = frame;
-    let denom = normal.dot(direction);
-    if denom.abs() < 1e-12 {
-        return None;
-    }
-    let s = offset_mm / denom;
-    if s <= 0.0 {
-        return None;
-    }
-    let p = direction * s - origin;
-    // Deeper by t: n·X = offset - t, so X = direction (offset - t) / denom.
-    let per_depth = -direction / denom;
+    let p = plane.intersect_ray(direction)? - origin;
+    // Deeper by t: n·X = offset - t, so X = direction (offset - t) / (n·direction).
+    let per_depth = -direction / plane.normal.dot(direction);
     Some(RimRay {
         on_top: Point2::new(p.dot(e1), p.dot(e2)),
         per_depth: Vector2::new(per_depth.dot(e1), per_depth.dot(e2)),
@@ -354,12 +343,12 @@ mod tests {
     /// A bore of radius 4 mm, 3 mm deep, in a plate through (0, 0, 100) mm tilted `tilt_deg`
     /// about the y axis: the outline and top-rim points a camera at the origin sees, as rays
     /// in the plane's coordinates about the true centre.
-    fn seen(tilt_deg: f64) -> (Vec<RimRay>, Vector3<f64>, f64) {
+    fn seen(tilt_deg: f64) -> Vec<RimRay> {
         let t = tilt_deg.to_radians();
         let normal = Unit::new_normalize(Vector3::new(t.sin(), 0.0, -t.cos()));
-        let center = Vector3::new(0.0, 0.0, 100.0);
-        let offset = normal.dot(&center);
-        let (e1, e2) = crate::geometry::Plane { normal, offset_mm: offset }.basis(&Vector3::x());
+        let center = Point3::new(0.0, 0.0, 100.0);
+        let plane = Plane::through(&center, normal);
+        let (e1, e2) = plane.basis(&Vector3::x());
         let (r, depth) = (4.0, 3.0);
         let mut rays = Vec::new();
         for k in 0..720 {
@@ -369,9 +358,9 @@ mod tests {
             // A top point is on the outline when its ray crosses the bottom plane inside the
             // bottom circle; a bottom point when its ray crosses the top plane inside the top.
             let frame = (&center, &e1, &e2);
-            let at_top = rim_ray(&top, RimKind::Outline, &normal, offset, frame).unwrap();
+            let at_top = rim_ray(&top.coords, RimKind::Outline, &plane, frame).unwrap();
             let top_on_outline = (at_top.at_depth(depth) - Point2::origin()).norm() < r;
-            let at_bottom = rim_ray(&bottom, RimKind::Outline, &normal, offset, frame).unwrap();
+            let at_bottom = rim_ray(&bottom.coords, RimKind::Outline, &plane, frame).unwrap();
             let bottom_on_outline = (at_bottom.on_top - Point2::origin()).norm() < r;
             if top_on_outline {
                 rays.push(at_top);
@@ -385,13 +374,13 @@ mod tests {
                 }
             }
         }
-        (rays, normal.into_inner(), offset)
+        rays
     }
 
     #[test]
     fn a_steep_bore_is_recovered_from_its_outline_and_the_top_rim_where_seen() {
         for tilt in [0.0, 20.0, 42.0, 45.0] {
-            let (rays, _, _) = seen(tilt);
+            let rays = seen(tilt);
             let fit = fit_bore_robust(&rays, &CircleFitOptions::default(), None).unwrap();
             assert!(fit.bore.circle.center.coords.norm() < 1e-9, "{tilt}°: {}", fit.bore.circle.center);
             assert!((fit.bore.circle.radius_mm - 4.0).abs() < 1e-9, "{tilt}°: {}", fit.bore.circle.radius_mm);
@@ -402,7 +391,7 @@ mod tests {
     #[test]
     fn without_any_top_rim_behind_the_wall_the_bottom_rim_fixes_that_side() {
         // Only the outline: at 42° its far side is the bottom rim alone.
-        let (rays, _, _) = seen(42.0);
+        let rays = seen(42.0);
         let outline: Vec<RimRay> = rays.into_iter().filter(|r| r.kind == RimKind::Outline).collect();
         let fit = fit_bore_robust(&outline, &CircleFitOptions::default(), None).unwrap();
         assert!(fit.bore.circle.center.coords.norm() < 1e-9, "{}", fit.bore.circle.center);

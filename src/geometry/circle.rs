@@ -29,6 +29,15 @@ impl Default for CircleFitOptions {
     }
 }
 
+impl CircleFitOptions {
+    /// The rejection threshold for these absolute residuals: `reject_sigmas` robust sigmas
+    /// (1.4826 MAD), never below `min_threshold_mm`.
+    pub fn threshold(&self, mut abs_residuals: Vec<f64>) -> f64 {
+        let sigma = 1.4826 * crate::numeric::median(&mut abs_residuals);
+        (self.reject_sigmas * sigma).max(self.min_threshold_mm)
+    }
+}
+
 /// A robust circle fit.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CircleFit {
@@ -101,8 +110,7 @@ pub fn fit_circle_robust(points: &[Point2<f64>], options: &CircleFitOptions) -> 
     for _ in 0..15 {
         let residuals: Vec<f64> =
             points.iter().map(|p| ((p - circle.center).norm() - circle.radius_mm).abs()).collect();
-        let sigma = 1.4826 * crate::numeric::median(&mut residuals.clone());
-        let threshold = (options.reject_sigmas * sigma).max(options.min_threshold_mm);
+        let threshold = options.threshold(residuals.clone());
         let next: Vec<bool> = residuals.iter().map(|r| *r <= threshold).collect();
         if next.iter().filter(|k| **k).count() < 3 {
             return None;

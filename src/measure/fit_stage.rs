@@ -13,7 +13,7 @@ use crate::geometry::circle::CircleFitOptions;
 use crate::geometry::conic::fit_ellipse_paper;
 use crate::numeric::rms;
 use crate::vision::Gray;
-use crate::vision::rim::{RimEdgeKind, RimEdgel, edgel_at, subpixel_rise};
+use crate::vision::rim::{RimEdgeKind, RimEdgel, SAME_EDGE_PX, edgel_at, subpixel_rise};
 use nalgebra::{Point2, Point3, Vector2, Vector3};
 
 /// The hole fitted to the rim, with the rim points it was fitted to.
@@ -83,8 +83,7 @@ impl PlaneFrame {
 
     /// The ray along `direction` (sensor frame, from the origin) in these coordinates.
     pub fn ray(&self, direction: &Vector3<f64>, kind: RimKind) -> Option<RimRay> {
-        let n = self.plane.normal.into_inner();
-        rim_ray(direction, kind, &n, self.plane.offset_mm, (&self.origin.coords, &self.e1, &self.e2))
+        rim_ray(direction, kind, &self.plane, (&self.origin, &self.e1, &self.e2))
     }
 
     /// The point of plane coordinates `p` at `depth_mm` below the plane, mm, sensor frame.
@@ -119,9 +118,7 @@ pub fn fit_hole(
     let frame = PlaneFrame::of(plane);
     let (rim_in_sensor, rim_px, fit) = match options.method {
         Method::Robust => {
-            let edgels: Vec<RimEdgel> =
-                rim.edgels.iter().filter(|e| e.kind != RimEdgeKind::FaintTop).copied().collect();
-            let (rays, pixels) = rim_rays(calib, &frame, &edgels);
+            let (rays, pixels) = rim_rays(calib, &frame, &rim.edgels);
             let first = fit_bore_robust(&rays, &CircleFitOptions::default(), None)
                 .ok_or_else(|| fit_failed("the rim circle fit did not converge"))?;
             // Second pass: the rims again, across the edges along the normals of the fitted
@@ -170,8 +167,7 @@ pub fn fit_hole(
 /// rim all round) or the fit fails.
 pub fn top_rim_shape(calib: &SensorCalibration, plane: &Plane, rim: &TopRim) -> Option<RimShape> {
     let frame = PlaneFrame::of(plane);
-    let edgels: Vec<RimEdgel> = rim.edgels.iter().filter(|e| e.kind != RimEdgeKind::FaintTop).copied().collect();
-    let (rays, _) = rim_rays(calib, &frame, &edgels);
+    let (rays, _) = rim_rays(calib, &frame, &rim.edgels);
     let fit = fit_bore_robust(&rays, &CircleFitOptions::default(), None)?;
     fit.bore.depth_mm?;
     let hole = rim_fit(&frame, fit).hole;
@@ -179,13 +175,17 @@ pub fn top_rim_shape(calib: &SensorCalibration, plane: &Plane, rim: &TopRim) -> 
     Some(RimShape::from_polyline(calib.camera.project(&hole.center_in_sensor)?, &outline))
 }
 
-/// The edgels' rays in the plane's coordinates, with their pixels (edgels whose rays miss the
-/// plane left out).
+/// The edgels' rays in the plane's coordinates, with their pixels (faint top-rim edgels, and
+/// edgels whose rays miss the plane, left out).
 fn rim_rays(calib: &SensorCalibration, frame: &PlaneFrame, edgels: &[RimEdgel]) -> (Vec<RimRay>, Vec<Point2<f64>>) {
     edgels
         .iter()
         .filter_map(|e| {
-            let kind = if e.kind == RimEdgeKind::Outline { RimKind::Outline } else { RimKind::Top };
+            let kind = match e.kind {
+                RimEdgeKind::Outline => RimKind::Outline,
+                RimEdgeKind::Top => RimKind::Top,
+                RimEdgeKind::FaintTop => return None,
+            };
             let ray = calib.camera.ray_in_sensor(e.pixel).and_then(|d| frame.ray(&d, kind))?;
             Some((ray, e.pixel))
         })
@@ -286,9 +286,6 @@ fn refine_bore(
     }
     (edgels, angles_found)
 }
-
-/// Two edges nearer than this across the rim are one, px.
-const SAME_EDGE_PX: f64 = 1.5;
 
 /// The centroid of a polyline's points, px (the origin without points).
 fn centroid(polyline: &[Option<Point2<f64>>]) -> Vector2<f64> {

@@ -247,7 +247,7 @@ fn plane_covariance(
         let normal = Unit::new_normalize(frame.normal + frame.e1 * a + frame.e2 * b);
         Plane::through(&(centroid + frame.normal * delta), normal)
     };
-    let hole = |p: &Plane| hole_on_rays(frame, p, &held.rays, held);
+    let hole = |p: &Plane| hole_on_rays(frame, p, &held.rays, &held.branches, held.bore);
     let steps = [1e-6, 1e-6, 1e-5];
     let mut jacobian = SMatrix::<f64, 6, 3>::zeros();
     for (k, h) in steps.iter().enumerate() {
@@ -293,11 +293,17 @@ fn rays_on(frame: &HoleFrame, plane: &Plane, rays: &[Point3<f64>]) -> Option<(Ve
 }
 
 /// The hole the rays (points whose rays start at the sensor origin) give on `plane`: the
-/// bore fitted in it with each ray on its held rim (Gauss-Newton from the held bore), as
+/// bore fitted in it with each ray on its rim of `branches` (Gauss-Newton from `start`), as
 /// quantities in `frame`.
-fn hole_on_rays(frame: &HoleFrame, plane: &Plane, rays: &[Point3<f64>], held: &HeldRim) -> Option<Quantities> {
+fn hole_on_rays(
+    frame: &HoleFrame,
+    plane: &Plane,
+    rays: &[Point3<f64>],
+    branches: &[RimBranch],
+    start: Bore,
+) -> Option<Quantities> {
     let (local, coords) = rays_on(frame, plane, rays)?;
-    let bore = fit_bore_fixed(&local, &held.branches, &vec![true; local.len()], held.bore)?;
+    let bore = fit_bore_fixed(&local, branches, &vec![true; local.len()], start)?;
     let center = coords.point(&bore.circle.center, 0.0);
     Some(frame.quantities(&center, 2.0 * bore.circle.radius_mm, &plane.normal))
 }
@@ -365,9 +371,8 @@ fn calibration_covariance(
     let rim_px: Vec<Point2<f64>> =
         fitted.rim_px.iter().zip(&fitted.inliers).filter(|(_, k)| **k).map(|(p, _)| *p).collect();
     let rim_px = every_nth(&rim_px, CALIBRATION_RIM_POINTS);
-    let held =
-        HeldRim { branches: every_nth(&held.branches, CALIBRATION_RIM_POINTS), rays: Vec::new(), bore: held.bore };
-    let through = |c: &SensorCalibration| hole_through(c, frame, &laser, &rim_px, &held);
+    let branches = every_nth(&held.branches, CALIBRATION_RIM_POINTS);
+    let through = |c: &SensorCalibration| hole_through(c, frame, &laser, &rim_px, &branches, held.bore);
     let m = stated.parameters.len();
     let mut jacobian = nalgebra::DMatrix::<f64>::zeros(6, m);
     for (k, parameter) in stated.parameters.iter().enumerate() {
@@ -402,13 +407,15 @@ fn every_nth<T: Copy>(points: &[T], max: usize) -> Vec<T> {
 }
 
 /// The hole a calibration gives the pixels: the laser pixels' rays on their sheets, the plane
-/// through them (total least squares), the rim pixels' rays on it, the circle fitted there.
+/// through them (total least squares), the rim pixels' rays on it, the bore fitted there
+/// with each on its rim of `branches`.
 fn hole_through(
     calib: &SensorCalibration,
     frame: &HoleFrame,
     laser: &[Vec<Point2<f64>>],
     rim_px: &[Point2<f64>],
-    held: &HeldRim,
+    branches: &[RimBranch],
+    start: Bore,
 ) -> Option<Quantities> {
     let cam = &calib.camera;
     let mut points = Vec::new();
@@ -425,7 +432,7 @@ fn hole_through(
     };
     let rays: Vec<Point3<f64>> =
         rim_px.iter().map(|px| cam.ray_in_sensor(*px).map(Point3::from)).collect::<Option<_>>()?;
-    hole_on_rays(frame, &plane, &rays, held)
+    hole_on_rays(frame, &plane, &rays, branches, start)
 }
 
 #[cfg(test)]

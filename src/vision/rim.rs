@@ -107,13 +107,6 @@ pub struct RimTrace {
     pub rays_without_edge: usize,
 }
 
-impl RimTrace {
-    /// The outline edgels (one per ray that found an edge).
-    pub fn outline_count(&self) -> usize {
-        self.edgels.iter().filter(|e| e.kind == RimEdgeKind::Outline).count()
-    }
-}
-
 /// Traces the rim along `options.rays` rays.
 pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTrace {
     let span = search.surface_level - search.dark_level;
@@ -249,8 +242,8 @@ impl Ray {
     }
 }
 
-/// Two edges nearer than this along a ray are one, px.
-const SAME_EDGE_PX: f64 = 1.5;
+/// Two edges nearer than this across the rim are one, px.
+pub const SAME_EDGE_PX: f64 = 1.5;
 
 /// The edgel at `r_edge` along `dir` from `origin`, with its levels.
 pub fn edgel_at(
@@ -322,38 +315,6 @@ pub fn subpixel_rise(
         swr += w * radius_of(j);
     }
     (sw > 0.0).then(|| swr / sw)
-}
-
-/// Re-locates the top rim along the outward normals of a predicted rim curve (a closed
-/// polyline, px): for each point, the rise within `reach_px` of it along its normal. Profiles
-/// across the edge, rather than along rays that meet a tilted hole's ellipse obliquely, are
-/// the sharpest and least biased the image offers.
-pub fn refine_along_normals(
-    img: &Gray,
-    predicted: &[Point2<f64>],
-    reach_px: f64,
-    options: &RimOptions,
-) -> Vec<RimEdgel> {
-    let n = predicted.len();
-    let clip = img.full_scale - 0.5;
-    let centroid = predicted.iter().fold(Vector2::zeros(), |a, p| a + p.coords) / n.max(1) as f64;
-    let mut edgels = Vec::with_capacity(n);
-    for k in 0..n {
-        let tangent = predicted[(k + 1) % n] - predicted[(k + n - 1) % n];
-        let mut normal = Vector2::new(tangent.y, -tangent.x);
-        if normal.norm() < 1e-9 {
-            continue;
-        }
-        normal.normalize_mut();
-        if normal.dot(&(predicted[k].coords - centroid)) < 0.0 {
-            normal = -normal;
-        }
-        if let Some(r) = subpixel_rise(img, predicted[k], normal, -reach_px, reach_px, options.fine_step_px) {
-            let angle = normal.y.atan2(normal.x);
-            edgels.push(edgel_at(img, predicted[k], normal, r, angle, clip, RimEdgeKind::Outline));
-        }
-    }
-    edgels
 }
 
 #[cfg(test)]
