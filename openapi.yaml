@@ -930,6 +930,8 @@ components:
         rim_points: { type: integer }
         rim_points_used: { type: integer }
         rim_coverage: { type: number, description: Fraction of 10° sectors of the rim holding used points. }
+        rim_hidden_fraction: { type: number, description: "Fraction of 10° sectors of the rim where the edge traced lies off the rim fitted to it as a whole: not the rim, which something on the surface (a dark film, dirt) hides there (0 for the paper's method). Over 1 - min_rim_coverage is refused as rim_coverage_low." }
+        rim_hidden_offset_um: { type: number, description: "The largest offset of such a sector's traced edge from the fitted rim, µm (outside positive)." }
         fit_rms_um: { type: number }
         rim_contrast_dn: { type: number }
         rim_clipped_fraction: { type: number }

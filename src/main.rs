@@ -1,7 +1,7 @@
 //! `holesight`: the command line. Configuration, wiring and output; the only user of anyhow.
 
 use anyhow::{Context, Result, bail};
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use holesight::app::{Inspector, InspectorParts, Limits};
 use holesight::calib::SensorCalibration;
 use holesight::dataset::CaptureOutcome;
@@ -506,6 +506,41 @@ struct SynthPlateArgs {
     /// Laser stripe peak on a frontal plate at 100 mm, grey levels (above 255 the core saturates).
     #[arg(long, default_value_t = holesight::synth::plate::RenderOptions::default().laser_peak_dn)]
     laser_peak_dn: f64,
+    /// The top face's finish: clean (the samples' plastic) or sheet-metal (seeded laser
+    /// speckle of a 20 µm grain, a ±8 % mottled coating, scratches across and beside the rim,
+    /// oil droplets with glints).
+    #[arg(long, value_enum, default_value_t = SurfaceArg::Clean)]
+    surface: SurfaceArg,
+    /// A dark oil film over this many degrees of the rim's surroundings (0: none), out to 1.5
+    /// mm beyond the rim; it hides the rim there.
+    #[arg(long, default_value_t = 0.0)]
+    oil_film_deg: f64,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum SurfaceArg {
+    Clean,
+    SheetMetal,
+}
+
+impl SynthPlateArgs {
+    /// The finish of a capture's top face (seeded by the capture's noise seed).
+    fn finish(&self, seed: u64, diameter_mm: f64) -> Option<holesight::synth::surface::SurfaceFinish> {
+        use holesight::synth::surface::{OilFilm, SurfaceFinish};
+        let mut finish = match self.surface {
+            SurfaceArg::Clean => SurfaceFinish::clean(),
+            SurfaceArg::SheetMetal => SurfaceFinish::seeded(seed, diameter_mm),
+        };
+        if self.oil_film_deg > 0.0 {
+            finish.film = Some(OilFilm {
+                from_deg: 0.0,
+                span_deg: self.oil_film_deg.min(360.0),
+                outer_radius_mm: diameter_mm / 2.0 + 1.5,
+                albedo_factor: 0.08,
+            });
+        }
+        (finish != SurfaceFinish::clean()).then_some(finish)
+    }
 }
 
 fn parse_pixel(s: &str) -> std::result::Result<Point2<f64>, String> {
@@ -613,7 +648,7 @@ fn run_synth_plate(args: &SynthPlateArgs) -> Result<ExitCode> {
         write_plate_dataset,
     };
     let calib = load_calib(&args.calib)?;
-    let cases = match args.count {
+    let mut cases = match args.count {
         Some(n) => seeded_plate_set(&calib, n, args.seed),
         None => {
             let params = PlateParams {
@@ -637,6 +672,9 @@ fn run_synth_plate(args: &SynthPlateArgs) -> Result<ExitCode> {
             vec![PlateCase { id: "P001".into(), scene, options }]
         }
     };
+    for case in &mut cases {
+        case.scene.finish = args.finish(case.options.seed, case.scene.diameter_mm);
+    }
     let name = args.out.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "synthetic".into());
     let dataset = write_plate_dataset(&args.out, &name, &calib, &cases)
         .with_context(|| format!("writing {}", args.out.display()))?;

@@ -280,6 +280,8 @@ fields!(
         rim_points,
         rim_points_used,
         rim_coverage,
+        rim_hidden_fraction,
+        rim_hidden_offset_um,
         fit_rms_um,
         rim_contrast_dn,
         rim_clipped_fraction,
@@ -351,6 +353,8 @@ mod tests {
             rim_points: _,
             rim_points_used: _,
             rim_coverage: _,
+            rim_hidden_fraction: _,
+            rim_hidden_offset_um: _,
             fit_rms_um: _,
             rim_contrast_dn: _,
             rim_clipped_fraction: _,
@@ -374,7 +378,7 @@ mod tests {
         } = Timings::default();
         let d = Diagnostics { rim_points: 7, warnings: vec!["w".into()], ..Diagnostics::default() };
         let json = serde_json::to_value(&d).unwrap();
-        assert_eq!(json.as_object().unwrap().len(), 16);
+        assert_eq!(json.as_object().unwrap().len(), 18);
         assert_eq!((json["rim_points"].as_u64(), json["warnings"][0].as_str()), (Some(7), Some("w")));
         assert_eq!(json["laser_y"].as_object().unwrap().len(), 5);
         assert!(json["laser_x"]["gap_mismatch_px"].is_null());

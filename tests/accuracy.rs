@@ -11,6 +11,7 @@ use holesight::measure::uncertainty::{HoleUncertainty, method_at};
 use holesight::measure::{MeasureOptions, Method, measure};
 use holesight::numeric::{mean, rms};
 use holesight::synth::plate::RenderOptions;
+use holesight::synth::surface::SurfaceFinish;
 use holesight::synth::{PlateCase, PlateParams, SetSpec, scene_from_params, seeded_plate_set, seeded_plate_set_with};
 use holesight::vision::Gray;
 use holesight::wire::MeasurementRecord;
@@ -32,11 +33,11 @@ const NORMAL_MAX_DEG: f64 = 0.006;
 const BIAS_UM: f64 = 0.2;
 /// Seeded set, the paper's method: RMS of the 3D centre error (measured 0.22 µm).
 const PAPER_CENTER_RMS_UM: f64 = 0.7;
-/// Mitsuba renders: worst 3D centre error (measured 0.06-0.43 µm).
+/// Mitsuba renders: worst 3D centre error (measured 0.04-0.31 µm).
 const MITSUBA_CENTER_MAX_UM: f64 = 1.3;
-/// ... worst diameter error (measured at most 0.19 µm).
+/// ... worst diameter error (measured at most 0.20 µm).
 const MITSUBA_DIAMETER_MAX_UM: f64 = 0.6;
-/// ... worst normal error (measured at most 0.004°).
+/// ... worst normal error (measured at most 0.0007°).
 const MITSUBA_NORMAL_MAX_DEG: f64 = 0.012;
 
 struct Rendered {
@@ -69,6 +70,8 @@ struct Errors {
     normal_deg: f64,
     /// The centre error along the true normal, µm.
     along_normal_um: f64,
+    /// The stated standard uncertainty of the centre along the normal, µm.
+    stated_along_normal_um: f64,
 }
 
 impl Errors {
@@ -123,6 +126,34 @@ fn steep() -> &'static [Rendered] {
     })
 }
 
+/// Sheet metal (`SurfaceFinish::seeded`: speckle of a 20 µm grain, a ±8 % mottle, scratches
+/// across and beside the rim, oil droplets with glints): 24 views of the core set's kind
+/// (diameters 5-14 mm, tilts 0-35°, 92-108 mm, plates 1-3 mm), the laser's core saturating.
+fn sheet_metal() -> &'static [Rendered] {
+    static SET: OnceLock<Vec<Rendered>> = OnceLock::new();
+    SET.get_or_init(|| {
+        let calib = common::calib("sensor.toml");
+        let mut rng = holesight::numeric::rng::SplitMix64::new(99);
+        let cases: Vec<PlateCase> = (0..24)
+            .map(|k| {
+                let params = PlateParams {
+                    diameter_mm: rng.range(5.0, 14.0),
+                    thickness_mm: rng.range(1.0, 3.0),
+                    tilt_deg: rng.range(0.0, 35.0),
+                    tilt_azimuth_deg: rng.range(0.0, 360.0),
+                    distance_mm: rng.range(92.0, 108.0),
+                    offset_px: [rng.range(-40.0, 40.0), rng.range(-40.0, 40.0)],
+                };
+                let mut scene = scene_from_params(&calib, &params);
+                scene.finish = Some(SurfaceFinish::seeded(k as u64 + 1, params.diameter_mm));
+                let options = RenderOptions { seed: 500 + k as u64, laser_peak_dn: 400.0, ..RenderOptions::default() };
+                PlateCase { id: format!("M{:02}", k + 1), scene, options }
+            })
+            .collect();
+        vec![render(calib, cases)]
+    })
+}
+
 /// The cases rendered for `calib`, in parallel.
 fn render(calib: SensorCalibration, cases: Vec<PlateCase>) -> Rendered {
     let cases = cases
@@ -158,6 +189,7 @@ fn errors_of(sets: &'static [Rendered], method: Method) -> Vec<Result<Errors, St
                         normal_deg: common::angle_deg([n.x, n.y, n.z], truth.normal),
                         along_normal_um: 1000.0
                             * (0..3).map(|k| (c[k] - truth.center_mm[k]) * truth.normal[k]).sum::<f64>(),
+                        stated_along_normal_um: m.uncertainty.total.center_along_normal_um,
                     })
                 })
                 .collect::<Vec<_>>()
@@ -219,6 +251,40 @@ fn seeded_set_meets_the_accuracy_bounds_and_beats_the_paper() {
     assert!(paper_rms <= PAPER_CENTER_RMS_UM, "paper's method: centre RMS {paper_rms} um");
     assert!(robust_on_same <= paper_rms, "the default must be at least as accurate as the paper's method");
     assert_within_the_method_uncertainty(&robust, "seeded set");
+}
+
+#[test]
+fn sheet_metal_with_laser_speckle_is_measured_within_half_a_micrometre() {
+    let all: Vec<Errors> = errors_of(sheet_metal(), Method::Robust).into_iter().map(|e| e.unwrap()).collect();
+    for e in &all {
+        println!(
+            "{}: centre {:.3} um (along the normal {:+.3}), diameter {:+.3} um",
+            e.id, e.center_um, e.along_normal_um, e.diameter_um
+        );
+    }
+    let centre_rms = rms(all.iter().map(|e| e.center_um));
+    let worst = all.iter().map(|e| e.center_um).fold(0.0, f64::max);
+    let along = rms(all.iter().map(|e| e.along_normal_um));
+    let inplane = rms(all.iter().map(Errors::inplane_per_axis_um));
+    let worst_d = all.iter().map(|e| e.diameter_um.abs()).fold(0.0, f64::max);
+    println!(
+        "sheet metal: centre RMS {centre_rms:.3} um, worst {worst:.3} um; RMS per in-plane coordinate {inplane:.3} um, along the normal {along:.3} um; diameter worst {worst_d:.3} um"
+    );
+    // The bound (measured 0.41 um RMS, 0.83 um worst).
+    assert!(centre_rms <= 0.5, "centre RMS {centre_rms} um");
+    // Speckle is a random error the plane's covariance sees in its residuals: the error along
+    // the normal over its stated uncertainty.
+    let z: Vec<f64> = all.iter().map(|e| e.along_normal_um / e.stated_along_normal_um).collect();
+    let within = z.iter().filter(|z| z.abs() <= 3.0).count();
+    println!(
+        "sheet metal: error along the normal over its uncertainty: RMS {:.2}, within 3 sigma {within} of {}",
+        rms(z.iter().copied()),
+        z.len()
+    );
+    // Measured: RMS 0.55, all 24 within 3 sigma (the budget states more than speckle costs).
+    assert!(within * 100 >= z.len() * 95, "{within} of {} within 3 sigma", z.len());
+    assert!(worst <= CENTER_MAX_UM, "worst centre error {worst} um");
+    assert!(worst_d <= DIAMETER_MAX_UM, "worst diameter error {worst_d} um");
 }
 
 #[test]
@@ -293,6 +359,7 @@ fn mitsuba_sensor_renders_are_measured_within_a_micrometre() {
             diameter_um: diameter,
             normal_deg: normal,
             along_normal_um: 1000.0 * (0..3).map(|k| (c[k] - truth.center_mm[k]) * truth.normal[k]).sum::<f64>(),
+            stated_along_normal_um: record.uncertainty.budget.total.center_along_normal_um,
         });
     }
     assert_within_the_method_uncertainty(&all.iter().collect::<Vec<_>>(), "Mitsuba sensor/");

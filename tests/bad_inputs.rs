@@ -7,6 +7,7 @@ use holesight::calib::SensorCalibration;
 use holesight::measure::record::{DEFAULT_MAX_PIXELS, measure_capture};
 use holesight::measure::{ErrorKind, MeasureError, MeasureOptions, Stage};
 use holesight::synth::plate::{PlateHole, PlateScene, RenderOptions, RenderedCapture, render};
+use holesight::synth::surface::{OilFilm, SurfaceFinish};
 use holesight::synth::{PlateParams, scene_from_params};
 use holesight::vision::Gray;
 use holesight::wire::MeasurementRecord;
@@ -186,4 +187,33 @@ fn sixteen_bit_and_tiff_images_measure_the_same() {
         assert!(common::dist_um(m.center_in_sensor_mm, eight.center_in_sensor_mm) < 0.05, "{format:?}");
         assert_eq!(m.diagnostics.full_scale_dn, 65535.0);
     }
+}
+
+/// The taught case on sheet metal (speckle, mottle, scratches, droplets) with a dark oil film
+/// over `span_deg` of the rim's surroundings, out to 1.5 mm beyond the rim.
+fn under_a_film(span_deg: f64) -> RenderedCapture {
+    let mut scene = taught();
+    let mut finish = SurfaceFinish::seeded(4, scene.diameter_mm);
+    finish.film = Some(OilFilm { from_deg: 40.0, span_deg, outer_radius_mm: 5.5, albedo_factor: 0.08 });
+    scene.finish = Some(finish);
+    render(&calib(), &scene, &RenderOptions::default())
+}
+
+#[test]
+fn a_rim_hidden_by_a_dark_oil_film_is_refused_for_its_rim() {
+    // Over 200° the film's edge is what the tracer finds: not one circle with the rest of the
+    // rim. Refused for the rim, not as a robot that moved (the laser gap disagrees too).
+    let err = expect_error(
+        &under_a_film(200.0),
+        Stage::QualityGate,
+        ErrorKind::RimCoverageLow,
+        "the edge traced lies off the rim fitted to it",
+    );
+    assert!(err.message.contains("something on the surface (a dark film, dirt) hides it"), "{err}");
+    let seen = err.seen.expect("a gate refusal carries what was seen");
+    assert!(
+        seen.diagnostics.rim_hidden_fraction > 0.4 && seen.diagnostics.rim_hidden_offset_um > 300.0,
+        "{:?}",
+        seen.diagnostics
+    );
 }

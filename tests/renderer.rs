@@ -5,6 +5,7 @@ mod common;
 
 use holesight::calib::SensorCalibration;
 use holesight::synth::plate::{PlateScene, RenderOptions, render};
+use holesight::synth::surface::SurfaceFinish;
 use holesight::vision::Gray;
 use nalgebra::{Point3, Unit, Vector3};
 
@@ -90,4 +91,48 @@ fn rendering_is_deterministic_for_a_seed() {
     assert_eq!(a, b);
     let other = render(&calib, &scene, &RenderOptions { seed: 43, ..RenderOptions::default() });
     assert_ne!(a.led, other.led, "another seed gives other noise");
+}
+
+/// The stripe of laser x on a frontal plate at 100 mm (no hole), with the renderer's noise and
+/// blur, a peak of 60 DN (nothing clips): per column away from the image border, the grey level
+/// at the stripe's centre row and the stripe's sum across, above the ambient level.
+fn stripe_columns(finish: Option<SurfaceFinish>) -> (Vec<f64>, Vec<f64>) {
+    let mut scene = PlateScene::new(Point3::new(0.0, 0.0, 100.0), Unit::new_normalize(-Vector3::z()), 0.0, 2.0);
+    scene.finish = finish;
+    let laser = render(&calib(), &scene, &RenderOptions { laser_peak_dn: 60.0, ..RenderOptions::default() }).laser;
+    // Laser x: 2 y + z = 100 meets z = 100 at y = 0: the stripe is on the centre row (515).
+    let (mut core, mut sums) = (Vec::new(), Vec::new());
+    for u in (100..550).chain(750..1200) {
+        let at = |v: usize| f64::from(laser.data[v * laser.width + u]) - 5.0;
+        core.push(at(515));
+        sums.push((505..=525).map(at).sum());
+    }
+    (core, sums)
+}
+
+fn contrast(values: &[f64]) -> f64 {
+    let mean = values.iter().sum::<f64>() / values.len() as f64;
+    (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt() / mean
+}
+
+#[test]
+fn speckle_gives_the_stripe_the_contrast_of_a_real_laser() {
+    // Clean plastic: the stripe's level varies only by the camera noise.
+    let (core, sums) = stripe_columns(None);
+    assert!(contrast(&core) < 0.1 && contrast(&sums) < 0.05, "{} {}", contrast(&core), contrast(&sums));
+    // Fully developed speckle of a 20 µm grain, integrated over 19 µm pixels and the lens blur:
+    // a pixel of the stripe's core varies by about 0.6, the stripe's sum across a column (the
+    // light a column's centre is found from, more grains) by about 0.3.
+    let finish = SurfaceFinish { speckle_grain_mm: 0.02, seed: 9, ..SurfaceFinish::clean() };
+    let (core, sums) = stripe_columns(Some(finish.clone()));
+    println!("speckle contrast: core {:.3}, sum across {:.3}", contrast(&core), contrast(&sums));
+    assert!((0.5..0.75).contains(&contrast(&core)), "core contrast {}", contrast(&core));
+    assert!((0.22..0.4).contains(&contrast(&sums)), "sum contrast {}", contrast(&sums));
+    // The mean is the clean stripe's (speckle moves light about, it does not absorb it).
+    let (_, clean_sums) = stripe_columns(None);
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    assert!((mean(&sums) / mean(&clean_sums) - 1.0).abs() < 0.05, "{} {}", mean(&sums), mean(&clean_sums));
+    // A coarser grain (fewer grains per pixel) gives more contrast.
+    let (coarse, _) = stripe_columns(Some(SurfaceFinish { speckle_grain_mm: 0.04, ..finish }));
+    assert!(contrast(&coarse) > contrast(&core) + 0.1, "{} {}", contrast(&coarse), contrast(&core));
 }

@@ -19,6 +19,7 @@
 
 use super::Plane;
 use super::circle::{Circle, CircleFitOptions};
+use crate::numeric::median;
 use nalgebra::{Matrix3, Matrix4, Point2, Point3, Vector2, Vector3, Vector4};
 
 /// What a rim point is known to be.
@@ -79,6 +80,74 @@ pub struct BoreFit {
     pub branches: Vec<RimBranch>,
     /// RMS of the inliers' residuals, mm.
     pub rms_mm: f64,
+    /// The 10° sectors left out because their points lay off the bore as a whole.
+    pub hidden_sectors: usize,
+}
+
+/// A 10° sector of traced rim points whose median residual about a bore is beyond this (and
+/// beyond 8 times the edge's own noise) is not on that bore's rim, mm.
+pub const SECTOR_OFF_MM: f64 = 0.03;
+
+/// The 10° sectors (around a bore's centre) of traced rim points that lie off the bore as a
+/// whole: what was traced there is not its rim.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SectorsOff {
+    /// Sectors whose points' median residual is beyond the tolerance.
+    pub off: usize,
+    /// The largest median residual of a sector, mm (signed: outside positive).
+    pub worst_mm: f64,
+    /// The tolerance: [`SECTOR_OFF_MM`] or 8 times the edge's noise, mm.
+    pub tolerance_mm: f64,
+}
+
+/// Per 10° sector of the points (each on the branch `bore` gives it) their median residual
+/// about `bore`, mm (its top-rim points' where it has two; `None` for fewer than three points),
+/// and the tolerance: a sector lies off the bore as a whole when its median residual is beyond
+/// [`SECTOR_OFF_MM`] and 8 times the edge's own noise, the robust sigma of the differences
+/// between neighbouring points' residuals (of one kind, in angle order) over √2, which a fit
+/// pulled off the rim does not change. A rim hidden over an arc by something on the surface (a
+/// dark film, dirt) is traced at that thing's edge there: its sectors lie off any one circle
+/// through the rest.
+fn sector_medians(rays: &[RimRay], bore: &Bore) -> ([Option<f64>; 36], f64) {
+    let mut by_angle: Vec<(RimKind, f64, f64)> = rays
+        .iter()
+        .map(|r| {
+            let d = r.on_top - bore.circle.center;
+            (r.kind, d.y.atan2(d.x), branch_residual(r, bore).0)
+        })
+        .collect();
+    // Neighbours of one kind: the outline and the top-rim edgel of one ray are two edges.
+    by_angle.sort_by(|a, b| (a.0 == RimKind::Top).cmp(&(b.0 == RimKind::Top)).then(a.1.total_cmp(&b.1)));
+    let mut steps: Vec<f64> =
+        by_angle.windows(2).filter(|w| w[0].0 == w[1].0).map(|w| (w[1].2 - w[0].2).abs()).collect();
+    let noise = if steps.is_empty() { 0.0 } else { 1.4826 * median(&mut steps) / std::f64::consts::SQRT_2 };
+    let tolerance_mm = SECTOR_OFF_MM.max(8.0 * noise);
+    // Per sector its top-rim points where it has two (as in the fit, the outline there is the
+    // bottom rim, which the fit leaves out), else all its points.
+    let mut by_sector: [(Vec<f64>, Vec<f64>); 36] = std::array::from_fn(|_| (Vec::new(), Vec::new()));
+    for (kind, angle, residual) in by_angle {
+        let (all, top) = &mut by_sector[((angle.to_degrees().rem_euclid(360.0) / 10.0) as usize).min(35)];
+        all.push(residual);
+        if kind == RimKind::Top {
+            top.push(residual);
+        }
+    }
+    let medians = by_sector.map(|(mut all, mut top)| match top.len() {
+        2.. => Some(median(&mut top)),
+        _ => (all.len() >= 3).then(|| median(&mut all)),
+    });
+    (medians, tolerance_mm)
+}
+
+/// [`sector_medians`] summed up: how many sectors lie off `bore`, the worst offset.
+pub fn sectors_off(rays: &[RimRay], bore: &Bore) -> SectorsOff {
+    let (medians, tolerance_mm) = sector_medians(rays, bore);
+    let medians = medians.iter().flatten();
+    SectorsOff {
+        off: medians.clone().filter(|m| m.abs() > tolerance_mm).count(),
+        worst_mm: medians.copied().fold(0.0, |w, m| if m.abs() > w.abs() { m } else { w }),
+        tolerance_mm,
+    }
 }
 
 /// The deepest bore considered, mm (a car-body sheet is a few millimetres thick).
@@ -221,7 +290,46 @@ fn start_bore(rays: &[RimRay]) -> Option<Bore> {
 /// Robust bore fit from `start` (or from [`start_bore`]): alternately Gauss-Newton with each
 /// point on its branch, the bottom rim dropped where the top rim is seen, and trimming at
 /// `options.reject_sigmas` robust sigmas, until the points used are stable.
+///
+/// Then whole sectors: where the points of 10° sectors lie off the bore as a whole
+/// ([`sectors_off`]), something on the surface hid the rim there (a dark film, dirt: its edge
+/// was traced) and pulled the fit. Those sectors are left out, the worst first (within half
+/// the worst offset), and the bore fitted again, until every sector left lies on it or more
+/// than half the rim is left out; [`BoreFit::hidden_sectors`] counts them.
 pub fn fit_bore_robust(rays: &[RimRay], options: &CircleFitOptions, start: Option<Bore>) -> Option<BoreFit> {
+    let mut fit = fit_bore_trimmed(rays, options, start, &vec![false; rays.len()])?;
+    let mut hidden = [false; 36];
+    for _ in 0..12 {
+        let (medians, tolerance) = sector_medians(rays, &fit.bore);
+        let open = |s: usize| if hidden[s] { None } else { medians[s] };
+        let worst = (0..36).filter_map(open).fold(0f64, |w, m| w.max(m.abs()));
+        if worst <= tolerance || hidden.iter().filter(|h| **h).count() > 18 {
+            break;
+        }
+        let off: Vec<usize> =
+            (0..36).filter(|&s| open(s).is_some_and(|m| m.abs() > tolerance.max(0.5 * worst))).collect();
+        off.into_iter().for_each(|s| hidden[s] = true);
+        let banned: Vec<bool> = rays.iter().map(|r| hidden[sector_of(&r.on_top, &fit.bore)]).collect();
+        fit = fit_bore_trimmed(rays, options, Some(fit.bore), &banned)?;
+    }
+    fit.hidden_sectors = hidden.iter().filter(|h| **h).count();
+    Some(fit)
+}
+
+/// The 10° sector (around the bore's centre) of a point's crossing of the surface plane.
+fn sector_of(on_top: &Point2<f64>, bore: &Bore) -> usize {
+    let d = on_top - bore.circle.center;
+    ((d.y.atan2(d.x).to_degrees().rem_euclid(360.0) / 10.0) as usize).min(35)
+}
+
+/// [`fit_bore_robust`] before the sectors' test, the `banned` points never used (nor counted
+/// in the trimming threshold).
+fn fit_bore_trimmed(
+    rays: &[RimRay],
+    options: &CircleFitOptions,
+    start: Option<Bore>,
+    banned: &[bool],
+) -> Option<BoreFit> {
     let mut bore = match start {
         Some(b) => b,
         None => start_bore(rays)?,
@@ -238,8 +346,9 @@ pub fn fit_bore_robust(rays: &[RimRay], options: &CircleFitOptions, start: Optio
                 res
             })
             .collect();
-        let threshold = options.threshold(residuals.iter().map(|r| r.abs()).collect());
-        let mut next: Vec<bool> = residuals.iter().map(|r| r.abs() <= threshold).collect();
+        let threshold =
+            options.threshold(residuals.iter().zip(banned).filter(|(_, b)| !**b).map(|(r, _)| r.abs()).collect());
+        let mut next: Vec<bool> = residuals.iter().zip(banned).map(|(r, b)| !b && r.abs() <= threshold).collect();
         drop_bottom_where_top_is_seen(rays, &branches, &mut next, &bore);
         if next.iter().filter(|k| **k).count() < 4 {
             return None;
@@ -273,16 +382,13 @@ pub fn fit_bore_robust(rays: &[RimRay], options: &CircleFitOptions, start: Optio
         .filter(|(_, k)| **k)
         .map(|((r, b), _)| residual_gradient(r, *b, &bore).0.powi(2))
         .fold((0.0, 0usize), |(s, n), r2| (s + r2, n + 1));
-    Some(BoreFit { bore, inliers: keep, branches, rms_mm: (sum / count.max(1) as f64).sqrt() })
+    Some(BoreFit { bore, inliers: keep, branches, rms_mm: (sum / count.max(1) as f64).sqrt(), hidden_sectors: 0 })
 }
 
 /// Unselects the bottom-rim points in the 10° sectors (around the centre) where the top rim
 /// is seen: at least two top-rim points kept there.
 fn drop_bottom_where_top_is_seen(rays: &[RimRay], branches: &[RimBranch], keep: &mut [bool], bore: &Bore) {
-    let sector = |p: Point2<f64>| {
-        let d = p - bore.circle.center;
-        ((d.y.atan2(d.x).to_degrees().rem_euclid(360.0) / 10.0) as usize).min(35)
-    };
+    let sector = |p: Point2<f64>| sector_of(&p, bore);
     let mut top = [0usize; 36];
     for ((ray, branch), k) in rays.iter().zip(branches).zip(keep.iter()) {
         if *k && *branch == RimBranch::Top {

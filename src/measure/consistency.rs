@@ -1,4 +1,4 @@
-//! Stage 6a: the two images must agree. Where a laser line crosses the hole, its stripe on
+//! Stage 6b: the two images must agree. Where a laser line crosses the hole, its stripe on
 //! the surface must stop at the rim seen in the LED image: no stripe centre on the surface
 //! plane can lie inside the hole. A robot that moved between the shots shifts the LED rim
 //! against the laser gap, and one end of the gap then lies inside it. (Stripe centres on the

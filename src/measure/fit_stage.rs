@@ -8,7 +8,7 @@ use super::rim_stage::{RimShape, TopRim};
 use super::{ErrorKind, MeasureError, MeasureOptions, Method, SensorHole, Stage};
 use crate::calib::SensorCalibration;
 use crate::geometry::Plane;
-use crate::geometry::bore::{Bore, BoreFit, RimBranch, RimKind, RimRay, fit_bore_robust, rim_ray};
+use crate::geometry::bore::{Bore, BoreFit, RimBranch, RimKind, RimRay, fit_bore_robust, rim_ray, sectors_off};
 use crate::geometry::circle::CircleFitOptions;
 use crate::geometry::conic::fit_ellipse_paper;
 use crate::numeric::rms;
@@ -36,6 +36,12 @@ pub struct FittedHole {
     pub rms_mm: f64,
     /// Fraction of 10° sectors around the centre (in the plane) holding used rim points.
     pub rim_coverage: f64,
+    /// Fraction of 10° sectors where the edge the tracer found lies off the rim fitted to it
+    /// as a whole, left out by the first pass's fit ([`BoreFit::hidden_sectors`]): something on
+    /// the surface (a dark film, dirt) hid the rim there (0 for the paper's method).
+    pub rim_hidden_fraction: f64,
+    /// The largest offset of such a sector from the fitted rim, µm (signed: outside positive).
+    pub rim_hidden_offset_um: f64,
     /// Angle between the hole normal and the line of sight to its centre, deg.
     pub view_angle_deg: f64,
     /// The fitted rim projected into the image, px (closed polyline of 180 points).
@@ -116,11 +122,13 @@ pub fn fit_hole(
 ) -> Result<FittedHole, MeasureError> {
     let fit_failed = |why: &str| MeasureError::new(Stage::Fit, ErrorKind::FitFailed, why.to_string());
     let frame = PlaneFrame::of(plane);
-    let (rim_in_sensor, rim_px, fit) = match options.method {
+    let (rim_in_sensor, rim_px, fit, off) = match options.method {
         Method::Robust => {
             let (rays, pixels) = rim_rays(calib, &frame, &rim.edgels);
             let first = fit_bore_robust(&rays, &CircleFitOptions::default(), None)
                 .ok_or_else(|| fit_failed("the rim circle fit did not converge"))?;
+            // What the tracer found off the rim, as a whole sector: the first pass's own trace.
+            let off = (first.hidden_sectors as f64 / 36.0, sectors_off(&rays, &first.bore).worst_mm);
             // Second pass: the rims again, across the edges along the normals of the fitted
             // rims, then the bore again.
             let (refined, angles_found) = refine_bore(calib, led, &frame, &first.bore, rim.span_dn, options);
@@ -133,12 +141,12 @@ pub fn fit_hole(
                 None => (rays, pixels, first),
             };
             let points = rays.iter().zip(&fit.branches).map(|(r, b)| frame.on_branch(r, *b, &fit.bore)).collect();
-            (points, pixels, rim_fit(&frame, fit))
+            (points, pixels, rim_fit(&frame, fit), Some(off))
         }
         Method::Paper => {
             let (points, pixels) = back_project(calib, plane, &rim.outermost());
             let fit = fit_hole_paper(plane, &points).ok_or_else(|| fit_failed("the rim conic is not an ellipse"))?;
-            (points, pixels, fit)
+            (points, pixels, fit, None)
         }
     };
     let RimFit { hole, inliers, branches, depth_mm, rms_mm } = fit;
@@ -156,6 +164,8 @@ pub fn fit_hole(
         depth_mm,
         rms_mm,
         rim_coverage,
+        rim_hidden_fraction: off.map_or(0.0, |o| o.0),
+        rim_hidden_offset_um: off.map_or(0.0, |o| 1000.0 * o.1),
         view_angle_deg,
         fitted_rim_px,
         center_px,
@@ -194,7 +204,7 @@ fn rim_rays(calib: &SensorCalibration, frame: &PlaneFrame, edgels: &[RimEdgel]) 
 
 /// The hole of a bore fit.
 fn rim_fit(frame: &PlaneFrame, fit: BoreFit) -> RimFit {
-    let BoreFit { bore, inliers, branches, rms_mm } = fit;
+    let BoreFit { bore, inliers, branches, rms_mm, .. } = fit;
     RimFit {
         hole: SensorHole {
             center_in_sensor: frame.point(&bore.circle.center, 0.0),

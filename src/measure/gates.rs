@@ -1,6 +1,6 @@
-//! Stage 6b: the quality gates, which turn a doubtful measurement into a refusal with its
+//! Stage 6a: the quality gates, which turn a doubtful measurement into a refusal with its
 //! reason. They judge the diagnostics, in a fixed order: plane residual, rim clipping, rim
-//! contrast, rim coverage, circle residual.
+//! contrast, the rim hidden, rim coverage, circle residual.
 
 use super::{Diagnostics, ErrorKind, MeasureError, QualityGates, Stage};
 
@@ -36,6 +36,17 @@ pub fn check_quality_gates(diag: &Diagnostics, gates: &QualityGates) -> Result<(
         return gate(
             ErrorKind::RimContrastLow,
             format!("LED image: rim contrast {:.1} DN is below {:.1} DN", diag.rim_contrast_dn, min_contrast_dn),
+        );
+    }
+    if diag.rim_hidden_fraction > 0.0 && diag.rim_hidden_fraction > 1.0 - gates.min_rim_coverage {
+        return gate(
+            ErrorKind::RimCoverageLow,
+            format!(
+                "LED image: over {:.0} % of the rim the edge traced lies off the rim fitted to it (by up to {:.0} µm), so it is not the rim there: something on the surface (a dark film, dirt) hides it (at most {:.0} % may be hidden)",
+                100.0 * diag.rim_hidden_fraction,
+                diag.rim_hidden_offset_um,
+                100.0 * (1.0 - gates.min_rim_coverage)
+            ),
         );
     }
     if diag.rim_coverage < gates.min_rim_coverage {
@@ -112,6 +123,20 @@ mod tests {
             let err = check_quality_gates(&diag, &gates).unwrap_err();
             assert_eq!((err.stage, err.kind, err.message.as_str()), (Stage::QualityGate, kind, message));
         }
+    }
+
+    #[test]
+    fn a_rim_hidden_over_more_than_the_coverage_allows_is_refused_as_such() {
+        let gates = QualityGates::default();
+        // 14 of 36 sectors (39 %) hidden: within the 40 % the coverage allows.
+        let partly = Diagnostics { rim_hidden_fraction: 14.0 / 36.0, rim_hidden_offset_um: 900.0, ..good() };
+        assert!(check_quality_gates(&partly, &gates).is_ok());
+        let err = check_quality_gates(&Diagnostics { rim_hidden_fraction: 0.5, ..partly }, &gates).unwrap_err();
+        assert_eq!((err.stage, err.kind), (Stage::QualityGate, ErrorKind::RimCoverageLow));
+        assert_eq!(
+            err.message,
+            "LED image: over 50 % of the rim the edge traced lies off the rim fitted to it (by up to 900 µm), so it is not the rim there: something on the surface (a dark film, dirt) hides it (at most 40 % may be hidden)"
+        );
     }
 
     #[test]

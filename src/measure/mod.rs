@@ -16,7 +16,7 @@
 //! 5. [`fit_stage`]: the rim back-projected onto the plane, then the circle fitted in the
 //!    plane's own coordinates (or the paper's conic on the X-Y projection), and a second rim
 //!    pass along the fitted rim's normals ([`FittedHole`]);
-//! 6. [`consistency`]: the laser gap against the LED rim; [`gates`]: the quality gates.
+//! 6. [`gates`]: the quality gates; [`consistency`]: the laser gap against the LED rim.
 //!
 //! A refusal carries what was seen up to the failing stage ([`MeasureError::seen`]), so
 //! that it can be drawn ([`overlay::draw_refusal`]).
@@ -209,6 +209,11 @@ pub struct Diagnostics {
     pub rim_points_used: usize,
     /// Fraction of the rim (10° sectors around the centre) holding used edgels.
     pub rim_coverage: f64,
+    /// Fraction of the rim (10° sectors) where the edge traced lies off the rim fitted to it as
+    /// a whole: not the rim, which something on the surface (a dark film, dirt) hides there.
+    pub rim_hidden_fraction: f64,
+    /// The largest offset of such a sector from the fitted rim, µm (outside positive).
+    pub rim_hidden_offset_um: f64,
     /// RMS of the used rim points about the circle (conic: about the rim), µm.
     pub fit_rms_um: f64,
     /// Median rim contrast in the LED image (surface minus inside), grey levels.
@@ -332,7 +337,7 @@ pub fn measure(
         timed(|| uncertainty::hole_uncertainty(calib, &lines, &surface, &fitted));
     seen.diagnostics.warnings.extend(warnings);
 
-    // 6. Consistency of the two images, then the quality gates.
+    // 6. The quality gates, then the consistency of the two images.
     let fitted_rim = RimShape::from_polyline(fitted.center_px.unwrap_or(hole.search.inside_px), &fitted.fitted_rim_px);
     seen.note_gap_mismatches(consistency::gap_mismatches(&lines, &surface, &fitted_rim));
     let timings = Timings {
@@ -345,8 +350,9 @@ pub fn measure(
         uncertainty_ms,
         total_ms: ms(started),
     };
-    consistency::check_gap_mismatches(&seen.diagnostics, &options.gates)
-        .and_then(|()| gates::check_quality_gates(&seen.diagnostics, &options.gates))
+    // Gates first: a rim a film hides disagrees with the laser gap too; it is refused for its rim.
+    gates::check_quality_gates(&seen.diagnostics, &options.gates)
+        .and_then(|()| consistency::check_gap_mismatches(&seen.diagnostics, &options.gates))
         .map_err(|e| seen.refusal(e))?;
     let Seen { diagnostics, observations, .. } = seen;
     Ok(SensorMeasurement {
@@ -454,6 +460,8 @@ impl Seen {
         d.rim_points_used = fitted.inliers.iter().filter(|k| **k).count();
         d.fit_rms_um = fitted.rms_mm * 1000.0;
         d.rim_coverage = fitted.rim_coverage;
+        d.rim_hidden_fraction = fitted.rim_hidden_fraction;
+        d.rim_hidden_offset_um = fitted.rim_hidden_offset_um;
         d.view_angle_deg = fitted.view_angle_deg;
         let o = &mut self.observations;
         o.rim_px = fitted.rim_px.iter().copied().zip(fitted.inliers.iter().copied()).collect();

@@ -6,6 +6,7 @@
 pub mod board;
 pub mod gauge;
 pub mod plate;
+pub mod surface;
 
 use crate::calib::SensorCalibration;
 use crate::dataset::{Capture, DATASET_FORMAT, Dataset, DatasetDir, Frame, Truth};

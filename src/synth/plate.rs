@@ -22,7 +22,12 @@
 //! varies over the face, and pixels where it changes (a square's edge, the board's border)
 //! are area-sampled like the hole's edges. A scene with `diameter_mm = 0` and no other holes
 //! is a plain plate. An optional `cos^p` vignetting of the lens darkens the image corners.
+//!
+//! The top face may carry the finish of real sheet metal ([`SurfaceFinish`]: laser speckle, a
+//! mottled coating, scratches, oil droplets with glints, a dark oil film); pixels where a
+//! scratch, a droplet or the film begins, and every pixel of a droplet, are area-sampled.
 
+use super::surface::{ON_DROPLET, SurfaceFinish};
 use crate::calib::{LaserId, SensorCalibration};
 use crate::geometry::Camera;
 use crate::numeric::rng::SplitMix64;
@@ -112,6 +117,8 @@ pub struct PlateScene {
     pub albedo: f64,
     /// A checkerboard printed on the top face (none by default).
     pub pattern: Option<Checkerboard>,
+    /// The finish of the top face (none by default: clean plastic).
+    pub finish: Option<SurfaceFinish>,
 }
 
 impl PlateScene {
@@ -142,6 +149,7 @@ impl PlateScene {
             background_albedo: 0.03,
             albedo: 0.5,
             pattern: None,
+            finish: None,
         }
     }
 
@@ -177,25 +185,27 @@ impl PlateScene {
 
     /// Diffuse reflectance of a hit on the plate's top face.
     fn top_albedo(&self, point: &Point3<f64>) -> f64 {
-        match self.pattern.and_then(|p| p.is_black_at(point.x, point.y)) {
+        let printed = match self.pattern.and_then(|p| p.is_black_at(point.x, point.y)) {
             None => self.albedo,
             Some(true) => self.pattern.map_or(self.albedo, |p| p.black_albedo),
             Some(false) => self.pattern.map_or(self.albedo, |p| p.white_albedo),
-        }
+        };
+        self.finish.as_ref().map_or(printed, |f| printed * f.albedo_factor(point.x, point.y))
     }
 
     /// What the top face shows at a hit, for finding pixels where it changes: 0 for the plain
     /// plate (and for everything that is not the top face), 1 for a black square, 2 for a
-    /// white one.
+    /// white one, with the bits of the finish's sharp features ([`SurfaceFinish::tone`]).
     fn tone(&self, hit: &Hit) -> u8 {
         if hit.material != Material::Surface {
             return 0;
         }
-        match self.pattern.and_then(|p| p.is_black_at(hit.point.x, hit.point.y)) {
+        let printed = match self.pattern.and_then(|p| p.is_black_at(hit.point.x, hit.point.y)) {
             None => 0,
             Some(true) => 1,
             Some(false) => 2,
-        }
+        };
+        printed | self.finish.as_ref().map_or(0, |f| f.tone(hit.point.x, hit.point.y))
     }
 
     /// Material at (x, y) of a face of the slab.
@@ -453,7 +463,26 @@ fn shade_led(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: 
             led += cos_i / l.norm_squared();
         }
     }
-    options.led_level_dn * albedo * led / lights.led_norm
+    let diffuse = options.led_level_dn * albedo * led / lights.led_norm;
+    diffuse + droplet_glint(scene, lights, hit, &lights.leds) * options.led_level_dn
+}
+
+/// The glint of an oil droplet under a hit of the top face, lit by point sources: the sum of
+/// their Phong lobes about the droplet's normal, in the finish's glint strength (0 where no
+/// droplet is).
+fn droplet_glint(scene: &PlateScene, lights: &Lights, hit: &Hit, sources: &[Point3<f64>]) -> f64 {
+    let Some(finish) = scene.finish.as_ref().filter(|_| hit.material == Material::Surface) else {
+        return 0.0;
+    };
+    let Some(normal) = finish.droplet_at(hit.point.x, hit.point.y) else {
+        return 0.0;
+    };
+    let view = (lights.camera - hit.point).normalize();
+    let lobe = |source: &Point3<f64>| {
+        let half = ((source - hit.point).normalize() + view).normalize();
+        normal.dot(&half).max(0.0).powf(finish.droplet_shininess)
+    };
+    finish.droplet_glint * sources.iter().map(lobe).sum::<f64>()
 }
 
 fn shade_laser(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit: &Hit, albedo: f64) -> f64 {
@@ -478,14 +507,33 @@ fn shade_laser(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit
             continue;
         }
         let profile = (-2.0 * d * d / (w * w)).exp();
-        let mut value = options.laser_peak_dn * albedo * profile * (cos_i / dist) / laser_light.reference;
+        let lit =
+            scene.finish.as_ref().map_or(profile, |f| speckled_profile(f, k, hit, d, &laser_light.sheet_normal, w));
+        let mut value = options.laser_peak_dn * albedo * lit * (cos_i / dist) / laser_light.reference;
         if options.glint > 0.0 {
             let h = (l + view).normalize();
             value += options.laser_peak_dn * options.glint * profile * n.dot(&h).max(0.0).powf(options.glint_shininess);
         }
+        value += options.laser_peak_dn * profile * droplet_glint(scene, lights, hit, std::slice::from_ref(emitter));
         laser += value;
     }
     laser
+}
+
+/// The speckled profile of laser `k`'s sheet at a hit ([`SurfaceFinish::speckled_profile`]):
+/// over the top face's own coordinates, over the inner wall's unrolled surface (arc length
+/// about the plate's z axis, depth). `d` is the hit's distance from the sheet.
+fn speckled_profile(finish: &SurfaceFinish, k: usize, hit: &Hit, d: f64, sheet_normal: &Vector3<f64>, w: f64) -> f64 {
+    let p = hit.point;
+    match hit.material {
+        Material::Surface => finish.speckled_profile(k, (p.x, p.y), d, [sheet_normal.x, sheet_normal.y], w),
+        Material::Wall => {
+            let (radius, angle) = (p.x.hypot(p.y), p.y.atan2(p.x));
+            let tangent = Vector3::new(-angle.sin(), angle.cos(), 0.0);
+            finish.speckled_profile(k, (angle * radius, p.z), d, [sheet_normal.dot(&tangent), sheet_normal.z], w)
+        }
+        Material::Background => (-2.0 * d * d / (w * w)).exp(),
+    }
 }
 
 /// Renders the laser and LED images of a scene.
@@ -615,7 +663,7 @@ fn render_one(
         .map(|i| {
             let (u, v) = (i % w, i / w);
             let (material, tone, value, _) = centre[i];
-            let mut edge = laser_image && value > options.ambient_dn * 2.0 + stripe_level;
+            let mut edge = (laser_image && value > options.ambient_dn * 2.0 + stripe_level) || tone & ON_DROPLET != 0;
             if !edge {
                 'n: for dv in -1i64..=1 {
                     for du in -1i64..=1 {

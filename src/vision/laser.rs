@@ -2,13 +2,19 @@
 //!
 //! Each laser line is scanned across its run: a line that runs mostly along u is scanned
 //! column by column (its cross-profile is along v), one that runs along v row by row. In
-//! every scan line the bright runs above a detection threshold are candidates; runs far
-//! wider than a stripe (where the scan runs along the other laser line, or blooming) are
-//! dropped. The centre of the brightest run is the centroid of the profile above a level at
-//! a quarter of its height, with that level subtracted, so that the weights fall to zero
-//! at the run's ends and pixel quantisation does not pull the centre. Clipped (saturated)
-//! pixels keep their place in the centroid: a glint shifts it little, and it is reported.
-//! Isolated detections that do not continue the line are dropped.
+//! every scan line the bright runs above a detection threshold are candidates; runs
+//! separated by a gap of up to three pixels are one run (laser speckle breaks a stripe, and the
+//! other line seen along its length, into pieces); runs far wider than a stripe (where the
+//! scan runs along the other laser line, or blooming) are dropped. The centre of the
+//! brightest run is the centroid of the whole profile down to 3 % of its height
+//! (and three noise sigmas), with that level subtracted, so that the weights fall to zero at
+//! the window's ends and pixel quantisation does not pull the centre. The window is wide
+//! because speckle is: every grain across the stripe averages into the centre, which comes
+//! out as well as the lens's speckle allows (a window at a quarter of the height, as in
+//! clean images, leaves half the grains out and doubles the scatter). Clipped (saturated)
+//! pixels count at the clipping level: the profile stays symmetric about its centre, and a
+//! clipped speckled core keeps all its grains. Isolated detections that do not continue the
+//! line are dropped.
 
 use super::image::Gray;
 use crate::numeric::median;
@@ -32,8 +38,12 @@ pub struct StripeOptions {
     pub min_peak_sigmas: f32,
     /// Widest run accepted as a stripe, px.
     pub max_run_px: usize,
-    /// Level of the centroid window, as a fraction of the peak above background.
+    /// Level of the centroid window, as a fraction of the peak above background (at least
+    /// three noise sigmas above it).
     pub centroid_level: f32,
+    /// Runs of one scan line separated by at most this many pixels below the threshold are
+    /// one run.
+    pub bridge_px: usize,
     /// A detection is kept when it lies within this distance of the running median of its
     /// neighbours along the line, px.
     pub continuity_px: f64,
@@ -41,7 +51,14 @@ pub struct StripeOptions {
 
 impl Default for StripeOptions {
     fn default() -> Self {
-        Self { min_peak_fraction: 0.06, min_peak_sigmas: 8.0, max_run_px: 24, centroid_level: 0.25, continuity_px: 2.5 }
+        Self {
+            min_peak_fraction: 0.06,
+            min_peak_sigmas: 8.0,
+            max_run_px: 24,
+            centroid_level: 0.03,
+            bridge_px: 3,
+            continuity_px: 2.5,
+        }
     }
 }
 
@@ -155,7 +172,7 @@ struct Run {
 
 /// The runs of one scan line as its pixels above the threshold arrive in order, and the
 /// brightest acceptable one: at most `max_len` long and touching neither end of the line
-/// (`len` pixels).
+/// (`len` pixels). A lit pixel at most `bridge` pixels after the open run's end extends it.
 #[derive(Debug, Clone, Copy)]
 struct RunTracker {
     open: Option<Run>,
@@ -167,9 +184,9 @@ impl RunTracker {
 
     /// Pixel `k` of the line is at or above the threshold, with `value`.
     #[inline]
-    fn lit(&mut self, k: usize, value: f32, len: usize, max_len: usize) {
+    fn lit(&mut self, k: usize, value: f32, len: usize, max_len: usize, bridge: usize) {
         match &mut self.open {
-            Some(run) if run.end == k => {
+            Some(run) if k <= run.end + bridge => {
                 run.end = k + 1;
                 run.peak = run.peak.max(value);
             }
@@ -206,7 +223,7 @@ pub fn scan_stripes(img: &Gray, bg: &BackgroundLevel, options: &StripeOptions) -
     let threshold = bg.detect_level(options, img.full_scale);
     let clip = img.full_scale - 0.5;
     let (w, h) = (img.width, img.height);
-    let max_len = options.max_run_px;
+    let (max_len, bridge) = (options.max_run_px, options.bridge_px);
     let mut columns = vec![RunTracker::EMPTY; w];
     let mut along_v = Vec::new();
     let (mut max, mut clipped_pixels) = (0f32, 0usize);
@@ -225,8 +242,8 @@ pub fn scan_stripes(img: &Gray, bg: &BackgroundLevel, options: &StripeOptions) -
             for (i, &x) in block.iter().enumerate() {
                 if x >= threshold {
                     let u = u0 + i;
-                    this_row.lit(u, x, w, max_len);
-                    columns[u].lit(v, x, h, max_len);
+                    this_row.lit(u, x, w, max_len, bridge);
+                    columns[u].lit(v, x, h, max_len, bridge);
                 }
             }
         };
@@ -237,7 +254,7 @@ pub fn scan_stripes(img: &Gray, bg: &BackgroundLevel, options: &StripeOptions) -
         visit(row.len() - tail.len(), tail, max_of(tail));
         this_row.close(w, max_len);
         if let Some(run) = this_row.best
-            && let Some((centre, peak, clipped)) = run_centre(|k| row[k], w, run, bg.median, clip, options)
+            && let Some((centre, peak, clipped)) = run_centre(|k| row[k], w, run, bg, clip, options)
         {
             along_v.push(StripePoint { pixel: Point2::new(centre, v as f64), peak, clipped });
         }
@@ -246,7 +263,7 @@ pub fn scan_stripes(img: &Gray, bg: &BackgroundLevel, options: &StripeOptions) -
     for (u, column) in columns.iter_mut().enumerate() {
         column.close(h, max_len);
         if let Some(run) = column.best
-            && let Some((centre, peak, clipped)) = run_centre(|k| img.data[k * w + u], h, run, bg.median, clip, options)
+            && let Some((centre, peak, clipped)) = run_centre(|k| img.data[k * w + u], h, run, bg, clip, options)
         {
             along_u.push(StripePoint { pixel: Point2::new(u as f64, centre), peak, clipped });
         }
@@ -271,18 +288,19 @@ fn max_of(levels: &[f32]) -> f32 {
 }
 
 /// Sub-pixel centre, peak and clipped count of a run of a profile (`len` samples, read by
-/// `profile`): the centroid of the profile above a level at `centroid_level` of its height,
-/// or with a clipped top the midpoint of its flanks' half-level crossings.
+/// `profile`): the centroid of the profile above a level at `centroid_level` of its height
+/// (and at least three noise sigmas above the background), clipped pixels at the clipping
+/// level. `None` when the window reaches an end of the profile.
 fn run_centre(
     profile: impl Fn(usize) -> f32,
     len: usize,
     run: Run,
-    background: f32,
+    bg: &BackgroundLevel,
     clip: f32,
     options: &StripeOptions,
 ) -> Option<(f64, f32, u16)> {
     let Run { start, end, peak } = run;
-    let level = background + options.centroid_level * (peak - background);
+    let level = bg.median + (options.centroid_level * (peak - bg.median)).max(3.0 * bg.sigma);
     // Extend the window from the run to where the profile falls below the centroid level.
     let mut lo = start;
     while lo > 0 && profile(lo - 1) > level {
@@ -292,30 +310,18 @@ fn run_centre(
     while hi < len && profile(hi) > level {
         hi += 1;
     }
+    if lo == 0 || hi == len {
+        return None;
+    }
     let (mut sum_w, mut sum_wx, mut clipped) = (0f64, 0f64, 0u16);
     for i in lo..hi {
         let p = profile(i);
-        let w = f64::from((p - level).max(0.0));
+        let w = f64::from((p.min(clip) - level).max(0.0));
         sum_w += w;
         sum_wx += w * i as f64;
         if p >= clip {
             clipped += 1;
         }
-    }
-    if clipped > 0 {
-        // A clipped top carries no position; its flanks do. The midpoint of the crossings of
-        // the half level on both flanks (linear interpolation between pixel centres).
-        let half = 0.5 * (background + clip);
-        let left = (lo..hi).find(|&i| profile(i) >= half)?;
-        let right = (lo..hi).rev().find(|&i| profile(i) >= half)?;
-        if left == 0 || right + 1 >= len {
-            return None;
-        }
-        let cross = |a: usize, b: usize| {
-            let (pa, pb) = (f64::from(profile(a)), f64::from(profile(b)));
-            a as f64 + (b as f64 - a as f64) * (f64::from(half) - pa) / (pb - pa)
-        };
-        return Some((0.5 * (cross(left - 1, left) + cross(right + 1, right)), peak, clipped));
     }
     (sum_w > 0.0).then(|| (sum_wx / sum_w, peak, clipped))
 }
