@@ -26,7 +26,7 @@ const CENTER_RMS_UM: f64 = 0.5;
 const CENTER_MAX_UM: f64 = 1.5;
 /// ... worst diameter error (measured 0.91 µm).
 const DIAMETER_MAX_UM: f64 = 2.5;
-/// ... worst normal error (measured 0.002°).
+/// ... worst normal error (measured 0.001°).
 const NORMAL_MAX_DEG: f64 = 0.006;
 /// ... mean signed error of each centre coordinate and of the diameter: a bias, small
 /// against the RMS (measured x -0.001, y -0.005, z -0.067 µm, diameter +0.031 µm).
@@ -270,7 +270,7 @@ fn sheet_metal_with_laser_speckle_is_measured_within_half_a_micrometre() {
     println!(
         "sheet metal: centre RMS {centre_rms:.3} um, worst {worst:.3} um; RMS per in-plane coordinate {inplane:.3} um, along the normal {along:.3} um; diameter worst {worst_d:.3} um"
     );
-    // The bound (measured 0.41 um RMS, 0.83 um worst).
+    // The bound (measured 0.395 um RMS, 0.735 um worst).
     assert!(centre_rms <= 0.5, "centre RMS {centre_rms} um");
     // Speckle is a random error the plane's covariance sees in its residuals: the error along
     // the normal over its stated uncertainty.

@@ -310,7 +310,11 @@ pub fn fit_bore_robust(rays: &[RimRay], options: &CircleFitOptions, start: Optio
             (0..36).filter(|&s| open(s).is_some_and(|m| m.abs() > tolerance.max(0.5 * worst))).collect();
         off.into_iter().for_each(|s| hidden[s] = true);
         let banned: Vec<bool> = rays.iter().map(|r| hidden[sector_of(&r.on_top, &fit.bore)]).collect();
-        fit = fit_bore_trimmed(rays, options, Some(fit.bore), &banned)?;
+        // Too few points left to fit: the rim is hidden, and the last fit says how much.
+        match fit_bore_trimmed(rays, options, Some(fit.bore), &banned) {
+            Some(next) => fit = next,
+            None => break,
+        }
     }
     fit.hidden_sectors = hidden.iter().filter(|h| **h).count();
     Some(fit)

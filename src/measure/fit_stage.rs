@@ -128,7 +128,8 @@ pub fn fit_hole(
             let first = fit_bore_robust(&rays, &CircleFitOptions::default(), None)
                 .ok_or_else(|| fit_failed("the rim circle fit did not converge"))?;
             // What the tracer found off the rim, as a whole sector: the first pass's own trace.
-            let off = (first.hidden_sectors as f64 / 36.0, sectors_off(&rays, &first.bore).worst_mm);
+            let hidden = first.hidden_sectors as f64 / 36.0;
+            let off = (hidden, if hidden > 0.0 { sectors_off(&rays, &first.bore).worst_mm } else { 0.0 });
             // Second pass: the rims again, across the edges along the normals of the fitted
             // rims, then the bore again.
             let (refined, angles_found) = refine_bore(calib, led, &frame, &first.bore, rim.span_dn, options);

@@ -10,8 +10,11 @@
 //!   Gaussian of width `σ`. Its intensity's autocorrelation is `exp(-d² / 2σ²)`, whose full
 //!   width at half maximum, the *grain*, is `2.355 σ`; on a uniformly lit face it is
 //!   exponentially distributed with mean 1 before the pixel integrates it. Each laser has its
-//!   own field (another wavelength and angle); the inner wall has one too, over its unrolled
-//!   surface.
+//!   own field (another wavelength and angle). The grain is fixed in surface millimetres (a
+//!   lens's speckle would scale with the magnification and stretch with the tilt), and the
+//!   renderer's defocus blur comes on top. The inner wall reads the same field over its
+//!   unrolled surface (arc length about the plate's z axis, depth), so it is not independent
+//!   of the face's.
 //! - **Mottle**: the coating's albedo varies by up to `±mottle` over patches of
 //!   `mottle_patch_mm` (two octaves of smooth value noise).
 //! - **Scratches**: straight grooves of a given width whose albedo is a factor of the face's.
@@ -130,9 +133,10 @@ impl SurfaceFinish {
                 let out = polar(r + rng.range(1.0, 3.0), a + skew * 0.2);
                 (polar(r - 0.5, a), out)
             } else {
-                // Beside the rim: roughly tangent, 0.1-0.6 mm outside it.
-                let rho = r + rng.range(0.1, 0.6);
-                (polar(rho, a - 15.0), polar(rho + rng.range(-0.2, 0.4), a + 15.0))
+                // Beside the rim: a chord over 30°, 0.1-0.6 mm outside it all along (its middle
+                // sags inwards by 1 - cos 15° = 3.4 % of its ends' radius).
+                let rho = r / (15f64).to_radians().cos() + rng.range(0.1, 0.6);
+                (polar(rho, a - 15.0), polar(rho + rng.range(0.0, 0.4), a + 15.0))
             };
             let albedo_factor = if rng.uniform() < 0.7 { rng.range(0.5, 0.75) } else { rng.range(1.25, 1.5) };
             scratches.push(Scratch { from_mm: from, to_mm: to, width_mm: rng.range(0.02, 0.06), albedo_factor });

@@ -216,7 +216,7 @@ impl RunTracker {
 /// a loop the compiler vectorises); only the few pixels of a stripe are looked at one by one.
 /// Each column keeps its own run state, so the column scan reads the image row by row. A
 /// run is the same as when each scan line is walked on its own: a maximal stretch of pixels at
-/// or above the threshold; the brightest acceptable one of a scan line (the first of equal
+/// or above the threshold, gaps of up to `bridge_px` below it included; the brightest acceptable one of a scan line (the first of equal
 /// peaks) gives its centre, see [`run_centre`].
 pub fn scan_stripes(img: &Gray, bg: &BackgroundLevel, options: &StripeOptions) -> StripeScan {
     const BLOCK: usize = 64;
