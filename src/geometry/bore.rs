@@ -88,18 +88,6 @@ pub struct BoreFit {
 /// beyond 8 times the edge's own noise) is not on that bore's rim, mm.
 pub const SECTOR_OFF_MM: f64 = 0.03;
 
-/// The 10° sectors (around a bore's centre) of traced rim points that lie off the bore as a
-/// whole: what was traced there is not its rim.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SectorsOff {
-    /// Sectors whose points' median residual is beyond the tolerance.
-    pub off: usize,
-    /// The largest median residual of a sector, mm (signed: outside positive).
-    pub worst_mm: f64,
-    /// The tolerance: [`SECTOR_OFF_MM`] or 8 times the edge's noise, mm.
-    pub tolerance_mm: f64,
-}
-
 /// Per 10° sector of the points (each on the branch `bore` gives it) their median residual
 /// about `bore`, mm (its top-rim points' where it has two; `None` for fewer than three points),
 /// and the tolerance: a sector lies off the bore as a whole when its median residual is beyond
@@ -126,7 +114,7 @@ fn sector_medians(rays: &[RimRay], bore: &Bore) -> ([Option<f64>; 36], f64) {
     // bottom rim, which the fit leaves out), else all its points.
     let mut by_sector: [(Vec<f64>, Vec<f64>); 36] = std::array::from_fn(|_| (Vec::new(), Vec::new()));
     for (kind, angle, residual) in by_angle {
-        let (all, top) = &mut by_sector[((angle.to_degrees().rem_euclid(360.0) / 10.0) as usize).min(35)];
+        let (all, top) = &mut by_sector[sector_at(angle)];
         all.push(residual);
         if kind == RimKind::Top {
             top.push(residual);
@@ -139,15 +127,10 @@ fn sector_medians(rays: &[RimRay], bore: &Bore) -> ([Option<f64>; 36], f64) {
     (medians, tolerance_mm)
 }
 
-/// [`sector_medians`] summed up: how many sectors lie off `bore`, the worst offset.
-pub fn sectors_off(rays: &[RimRay], bore: &Bore) -> SectorsOff {
-    let (medians, tolerance_mm) = sector_medians(rays, bore);
-    let medians = medians.iter().flatten();
-    SectorsOff {
-        off: medians.clone().filter(|m| m.abs() > tolerance_mm).count(),
-        worst_mm: medians.copied().fold(0.0, |w, m| if m.abs() > w.abs() { m } else { w }),
-        tolerance_mm,
-    }
+/// The largest median residual of a 10° sector of the points about `bore` ([`sector_medians`]),
+/// mm, signed (outside positive): how far off the rim a hidden arc was traced.
+pub fn worst_sector_offset_mm(rays: &[RimRay], bore: &Bore) -> f64 {
+    sector_medians(rays, bore).0.iter().flatten().fold(0.0, |w, &m| if m.abs() > w.abs() { m } else { w })
 }
 
 /// The deepest bore considered, mm (a car-body sheet is a few millimetres thick).
@@ -292,7 +275,7 @@ fn start_bore(rays: &[RimRay]) -> Option<Bore> {
 /// `options.reject_sigmas` robust sigmas, until the points used are stable.
 ///
 /// Then whole sectors: where the points of 10° sectors lie off the bore as a whole
-/// ([`sectors_off`]), something on the surface hid the rim there (a dark film, dirt: its edge
+/// ([`sector_medians`]), something on the surface hid the rim there (a dark film, dirt: its edge
 /// was traced) and pulled the fit. Those sectors are left out, the worst first (within half
 /// the worst offset), and the bore fitted again, until every sector left lies on it or more
 /// than half the rim is left out; [`BoreFit::hidden_sectors`] counts them.
@@ -323,7 +306,12 @@ pub fn fit_bore_robust(rays: &[RimRay], options: &CircleFitOptions, start: Optio
 /// The 10° sector (around the bore's centre) of a point's crossing of the surface plane.
 fn sector_of(on_top: &Point2<f64>, bore: &Bore) -> usize {
     let d = on_top - bore.circle.center;
-    ((d.y.atan2(d.x).to_degrees().rem_euclid(360.0) / 10.0) as usize).min(35)
+    sector_at(d.y.atan2(d.x))
+}
+
+/// The 10° sector of an angle about a bore's centre, rad.
+fn sector_at(angle: f64) -> usize {
+    ((angle.to_degrees().rem_euclid(360.0) / 10.0) as usize).min(35)
 }
 
 /// [`fit_bore_robust`] before the sectors' test, the `banned` points never used (nor counted

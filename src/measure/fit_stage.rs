@@ -8,7 +8,9 @@ use super::rim_stage::{RimShape, TopRim};
 use super::{ErrorKind, MeasureError, MeasureOptions, Method, SensorHole, Stage};
 use crate::calib::SensorCalibration;
 use crate::geometry::Plane;
-use crate::geometry::bore::{Bore, BoreFit, RimBranch, RimKind, RimRay, fit_bore_robust, rim_ray, sectors_off};
+use crate::geometry::bore::{
+    Bore, BoreFit, RimBranch, RimKind, RimRay, fit_bore_robust, rim_ray, worst_sector_offset_mm,
+};
 use crate::geometry::circle::CircleFitOptions;
 use crate::geometry::conic::fit_ellipse_paper;
 use crate::numeric::rms;
@@ -129,7 +131,7 @@ pub fn fit_hole(
                 .ok_or_else(|| fit_failed("the rim circle fit did not converge"))?;
             // What the tracer found off the rim, as a whole sector: the first pass's own trace.
             let hidden = first.hidden_sectors as f64 / 36.0;
-            let off = (hidden, if hidden > 0.0 { sectors_off(&rays, &first.bore).worst_mm } else { 0.0 });
+            let off = (hidden, if hidden > 0.0 { worst_sector_offset_mm(&rays, &first.bore) } else { 0.0 });
             // Second pass: the rims again, across the edges along the normals of the fitted
             // rims, then the bore again.
             let (refined, angles_found) = refine_bore(calib, led, &frame, &first.bore, rim.span_dn, options);

@@ -507,8 +507,11 @@ fn shade_laser(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit
             continue;
         }
         let profile = (-2.0 * d * d / (w * w)).exp();
-        let lit =
-            scene.finish.as_ref().map_or(profile, |f| speckled_profile(f, k, hit, d, &laser_light.sheet_normal, w));
+        let lit = scene
+            .finish
+            .as_ref()
+            .and_then(|f| speckled_profile(f, k, hit, d, &laser_light.sheet_normal, w))
+            .unwrap_or(profile);
         let mut value = options.laser_peak_dn * albedo * lit * (cos_i / dist) / laser_light.reference;
         if options.glint > 0.0 {
             let h = (l + view).normalize();
@@ -522,17 +525,24 @@ fn shade_laser(scene: &PlateScene, options: &RenderOptions, lights: &Lights, hit
 
 /// The speckled profile of laser `k`'s sheet at a hit ([`SurfaceFinish::speckled_profile`]):
 /// over the top face's own coordinates, over the inner wall's unrolled surface (arc length
-/// about the plate's z axis, depth). `d` is the hit's distance from the sheet.
-fn speckled_profile(finish: &SurfaceFinish, k: usize, hit: &Hit, d: f64, sheet_normal: &Vector3<f64>, w: f64) -> f64 {
+/// about the plate's z axis, depth). `d` is the hit's distance from the sheet; `None` for the background (unspeckled).
+fn speckled_profile(
+    finish: &SurfaceFinish,
+    k: usize,
+    hit: &Hit,
+    d: f64,
+    sheet_normal: &Vector3<f64>,
+    w: f64,
+) -> Option<f64> {
     let p = hit.point;
     match hit.material {
-        Material::Surface => finish.speckled_profile(k, (p.x, p.y), d, [sheet_normal.x, sheet_normal.y], w),
+        Material::Surface => Some(finish.speckled_profile(k, (p.x, p.y), d, [sheet_normal.x, sheet_normal.y], w)),
         Material::Wall => {
             let (radius, angle) = (p.x.hypot(p.y), p.y.atan2(p.x));
             let tangent = Vector3::new(-angle.sin(), angle.cos(), 0.0);
-            finish.speckled_profile(k, (angle * radius, p.z), d, [sheet_normal.dot(&tangent), sheet_normal.z], w)
+            Some(finish.speckled_profile(k, (angle * radius, p.z), d, [sheet_normal.dot(&tangent), sheet_normal.z], w))
         }
-        Material::Background => (-2.0 * d * d / (w * w)).exp(),
+        Material::Background => None,
     }
 }
 
