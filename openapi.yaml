@@ -106,6 +106,19 @@ paths:
         '200': { description: the plan, content: { application/json: { schema: { $ref: '#/components/schemas/FeatureList' } } } }
         '401': { $ref: '#/components/responses/Problem' }
         '403': { $ref: '#/components/responses/Problem' }
+  /v1/alignments:
+    get:
+      summary: 'Where a part serial''s alignment stands, for each part of the plan (or the one named): computed from its stored datum inspections.'
+      security: [ { bearer: [] } ]
+      parameters:
+        - { name: part_serial, in: query, required: true, schema: { type: string } }
+        - { name: part, in: query, schema: { type: string } }
+      responses:
+        '200': { description: the alignments, content: { application/json: { schema: { $ref: '#/components/schemas/AlignmentList' } } } }
+        '400': { $ref: '#/components/responses/Problem' }
+        '401': { $ref: '#/components/responses/Problem' }
+        '403': { $ref: '#/components/responses/Problem' }
+        '404': { $ref: '#/components/responses/Problem' }
   /v1/features/{id}/stats:
     get:
       summary: Statistics of a feature over a time window.
@@ -260,7 +273,11 @@ paths:
             part_serial, feature, verdict, center_x_base_mm, center_y_base_mm, center_z_base_mm,
             diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, true_position_mm, diameter_dev_mm,
             normal_dev_deg, u_center_inplane_um, u_center_along_normal_um, u_diameter_um,
-            u_normal_deg, calibration_hash, spc ('.' decimals, UTC timestamps, CRLF lines). The u_
+            u_normal_deg, calibration_hash, spc, alignment_id, aligned_verdict, aligned_dev_x_mm,
+            aligned_dev_y_mm, aligned_dev_normal_mm, aligned_true_position_mm,
+            aligned_normal_dev_deg ('.' decimals, UTC timestamps, CRLF lines). The aligned_
+            columns are a hole's judgement in its part's aligned frame (feature-plan/2), empty until
+            its part serial is aligned. The u_
             columns are the measurement's standard uncertainties (k = 1), in the base frame with the
             pose's share where the robot states one, empty for a refusal. `spc`
             lists the run rules the inspection is involved in and the shifts that start at it
@@ -444,6 +461,65 @@ components:
         calibration_hash: { type: string, description: 'sha256 of the sensor calibration and URDF it was measured with' }
         method: { type: string, enum: [robust, paper] }
         software_version: { type: string }
+        alignment:
+          $ref: '#/components/schemas/Alignment'
+          description: 'a hole of a part (feature-plan/2) with a part_serial: where its part serial''s alignment stands now (computed from the stored datum inspections)'
+        aligned:
+          $ref: '#/components/schemas/Aligned'
+          description: 'a hole reported aligned, once its part serial is aligned: the deviations and verdict in the aligned part frame (`deviations`, `checks` and `verdict` above stay those of the fixture frame)'
+    Alignment:
+      type: object
+      additionalProperties: false
+      required: [part, part_serial, status, message, method, nominal_base_from_part, datums]
+      properties:
+        id: { type: integer, description: the stored alignment (absent while pending) }
+        part: { type: string }
+        part_serial: { type: string }
+        status: { type: string, enum: [aligned, pending, unaligned], description: 'aligned: every datum measured; pending: a datum not measured yet; unaligned: a datum refused (and never measured), or its directions do not fix the part' }
+        message: { type: string, description: in words, naming the datums missing or refused }
+        method: { type: string, enum: [rps, best_fit] }
+        nominal_base_from_part: { $ref: '#/components/schemas/PlanPose' }
+        base_from_part: { $ref: '#/components/schemas/PlanPose' }
+        shift_mm: { $ref: '#/components/schemas/Vec3', description: 'the part origin''s offset from its nominal, base frame' }
+        turn_deg: { type: number, description: the angle the part is turned by from its nominal }
+        residual_rms_mm: { type: number, description: 'RMS of the datums'' residuals (0 for a reference point system)' }
+        datums:
+          type: array
+          items:
+            type: object
+            additionalProperties: false
+            required: [feature, fixes, state]
+            properties:
+              feature: { type: string }
+              fixes: { type: array, items: { type: string, enum: [x, y, z, normal] } }
+              state: { type: string, enum: [measured, refused, missing] }
+              inspection_id: { type: integer, description: 'the inspection that counts: the newest measured one, else the newest refused' }
+              refusal: { type: string, description: the refusal's kind and message }
+              residuals_mm: { type: array, items: { type: number }, description: per direction fixed, what the alignment leaves of the measured deviation }
+    Aligned:
+      type: object
+      additionalProperties: false
+      required: [alignment_id, center_in_part_mm, deviations, checks, verdict]
+      properties:
+        alignment_id: { type: integer }
+        center_in_part_mm: { $ref: '#/components/schemas/Vec3' }
+        deviations: { $ref: '#/components/schemas/Deviations' }
+        checks: { type: array, items: { $ref: '#/components/schemas/Check' } }
+        verdict: { $ref: '#/components/schemas/Verdict' }
+    PlanPose:
+      type: object
+      additionalProperties: false
+      required: [translation_mm, rpy_deg]
+      properties:
+        translation_mm: { $ref: '#/components/schemas/Vec3' }
+        rpy_deg: { $ref: '#/components/schemas/Vec3', description: 'roll, pitch, yaw about the fixed x, y, z axes (URDF rpy), degrees' }
+    AlignmentList:
+      type: object
+      additionalProperties: false
+      required: [part_serial, alignments]
+      properties:
+        part_serial: { type: string }
+        alignments: { type: array, items: { $ref: '#/components/schemas/Alignment' } }
     InspectionList:
       type: object
       additionalProperties: false
@@ -454,9 +530,13 @@ components:
     FeatureList:
       type: object
       additionalProperties: false
-      required: [name, features]
+      required: [name, parts, features]
       properties:
         name: { type: string }
+        parts:
+          type: array
+          description: 'the parts of a feature-plan/2 (empty for feature-plan/1): nominal base_from_part, alignment (rps or best_fit), datum (feature, fixes), aligned'
+          items: { type: object, required: [id, base_from_part, alignment, datum] }
         features:
           type: array
           items:
@@ -469,6 +549,7 @@ components:
               diameter_mm: { type: number }
               thickness_mm: { type: number }
               x_axis: { $ref: '#/components/schemas/Vec3' }
+              part: { type: string, description: 'the part it is a hole of; center_mm, normal and x_axis are still in the base frame, through the part''s nominal base_from_part' }
               tolerance: { type: object }
               subgroup_size: { type: integer, description: 'parts per subgroup of the control charts (absent: 1)' }
               master:

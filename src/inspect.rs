@@ -6,7 +6,7 @@
 //! nominal centre, in the nominal surface plane, that holds the measured centre.
 
 use crate::plan::{Feature, Tolerances};
-use nalgebra::{Point3, Unit, Vector3};
+use nalgebra::{Isometry3, Point3, Unit, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Pass, fail, or nothing measured.
@@ -123,6 +123,25 @@ pub fn deviations(
     }
 }
 
+/// Deviations of a measured hole (base frame) from its nominal in its part's aligned frame:
+/// the hole is carried from where the part is (`actual_base_from_part`, found by the
+/// alignment) to where the fixture holds it nominally, and judged there, so that the part's
+/// placement drops out. Also returns the centre in the part frame, mm.
+pub fn aligned_deviations(
+    feature: &Feature,
+    nominal_base_from_part: &Isometry3<f64>,
+    actual_base_from_part: &Isometry3<f64>,
+    center_in_base: &Point3<f64>,
+    normal_in_base: &Unit<Vector3<f64>>,
+    diameter_mm: f64,
+) -> (Deviations, Point3<f64>) {
+    let center_in_part = actual_base_from_part.inverse_transform_point(center_in_base);
+    let normal_in_part = actual_base_from_part.inverse_transform_unit_vector(normal_in_base);
+    let center = nominal_base_from_part * center_in_part;
+    let normal = Unit::new_unchecked(nominal_base_from_part.rotation * normal_in_part.into_inner());
+    (deviations(feature, &center, &normal, diameter_mm), center_in_part)
+}
+
 /// The checks of the tolerances and the overall verdict.
 pub fn judge(dev: &Deviations, tol: &Tolerances) -> (Vec<Check>, Verdict) {
     let check = |tolerance: ToleranceKind, value: f64, limit: f64, unit: CheckUnit, ok: bool| Check {
@@ -176,6 +195,8 @@ mod tests {
             }),
             subgroup_size: 1,
             masters: Vec::new(),
+            part: None,
+            in_part: None,
         }
     }
 

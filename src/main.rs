@@ -402,7 +402,7 @@ struct SynthCalibArgs {
 struct SynthGaugeArgs {
     /// Output dataset folder.
     dir: PathBuf,
-    /// Feature plan with the nominal holes (base frame).
+    /// Feature plan with the nominal holes (feature-plan/1, or /2 with parts).
     #[arg(long, default_value = "calib/features.toml")]
     plan: PathBuf,
     /// Sensor calibration.
@@ -429,6 +429,11 @@ struct SynthGaugeArgs {
     /// Change a hole's diameter from nominal: FEATURE=dd (mm); repeatable.
     #[arg(long, value_parser = parse_resize)]
     resize: Vec<(String, f64)>,
+    /// Move the whole part as it might sit in its fixture: DX,DY,DZ,RX,RY,RZ (a shift in mm,
+    /// base frame, and turns in degrees about the base's x, y, z axes through the centroid of
+    /// the plan's holes), after --displace.
+    #[arg(long, value_name = "DX,DY,DZ,RX,RY,RZ", value_parser = parse_part_move)]
+    move_part: Option<[f64; 6]>,
     /// Give the true robot a seeded kinematic error (joint zero offsets 0.01-0.05°, joint
     /// origins off by 0.05-0.3 mm and 0.005-0.02°): images are taken at the true robot's pose,
     /// the dataset keeps the nominal URDF, and the error goes to robot-error.json beside it.
@@ -442,6 +447,15 @@ struct SynthGaugeArgs {
     /// the joints do): a variant for another robot or error in a second.
     #[arg(long, value_name = "DIR")]
     images_from: Option<PathBuf>,
+}
+
+fn parse_part_move(s: &str) -> Result<[f64; 6], String> {
+    let v: Vec<f64> =
+        s.split(',').map(|p| p.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| format!("{s:?}: {e}"))?;
+    match <[f64; 6]>::try_from(v) {
+        Ok(m) if m.iter().all(|x| x.is_finite()) && m[3..].iter().all(|a| a.abs() <= 90.0) => Ok(m),
+        _ => Err(format!("{s:?} is not six finite numbers DX,DY,DZ,RX,RY,RZ (mm, degrees within 90)")),
+    }
 }
 
 fn parse_mount_error(s: &str) -> Result<(f64, f64), String> {
@@ -699,6 +713,9 @@ fn run_synth_gauge(args: &SynthGaugeArgs) -> Result<ExitCode> {
     }
     for (id, r) in &args.resize {
         options.changes.entry(id.clone()).or_default().resize_mm = *r;
+    }
+    if let Some(m) = args.move_part {
+        options.part_motion = holesight::synth::gauge::part_motion(&plan, [m[0], m[1], m[2]], [m[3], m[4], m[5]]);
     }
     if args.robot_error.is_some() || args.mount_error.is_some() {
         let path = robot.model.serial_path(&robot.base_link, &robot.sensor_link)?;

@@ -1,12 +1,22 @@
-//! The feature plan (`calib/features.toml`, format `feature-plan/1`): the nominal geometry of
-//! each hole in the robot base frame, and its tolerances.
+//! The feature plan (`calib/features.toml`): the nominal geometry of each hole and its
+//! tolerances. `feature-plan/1` gives every hole in the robot base frame; `feature-plan/2` adds
+//! parts: a part's holes are given in the part's own frame, the fixture holds the part at a
+//! nominal `base_from_part`, and its datum features (a reference point system, 3-2-1, or a
+//! best-fit set) say how the part's actual placement is found from measured holes
+//! (`crate::align`). Once loaded, every feature's `center_mm`, `normal` and `x_axis` are in
+//! the base frame (a part's through its nominal placement), and [`Feature::in_part`] keeps
+//! the part-frame nominal.
 
+use crate::geometry::rigid::{Constraint, free_motion};
 use crate::spc::charts::MAX_SUBGROUP;
-use nalgebra::{Point3, Unit, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-/// The plan format this code reads.
-pub const PLAN_FORMAT: &str = "feature-plan/1";
+/// The plan format of holes in the base frame only.
+pub const PLAN_FORMAT_1: &str = "feature-plan/1";
+
+/// The plan format with parts, their fixtures and datums.
+pub const PLAN_FORMAT: &str = "feature-plan/2";
 
 /// Why a plan was refused.
 #[derive(Debug, thiserror::Error)]
@@ -82,6 +92,167 @@ pub struct Feature {
     /// kept out of the control charts.
     #[serde(default, rename = "master", skip_serializing_if = "Vec::is_empty")]
     pub masters: Vec<Master>,
+    /// The part it is a hole of (`feature-plan/2`): `center_mm`, `normal` and `x_axis` are then
+    /// given in that part's frame in the file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part: Option<String>,
+    /// The nominal in its part's frame, and how the part is aligned (set when the plan is
+    /// loaded; `None` for a hole of no part).
+    #[serde(skip)]
+    pub in_part: Option<InPart>,
+}
+
+/// A hole's nominal in its part's frame, and its role in the part's alignment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InPart {
+    /// The part.
+    pub part: String,
+    /// Nominal centre, part frame, mm.
+    pub center_mm: [f64; 3],
+    /// Nominal unit normal, part frame.
+    pub normal: [f64; 3],
+    /// Whether its deviations are reported (and judged) in the aligned part frame too.
+    pub aligned: bool,
+}
+
+/// A direction a datum feature fixes, in the part frame: one of the part's axes, or the
+/// hole's own nominal normal (a surface point).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Fix {
+    /// The part's x axis.
+    X,
+    /// The part's y axis.
+    Y,
+    /// The part's z axis.
+    Z,
+    /// The hole's nominal normal.
+    Normal,
+}
+
+impl Fix {
+    /// Its name in the plan and the API.
+    pub fn name(self) -> &'static str {
+        match self {
+            Fix::X => "x",
+            Fix::Y => "y",
+            Fix::Z => "z",
+            Fix::Normal => "normal",
+        }
+    }
+}
+
+/// How a part's placement is found from its datum features.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlignmentMethod {
+    /// A reference point system (3-2-1): exactly six fixed directions, each met exactly.
+    #[default]
+    Rps,
+    /// Least squares over the fixed directions (each datum's x, y, z unless it says which),
+    /// at least six and determining the part.
+    BestFit,
+}
+
+/// A datum feature of a part and the directions it fixes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Datum {
+    /// The feature id (a hole of the part).
+    pub feature: String,
+    /// The directions its centre fixes (for a best fit, empty is x, y and z).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fixes: Vec<Fix>,
+}
+
+impl Datum {
+    /// The directions it fixes.
+    pub fn directions(&self) -> &[Fix] {
+        if self.fixes.is_empty() { &[Fix::X, Fix::Y, Fix::Z] } else { &self.fixes }
+    }
+}
+
+/// A pose in the plan: a translation and a rotation as roll, pitch, yaw about the fixed x, y,
+/// z axes (URDF's `rpy`), degrees.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanPose {
+    /// Translation, mm.
+    pub translation_mm: [f64; 3],
+    /// Roll, pitch, yaw, degrees (`R = Rz(yaw) Ry(pitch) Rx(roll)`).
+    pub rpy_deg: [f64; 3],
+}
+
+impl PlanPose {
+    /// As an isometry.
+    pub fn isometry(&self) -> Isometry3<f64> {
+        let [r, p, y] = self.rpy_deg.map(f64::to_radians);
+        Isometry3::from_parts(
+            Translation3::from(Vector3::from(self.translation_mm)),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_euler_angles(r, p, y)),
+        )
+    }
+
+    /// An isometry in this form.
+    pub fn of(pose: &Isometry3<f64>) -> Self {
+        let (r, p, y) = pose.rotation.euler_angles();
+        Self { translation_mm: pose.translation.vector.into(), rpy_deg: [r, p, y].map(f64::to_degrees) }
+    }
+}
+
+/// A part of the plan (`feature-plan/2`): its frame, where the fixture holds it, its datums.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Part {
+    /// Part id (e.g. the drawing number).
+    pub id: String,
+    /// Where the fixture holds the part's frame, nominally, in the base frame.
+    pub base_from_part: PlanPose,
+    /// How its placement is found.
+    #[serde(default)]
+    pub alignment: AlignmentMethod,
+    /// Its datum features.
+    #[serde(rename = "datum")]
+    pub datums: Vec<Datum>,
+    /// The features reported in the aligned frame (default: every hole of the part).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub aligned: Option<Vec<String>>,
+}
+
+impl Part {
+    /// Its nominal placement.
+    pub fn nominal_base_from_part(&self) -> Isometry3<f64> {
+        self.base_from_part.isometry()
+    }
+
+    /// Whether a feature is one of its datums.
+    pub fn is_datum(&self, feature: &str) -> bool {
+        self.datums.iter().any(|d| d.feature == feature)
+    }
+
+    /// Its datums' constraints on the placement, in the order of the datums and their
+    /// directions: the datum feature, the direction, and the nominal point and direction in
+    /// the part frame (a datum not in `plan` has none).
+    pub fn constraints<'a>(&'a self, plan: &FeaturePlan) -> Vec<(&'a str, Fix, Constraint)> {
+        let mut out = Vec::new();
+        for d in &self.datums {
+            let Some(p) = plan.feature(&d.feature).and_then(|f| f.in_part.as_ref()) else { continue };
+            for &fix in d.directions() {
+                let direction = match fix {
+                    Fix::X => Vector3::x(),
+                    Fix::Y => Vector3::y(),
+                    Fix::Z => Vector3::z(),
+                    Fix::Normal => Vector3::from(p.normal),
+                };
+                let c = Constraint {
+                    point_in_part: Point3::from(p.center_mm),
+                    direction_in_part: Unit::new_normalize(direction),
+                };
+                out.push((d.feature.as_str(), fix, c));
+            }
+        }
+        out
+    }
 }
 
 fn one() -> usize {
@@ -140,6 +311,9 @@ pub struct FeaturePlan {
     pub format: String,
     /// Plan name (the part or gauge).
     pub name: String,
+    /// The parts (`feature-plan/2`).
+    #[serde(default, rename = "part", skip_serializing_if = "Vec::is_empty")]
+    pub parts: Vec<Part>,
     /// The holes.
     #[serde(rename = "feature")]
     pub features: Vec<Feature>,
@@ -201,6 +375,41 @@ fn check_feature(f: &Feature) -> Result<(), String> {
     Ok(())
 }
 
+/// What is wrong with a part's own values (its datums are checked against its holes by
+/// `crate::align::check_datums`), if anything.
+fn check_part(part: &Part, plan: &FeaturePlan) -> Result<(), String> {
+    let p = &part.base_from_part;
+    if !(Vector3::from(p.translation_mm).norm() <= MAX_PLAN_MM && p.rpy_deg.iter().all(|a| a.abs() <= 360.0)) {
+        return Err(format!(
+            "part {:?}: base_from_part must be finite, within {MAX_PLAN_MM} mm and 360 degrees",
+            part.id
+        ));
+    }
+    let member = |id: &str, what: &str| match plan.feature(id) {
+        Some(f) if f.part.as_deref() == Some(part.id.as_str()) => Ok(()),
+        Some(_) => Err(format!("part {:?}: {what} {id:?} is not a hole of this part", part.id)),
+        None => Err(format!("part {:?}: {what} {id:?} is not a feature of the plan", part.id)),
+    };
+    let mut seen = std::collections::BTreeSet::new();
+    for d in &part.datums {
+        member(&d.feature, "datum")?;
+        if !seen.insert(d.feature.as_str()) {
+            return Err(format!("part {:?}: datum {:?} given twice", part.id, d.feature));
+        }
+        if part.alignment == AlignmentMethod::Rps && d.fixes.is_empty() {
+            return Err(format!("part {:?}: datum {:?} must say which directions it fixes", part.id, d.feature));
+        }
+        let names: std::collections::BTreeSet<&str> = d.fixes.iter().map(|f| f.name()).collect();
+        if names.len() != d.fixes.len() {
+            return Err(format!("part {:?}: datum {:?} fixes a direction twice", part.id, d.feature));
+        }
+    }
+    for id in part.aligned.iter().flatten() {
+        member(id, "aligned feature")?;
+    }
+    Ok(())
+}
+
 impl FeaturePlan {
     /// Reads and checks a plan.
     ///
@@ -217,13 +426,16 @@ impl FeaturePlan {
     /// # Errors
     /// Parse and validation errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, PlanError> {
-        let plan: FeaturePlan = toml::from_str(text)
-            .map_err(|e| PlanError::Parse { path: origin.into(), message: e.message().to_string() })?;
-        if plan.format != PLAN_FORMAT {
-            return Err(PlanError::Parse {
-                path: origin.into(),
-                message: format!("unknown format {:?} (this build reads {PLAN_FORMAT:?})", plan.format),
-            });
+        let parse = |message: String| PlanError::Parse { path: origin.into(), message };
+        let mut plan: FeaturePlan = toml::from_str(text).map_err(|e| parse(e.message().to_string()))?;
+        if plan.format != PLAN_FORMAT && plan.format != PLAN_FORMAT_1 {
+            return Err(parse(format!(
+                "unknown format {:?} (this build reads {PLAN_FORMAT_1:?} and {PLAN_FORMAT:?})",
+                plan.format
+            )));
+        }
+        if plan.format == PLAN_FORMAT_1 && (!plan.parts.is_empty() || plan.features.iter().any(|f| f.part.is_some())) {
+            return Err(parse(format!("parts need format {PLAN_FORMAT:?} ({PLAN_FORMAT_1:?} has none)")));
         }
         let mut seen = std::collections::BTreeSet::new();
         for f in &plan.features {
@@ -233,11 +445,135 @@ impl FeaturePlan {
             }
             check_feature(f).map_err(bad)?;
         }
+        plan.place_parts().map_err(parse)?;
         Ok(plan)
+    }
+
+    /// Checks the parts and carries each part's holes into the base frame through the
+    /// fixture's nominal placement, keeping their part-frame nominal in `in_part`.
+    fn place_parts(&mut self) -> Result<(), String> {
+        let mut ids = std::collections::BTreeSet::new();
+        for part in &self.parts {
+            if !ids.insert(part.id.as_str()) {
+                return Err(format!("part {:?} given twice", part.id));
+            }
+            check_part(part, self)?;
+        }
+        for f in &mut self.features {
+            let Some(id) = &f.part else { continue };
+            let part = self
+                .parts
+                .iter()
+                .find(|p| &p.id == id)
+                .ok_or_else(|| format!("feature {:?}: part {id:?} is not a [[part]] of the plan", f.id))?;
+            let base_from_part = part.nominal_base_from_part();
+            let aligned = part.aligned.as_ref().is_none_or(|a| a.contains(&f.id));
+            f.in_part = Some(InPart { part: id.clone(), center_mm: f.center_mm, normal: f.normal, aligned });
+            f.center_mm = (base_from_part * Point3::from(f.center_mm)).coords.into();
+            f.normal = (base_from_part.rotation * Vector3::from(f.normal)).into();
+            f.x_axis = (base_from_part.rotation * Vector3::from(f.x_axis)).into();
+        }
+        for part in &self.parts {
+            let constraints: Vec<Constraint> = part.constraints(self).into_iter().map(|(_, _, c)| c).collect();
+            if part.alignment == AlignmentMethod::Rps && constraints.len() != 6 {
+                return Err(format!(
+                    "part {:?}: a reference point system (alignment = \"rps\") fixes exactly six directions, its datums fix {}",
+                    part.id,
+                    constraints.len()
+                ));
+            }
+            if let Some(free) = free_motion(&constraints) {
+                return Err(format!("part {:?}: its datums do not fix the part: {free}", part.id));
+            }
+        }
+        Ok(())
     }
 
     /// A feature by id.
     pub fn feature(&self, id: &str) -> Option<&Feature> {
         self.features.iter().find(|f| f.id == id)
+    }
+
+    /// A part by id.
+    pub fn part(&self, id: &str) -> Option<&Part> {
+        self.parts.iter().find(|p| p.id == id)
+    }
+
+    /// The part a feature is a hole of.
+    pub fn part_of(&self, feature: &Feature) -> Option<&Part> {
+        feature.part.as_deref().and_then(|p| self.part(p))
+    }
+
+    /// The holes of a part.
+    pub fn features_of<'a>(&'a self, part: &'a Part) -> impl Iterator<Item = &'a Feature> + 'a {
+        self.features.iter().filter(move |f| f.part.as_deref() == Some(part.id.as_str()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn calib_file(name: &str) -> String {
+        std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("calib").join(name)).unwrap()
+    }
+
+    #[test]
+    fn a_part_plan_puts_its_holes_where_the_base_frame_plan_has_them() {
+        let base = FeaturePlan::from_toml(&calib_file("features.toml"), "features.toml").unwrap();
+        let part = FeaturePlan::from_toml(&calib_file("gauge-block-part.toml"), "gauge-block-part.toml").unwrap();
+        assert_eq!(base.features.len(), part.features.len());
+        for (b, p) in base.features.iter().zip(&part.features) {
+            let close = |u: [f64; 3], v: [f64; 3]| (Vector3::from(u) - Vector3::from(v)).norm() < 1e-6;
+            assert!(close(b.center_mm, p.center_mm) && close(b.normal, p.normal), "{}: {:?} {:?}", b.id, b, p);
+            let ((bx, by), (px, py)) = (b.in_plane_axes(), p.in_plane_axes());
+            // The part's x axis is the base's y (yaw 90 deg): its in-plane axes are turned.
+            assert!((bx.cross(&by) - px.cross(&py)).norm() < 1e-6, "{}", b.id);
+            let in_part = p.in_part.as_ref().unwrap();
+            assert!(in_part.aligned && in_part.part == "GB8");
+        }
+        assert_eq!(part.part("GB8").unwrap().constraints(&part).len(), 6);
+        assert!(base.parts.is_empty() && base.features.iter().all(|f| f.in_part.is_none()));
+    }
+
+    #[test]
+    fn parts_whose_datums_do_not_fix_them_are_refused_with_the_reason() {
+        let text = calib_file("gauge-block-part.toml");
+        let refused = |from: &str, to: &str| {
+            assert!(text.contains(from), "{from}");
+            FeaturePlan::from_toml(&text.replacen(from, to, 1), "p").unwrap_err().to_string()
+        };
+        let e = refused(r#"{ feature = "PH007", fixes = ["x"] },"#, "");
+        assert!(e.contains("fixes exactly six directions, its datums fix 5"), "{e}");
+        let datums = r#"datum = [
+  { feature = "PH001", fixes = ["x", "y", "z"] },
+  { feature = "PH007", fixes = ["x"] },
+  { feature = "PH005", fixes = ["normal"] },
+  { feature = "PH006", fixes = ["normal"] },
+]"#;
+        let flat = r#"datum = [{ feature = "PH001", fixes = ["x", "y", "z"] }, { feature = "PH007", fixes = ["z"] },
+  { feature = "PH005", fixes = ["z"] }, { feature = "PH006", fixes = ["z"] }]"#;
+        let e = refused(datums, flat);
+        assert!(e.contains("do not fix the part") && e.contains("turn about the part's axis (0.000, 0.000,"), "{e}");
+        let e = refused(r#"{ feature = "PH007", fixes = ["x"] },"#, r#"{ feature = "PH009", fixes = ["x"] },"#);
+        assert!(e.contains(r#"datum "PH009" is not a feature of the plan"#), "{e}");
+        let e = refused(r#"fixes = ["x"] }"#, r#"fixes = ["x", "x"] }"#);
+        assert!(e.contains("fixes a direction twice"), "{e}");
+        let e = refused(r#"format = "feature-plan/2""#, r#"format = "feature-plan/1""#);
+        assert!(e.contains("parts need format"), "{e}");
+        let e = refused(r#"part = "GB8""#, r#"part = "GB9""#);
+        assert!(
+            e.contains(r#"part "GB9" is not a [[part]] of the plan"#) || e.contains("is not a hole of this part"),
+            "{e}"
+        );
+        // A best fit over three holes' centres (x, y, z each) fixes the part; over two, the turn
+        // about the line through them is free.
+        let best = text.replacen(r#"alignment = "rps""#, r#"alignment = "best_fit""#, 1);
+        let three = r#"datum = [{ feature = "PH001" }, { feature = "PH005" }, { feature = "PH007" }]"#;
+        let plan = FeaturePlan::from_toml(&best.replacen(datums, three, 1), "p").unwrap();
+        assert_eq!(plan.parts[0].constraints(&plan).len(), 9);
+        let two = r#"datum = [{ feature = "PH001" }, { feature = "PH005" }]"#;
+        let e = FeaturePlan::from_toml(&best.replacen(datums, two, 1), "p").unwrap_err().to_string();
+        assert!(e.contains("turn about the part's axis"), "{e}");
     }
 }

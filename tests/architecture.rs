@@ -18,7 +18,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("geometry", &["numeric"]),
     ("calib", &["geometry"]),
     ("robot", &["numeric"]),
-    ("plan", &["spc"]),
+    ("plan", &["geometry", "spc"]),
     ("inspect", &["plan"]),
     ("measure", &["numeric", "vision", "geometry", "calib", "robot"]),
     ("wire", &["spc", "robot", "measure"]),

@@ -6,7 +6,7 @@ use crate::app::process::Characteristic;
 use crate::app::{BadRequestKind, ImageKind, InspectError, InspectionRequest};
 use crate::inspect::Verdict;
 use crate::settings::Role;
-use crate::store::{Filter, Numbers, StoredInspection, TimeWindow};
+use crate::store::{Filter, Numbers, StoredAligned, StoredInspection, TimeWindow};
 use axum::extract::{DefaultBodyLimit, Multipart, Path, Query, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
@@ -25,6 +25,7 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
         .route("/v1/features", get(features))
+        .route("/v1/alignments", get(alignments))
         .route("/v1/features/{id}/stats", get(feature_stats))
         .route("/v1/features/{id}/spc", get(super::spc::feature_spc))
         .route(
@@ -102,7 +103,27 @@ async fn metrics(State(state): State<Arc<AppState>>) -> Response {
 async fn features(State(state): State<Arc<AppState>>, headers: HeaderMap) -> Result<Response, ApiError> {
     state.authorize(&headers, Role::Viewer)?;
     let plan = state.inspector.plan();
-    Ok(Json(serde_json::json!({"name": plan.name, "features": plan.features})).into_response())
+    Ok(Json(serde_json::json!({"name": plan.name, "parts": plan.parts, "features": plan.features})).into_response())
+}
+
+/// Query of the alignments.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AlignmentQuery {
+    part_serial: Option<String>,
+    part: Option<String>,
+}
+
+async fn alignments(
+    State(state): State<Arc<AppState>>,
+    headers: HeaderMap,
+    query: Result<Query<AlignmentQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Response, ApiError> {
+    state.authorize(&headers, Role::Viewer)?;
+    let Query(q) = query.map_err(|e| bad_query(e.body_text()))?;
+    let serial = q.part_serial.filter(|s| !s.trim().is_empty()).ok_or_else(|| bad_query("part_serial is required"))?;
+    let found = state.inspector.alignments(&serial, q.part.as_deref()).await?;
+    Ok(Json(serde_json::json!({"part_serial": serial, "alignments": found})).into_response())
 }
 
 fn multipart_error(e: axum::extract::multipart::MultipartError) -> ApiError {
@@ -244,7 +265,7 @@ pub(super) fn window(since: Option<&str>, until: Option<&str>) -> Result<TimeWin
 }
 
 /// The CSV columns, in order (units in the names).
-pub const CSV_COLUMNS: [&str; 23] = [
+pub const CSV_COLUMNS: [&str; 30] = [
     "id",
     "created_at_utc",
     "cell",
@@ -268,6 +289,13 @@ pub const CSV_COLUMNS: [&str; 23] = [
     "u_normal_deg",
     "calibration_hash",
     "spc",
+    "alignment_id",
+    "aligned_verdict",
+    "aligned_dev_x_mm",
+    "aligned_dev_y_mm",
+    "aligned_dev_normal_mm",
+    "aligned_true_position_mm",
+    "aligned_normal_dev_deg",
 ];
 
 /// The measurement's standard uncertainties as stored in its answer, in the base frame of the
@@ -287,8 +315,14 @@ fn csv_field(s: &str) -> String {
 }
 
 /// The rows as CSV; `flags` are the process-control flags of each inspection (the `spc`
-/// column: the run rules it is involved in and the shifts that start at it).
-pub(super) fn to_csv(rows: &[StoredInspection], flags: &BTreeMap<i64, String>) -> String {
+/// column: the run rules it is involved in and the shifts that start at it), `aligned` the
+/// judgements of aligned features in their part's aligned frame (the `aligned_` columns,
+/// empty where there is none).
+pub(super) fn to_csv(
+    rows: &[StoredInspection],
+    flags: &BTreeMap<i64, String>,
+    aligned: &BTreeMap<i64, StoredAligned>,
+) -> String {
     let mut out = CSV_COLUMNS.join(",") + "\r\n";
     for r in rows {
         let num =
@@ -306,6 +340,17 @@ pub(super) fn to_csv(rows: &[StoredInspection], flags: &BTreeMap<i64, String>) -
         fields.extend(uncertainty_fields(&r.response_json));
         fields.push(r.record.calibration_hash.clone());
         fields.push(csv_field(flags.get(&r.id).map_or("", String::as_str)));
+        match aligned.get(&r.id) {
+            Some(a) => {
+                let n = &a.row.numbers;
+                fields.extend([a.alignment_id.to_string(), a.row.verdict.name().to_string()]);
+                fields.extend(
+                    [n.dev_x_mm, n.dev_y_mm, n.dev_normal_mm, n.true_position_mm, n.normal_dev_deg]
+                        .map(|v| format!("{v:.6}")),
+                );
+            }
+            None => fields.extend(std::iter::repeat_n(String::new(), 7)),
+        }
         out += &(fields.join(",") + "\r\n");
     }
     out
@@ -339,14 +384,15 @@ async fn list_inspections(
         || headers.get(header::ACCEPT).and_then(|v| v.to_str().ok()).is_some_and(|a| a.contains("text/csv"));
     if csv {
         let flags = state.inspector.spc_flags(rows).await?;
-        return Ok(with_type(to_csv(rows, &flags), "text/csv; charset=utf-8"));
+        let aligned = state.inspector.aligned(rows).await?;
+        return Ok(with_type(to_csv(rows, &flags, &aligned), "text/csv; charset=utf-8"));
     }
     // The stored bodies as they are: every row of the page, none re-encoded.
     let next = match rows.last() {
         Some(r) if more => r.id.to_string(),
         _ => "null".into(),
     };
-    let items: Vec<&str> = rows.iter().map(|r| r.response_json.as_str()).collect();
+    let items = state.inspector.served(rows).await?;
     Ok(with_type(format!("{{\"items\":[{}],\"next_cursor\":{next}}}", items.join(",")), "application/json"))
 }
 
@@ -364,7 +410,8 @@ async fn get_inspection(
 ) -> Result<Response, ApiError> {
     state.authorize(&headers, Role::Viewer)?;
     let row = state.inspector.inspection(parse_id(&id)?).await?;
-    Ok(with_type(row.response_json, "application/json"))
+    let body = state.inspector.served(std::slice::from_ref(&row)).await?.pop().unwrap_or(row.response_json);
+    Ok(with_type(body, "application/json"))
 }
 
 async fn get_image(

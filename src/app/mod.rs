@@ -4,6 +4,7 @@
 //! measurement pool, decoding and measuring, the image files, judging, and the stored record
 //! with its body. Front ends keep to parsing their protocol and mapping [`InspectError`].
 
+pub mod alignment;
 pub mod body;
 pub mod copy;
 pub mod export;
@@ -24,7 +25,7 @@ use crate::measure::{ErrorKind, MeasureError, MeasureOptions, Method, QualityGat
 use crate::plan::{Feature, FeaturePlan};
 use crate::robot::{Robot, RobotFrames};
 use crate::store::{
-    BaselineRange, Filter, IdRange, Images, InspectionRecord, InspectionStore, Measured, Numbers, StoreError,
+    self, BaselineRange, Filter, IdRange, Images, InspectionRecord, InspectionStore, Measured, Numbers, StoreError,
     StoredBaseline, StoredInspection, TimeWindow, VerdictCounts,
 };
 use crate::time::UtcTime;
@@ -356,7 +357,8 @@ impl Inspector {
         // Dropped on every way out, a timeout included: the key is then free again.
         let _key = self.inflight.enter(valid.key.clone()).await;
         if let Some(existing) = self.parts.store.by_key(&valid.key).await? {
-            return answer_again(existing, &valid);
+            let again = answer_again(existing, &valid)?;
+            return self.with_part(&valid, again).await;
         }
         let permit = Arc::clone(&self.pool)
             .try_acquire_owned()
@@ -389,20 +391,83 @@ impl Inspector {
                     cell = %valid.key.cell, request_id = %valid.key.request_id, feature = %valid.feature.id,
                     verdict = record.verdict.name(), id = stored.id, "inspection stored"
                 );
-                Ok(Inspection {
+                let inspection = Inspection {
                     id: stored.id,
                     verdict: record.verdict,
                     body_json: stored.response_json,
                     replayed: false,
-                })
+                };
+                self.with_part(&valid, inspection).await
             }
             // Another instance on the same database stored this key meanwhile.
             Err(StoreError::Conflict) => match self.parts.store.by_key(&valid.key).await? {
-                Some(existing) => answer_again(existing, &valid),
+                Some(existing) => {
+                    let again = answer_again(existing, &valid)?;
+                    self.with_part(&valid, again).await
+                }
                 None => Err(InspectError::Internal("conflict on a request key that is not stored".into())),
             },
             Err(e) => Err(e.into()),
         }
+    }
+
+    /// An inspection of a part's feature with the part serial's alignment: the alignment is
+    /// brought up to date (a datum just measured aligns the part, and every aligned feature's
+    /// inspection of it is judged in the aligned frame) and the answer carries it. Others as
+    /// they are.
+    async fn with_part(&self, valid: &ValidRequest, mut inspection: Inspection) -> Result<Inspection, InspectError> {
+        let plan = &self.parts.plan;
+        let (Some(part), Some(serial)) = (plan.part_of(&valid.feature), valid.meta.part_serial.as_deref()) else {
+            return Ok(inspection);
+        };
+        let store = self.parts.store.as_ref();
+        let view = alignment::align_part(store, plan, part, serial, true).await?;
+        let aligned = store::newest_aligned(store.aligned_of(&[inspection.id]).await?).remove(&inspection.id);
+        inspection.body_json = alignment::served_body(&inspection.body_json, Some(&view), aligned.as_ref());
+        Ok(inspection)
+    }
+
+    /// The bodies of stored inspections as served: with their part's alignment and aligned
+    /// judgement where they have one (see [`alignment::served_bodies`]).
+    ///
+    /// # Errors
+    /// Storage errors.
+    pub async fn served(&self, rows: &[StoredInspection]) -> Result<Vec<String>, InspectError> {
+        Ok(alignment::served_bodies(self.parts.store.as_ref(), &self.parts.plan, rows).await?)
+    }
+
+    /// Per inspection of `rows`, its newest judgement in its part's aligned frame.
+    ///
+    /// # Errors
+    /// Storage errors.
+    pub async fn aligned(
+        &self,
+        rows: &[StoredInspection],
+    ) -> Result<BTreeMap<i64, store::StoredAligned>, InspectError> {
+        let ids: Vec<i64> = rows.iter().map(|r| r.id).collect();
+        Ok(store::newest_aligned(self.parts.store.aligned_of(&ids).await?))
+    }
+
+    /// The alignment of a part serial for each part of the plan (or the one named), computed
+    /// from the stored datum inspections (nothing is stored).
+    ///
+    /// # Errors
+    /// [`InspectError::NotFound`] for a part not in the plan; storage errors.
+    pub async fn alignments(
+        &self,
+        part_serial: &str,
+        part: Option<&str>,
+    ) -> Result<Vec<alignment::AlignmentView>, InspectError> {
+        let plan = &self.parts.plan;
+        let parts: Vec<&crate::plan::Part> = match part {
+            Some(p) => vec![plan.part(p).ok_or_else(|| InspectError::NotFound(format!("no part {p:?} in the plan")))?],
+            None => plan.parts.iter().collect(),
+        };
+        let mut out = Vec::new();
+        for p in parts {
+            out.push(alignment::align_part(self.parts.store.as_ref(), plan, p, part_serial, false).await?);
+        }
+        Ok(out)
     }
 
     /// The measurement options for a feature seen from a pose: where the hole is expected in
@@ -516,7 +581,7 @@ impl Inspector {
         window: &TimeWindow,
     ) -> Result<(Feature, Vec<Measured>, VerdictCounts), InspectError> {
         let f = self.plan_feature(feature)?.clone();
-        let rows = self.parts.store.for_stats(feature, window, IdRange::default()).await?;
+        let rows = process::stats_rows(self.parts.store.as_ref(), &f, window, IdRange::default()).await?;
         let counts = self.parts.store.counts(feature, window, IdRange::default()).await?;
         Ok((f, rows, counts))
     }
@@ -608,7 +673,7 @@ impl Inspector {
         set_by: &str,
     ) -> Result<StoredBaseline, InspectError> {
         let f = self.plan_feature(feature)?;
-        let rows = self.parts.store.for_stats(feature, &range.window, range.ids()).await?;
+        let rows = process::stats_rows(self.parts.store.as_ref(), f, &range.window, range.ids()).await?;
         let points = process::production_points(f, &rows);
         let baseline = process::baseline_of(f, &points, range, set_by, UtcTime::now())
             .map_err(|e| InspectError::bad(BadRequestKind::BadQuery, format!("baseline: {e}")))?;

@@ -842,6 +842,33 @@ pub fn flags(spc: &FeatureSpc) -> std::collections::BTreeMap<i64, String> {
         .collect()
 }
 
+/// The rows the statistics of a feature read (the last measured inspection per part serial,
+/// [`InspectionStore::for_stats`]); for a feature reported in its part's aligned frame, with
+/// the deviations judged there, and without the parts that are not aligned (their placement
+/// in the fixture would be charted as if it were the process).
+///
+/// # Errors
+/// Storage errors.
+pub async fn stats_rows(
+    store: &dyn InspectionStore,
+    feature: &Feature,
+    window: &TimeWindow,
+    ids: IdRange,
+) -> Result<Vec<Measured>, StoreError> {
+    let rows = store.for_stats(&feature.id, window, ids).await?;
+    if !feature.in_part.as_ref().is_some_and(|p| p.aligned) {
+        return Ok(rows);
+    }
+    let aligned = crate::store::newest_aligned(store.aligned_of_feature(&feature.id).await?);
+    Ok(rows
+        .into_iter()
+        .filter_map(|mut r| {
+            r.numbers = aligned.get(&r.inspection_id)?.row.numbers;
+            Some(r)
+        })
+        .collect())
+}
+
 /// The process control of a feature over a window, read from a store: the production points,
 /// the baseline in force and the masters' inspections, through [`analyse`].
 ///
@@ -853,7 +880,7 @@ pub async fn feature_spc(
     window: &TimeWindow,
     query: &SpcQuery,
 ) -> Result<FeatureSpc, StoreError> {
-    let rows = store.for_stats(&feature.id, window, IdRange::default()).await?;
+    let rows = stats_rows(store, feature, window, IdRange::default()).await?;
     let baseline = store.baseline(&feature.id).await?;
     let mut master_rows = Vec::new();
     for m in &feature.masters {

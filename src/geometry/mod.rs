@@ -1,4 +1,5 @@
-//! Camera model, undistortion, rays, triangulation, and the plane, circle and conic fits.
+//! Camera model, undistortion, rays, triangulation, the plane, circle and conic fits, and the
+//! placement of a rigid part from datum points (`rigid`).
 //!
 //! Pure functions over plain data, in millimetres and the sensor frame; no I/O.
 
@@ -7,6 +8,7 @@ pub mod camera;
 pub mod circle;
 pub mod conic;
 pub mod plane;
+pub mod rigid;
 
 pub use camera::Camera;
 pub use plane::Plane;

@@ -270,6 +270,76 @@ pub struct Measured {
     pub numbers: Numbers,
 }
 
+/// A part serial's alignment to store (`feature-plan/2`): computed from its datum
+/// inspections, or why it could not be (a datum refused).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewAlignment {
+    /// The plan's part.
+    pub part: String,
+    /// The part serial.
+    pub part_serial: String,
+    /// When it was computed.
+    pub created_at: UtcTime,
+    /// Whether the part is aligned (`false`: a datum failed).
+    pub aligned: bool,
+    /// What it was computed from: the datum inspections' ids (a refused one marked), so that
+    /// the same datums are never aligned twice.
+    pub datum_ids: String,
+    /// The alignment as the API shows it (JSON).
+    pub body_json: String,
+}
+
+/// A stored alignment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredAlignment {
+    /// Its id.
+    pub id: i64,
+    /// What was stored.
+    pub alignment: NewAlignment,
+}
+
+/// An inspection of an aligned feature judged in its part's aligned frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AlignedRow {
+    /// The inspection.
+    pub inspection_id: i64,
+    /// Its feature.
+    pub feature: String,
+    /// Its part serial.
+    pub part_serial: String,
+    /// Pass or fail in the aligned frame.
+    pub verdict: Verdict,
+    /// The inspection's numbers with the deviations in the aligned frame.
+    pub numbers: Numbers,
+    /// The aligned judgement as the API shows it (JSON).
+    pub body_json: String,
+}
+
+/// A stored aligned judgement, with its alignment's body.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredAligned {
+    /// The alignment it was judged in.
+    pub alignment_id: i64,
+    /// What was stored.
+    pub row: AlignedRow,
+    /// Its alignment's body (JSON).
+    pub alignment_json: String,
+}
+
+/// Per inspection its newest aligned judgement, of rows in any order.
+pub fn newest_aligned(rows: Vec<StoredAligned>) -> std::collections::BTreeMap<i64, StoredAligned> {
+    let mut out = std::collections::BTreeMap::new();
+    for r in rows {
+        match out.get(&r.row.inspection_id) {
+            Some(StoredAligned { alignment_id, .. }) if *alignment_id > r.alignment_id => {}
+            _ => {
+                out.insert(r.row.inspection_id, r);
+            }
+        }
+    }
+    out
+}
+
 /// A calibration as stored: the files' text.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct StoredCalibration {
@@ -542,6 +612,37 @@ pub trait InspectionStore: Send + Sync {
     /// # Errors
     /// Database errors.
     async fn clear_baseline(&self, feature: &str, at: UtcTime) -> Result<bool, StoreError>;
+
+    /// Stores a part serial's alignment and the inspections judged in it, in one transaction;
+    /// returns its id.
+    ///
+    /// # Errors
+    /// Database errors.
+    async fn put_alignment(&self, alignment: &NewAlignment, aligned: &[AlignedRow]) -> Result<i64, StoreError>;
+
+    /// Stores inspections judged in a stored alignment (a row already stored is kept as it is).
+    ///
+    /// # Errors
+    /// Database errors.
+    async fn put_aligned(&self, alignment_id: i64, aligned: &[AlignedRow]) -> Result<(), StoreError>;
+
+    /// The newest alignment of a part serial.
+    ///
+    /// # Errors
+    /// Database errors; [`StoreError::Corrupt`] for an unreadable row.
+    async fn alignment(&self, part: &str, part_serial: &str) -> Result<Option<StoredAlignment>, StoreError>;
+
+    /// The aligned judgements of some inspections (every alignment's; see [`newest_aligned`]).
+    ///
+    /// # Errors
+    /// As [`InspectionStore::alignment`].
+    async fn aligned_of(&self, inspection_ids: &[i64]) -> Result<Vec<StoredAligned>, StoreError>;
+
+    /// The aligned judgements of a feature's inspections (every alignment's).
+    ///
+    /// # Errors
+    /// As [`InspectionStore::alignment`].
+    async fn aligned_of_feature(&self, feature: &str) -> Result<Vec<StoredAligned>, StoreError>;
 
     /// Makes room for inspections from `from` on: PostgreSQL's monthly partitions from that
     /// month to a little ahead of now (run at start-up, by the service's upkeep and before a

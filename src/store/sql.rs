@@ -9,8 +9,9 @@
 //! `to_char(… AT TIME ZONE 'UTC', …) AS COLUMN`).
 
 use super::{
-    BaselineRange, Filter, FrozenLimits, IdRange, InspectionRecord, InspectionStore, Measured, NewBaseline, Numbers,
-    RenderBody, RequestKey, StoreError, StoredBaseline, StoredCalibration, StoredInspection, TimeWindow, VerdictCounts,
+    AlignedRow, BaselineRange, Filter, FrozenLimits, IdRange, InspectionRecord, InspectionStore, Measured,
+    NewAlignment, NewBaseline, Numbers, RenderBody, RequestKey, StoreError, StoredAligned, StoredAlignment,
+    StoredBaseline, StoredCalibration, StoredInspection, TimeWindow, VerdictCounts,
 };
 use crate::time::UtcTime;
 use sqlx::Row;
@@ -479,6 +480,70 @@ pub(super) fn baseline_select() -> String {
 pub(super) const BASELINE_CLEAR: &str = "UPDATE baselines SET cleared_at = {time} WHERE cleared_at IS NULL AND id = \
     (SELECT MAX(id) FROM baselines WHERE feature = ?)";
 
+/// Inserts an alignment.
+const ALIGNMENT_INSERT: &str = "INSERT INTO alignments (part, part_serial, created_at, aligned, datum_ids, body_json) \
+    VALUES (?, ?, {time}, ?, ?, ?) RETURNING id";
+
+/// Inserts an aligned judgement (kept as it is when stored already).
+const ALIGNED_INSERT: &str = "INSERT INTO aligned (inspection_id, alignment_id, feature, part_serial, verdict, \
+    center_x_base_mm, center_y_base_mm, center_z_base_mm, diameter_mm, dev_x_mm, dev_y_mm, dev_normal_mm, \
+    true_position_mm, diameter_dev_mm, normal_dev_deg, body_json) \
+    VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (inspection_id, alignment_id) DO NOTHING";
+
+/// An aligned judgement with its alignment's body (`WHERE` follows).
+const ALIGNED_SELECT: &str = "SELECT aligned.*, alignments.body_json AS alignment_json FROM aligned \
+    JOIN alignments ON alignments.id = aligned.alignment_id WHERE ";
+
+fn aligned_values(alignment_id: i64, a: &AlignedRow) -> Vec<Value> {
+    let mut v = vec![
+        Value::Int(Some(a.inspection_id)),
+        Value::Int(Some(alignment_id)),
+        text(&a.feature),
+        text(&a.part_serial),
+        text(a.verdict.name()),
+    ];
+    v.extend(Numbers::COLUMNS.map(|(_, f)| Value::Real(Some(f(&a.numbers)))));
+    v.push(text(&a.body_json));
+    v
+}
+
+fn aligned_of_row(row: &impl Cells) -> Result<StoredAligned, StoreError> {
+    let id = cell(0, "inspection_id", row.int("inspection_id"))?;
+    let text = |name: &'static str| cell(id, name, row.text(name));
+    Ok(StoredAligned {
+        alignment_id: cell(id, "alignment_id", row.int("alignment_id"))?,
+        row: AlignedRow {
+            inspection_id: id,
+            feature: text("feature")?,
+            part_serial: text("part_serial")?,
+            verdict: parsed(id, "verdict", &text("verdict")?, str::parse)?,
+            numbers: numbers_of(row, id)?.ok_or(StoreError::Corrupt {
+                id,
+                column: "center_x_base_mm",
+                message: "NULL".into(),
+            })?,
+            body_json: text("body_json")?,
+        },
+        alignment_json: text("alignment_json")?,
+    })
+}
+
+fn alignment_of_row(row: &impl Cells) -> Result<StoredAlignment, StoreError> {
+    let id = cell(0, "id", row.int("id"))?;
+    let text = |name: &'static str| cell(id, name, row.text(name));
+    Ok(StoredAlignment {
+        id,
+        alignment: NewAlignment {
+            part: text("part")?,
+            part_serial: text("part_serial")?,
+            created_at: created_at_of(row, id)?,
+            aligned: cell(id, "aligned", row.int("aligned"))? != 0,
+            datum_ids: text("datum_ids")?,
+            body_json: text("body_json")?,
+        },
+    })
+}
+
 /// Stores a calibration once.
 pub(super) const CALIBRATION_INSERT: &str = "INSERT INTO calibrations (hash, sensor_toml, urdf, created_at) \
     VALUES (?, ?, ?, {time}) ON CONFLICT (hash) DO NOTHING";
@@ -696,12 +761,64 @@ impl<E: Engine> InspectionStore for SqlStore<E> {
         Ok(done > 0)
     }
 
+    async fn put_alignment(&self, a: &NewAlignment, aligned: &[AlignedRow]) -> Result<i64, StoreError> {
+        let values = vec![
+            text(&a.part),
+            text(&a.part_serial),
+            text(&a.created_at.to_stored()),
+            Value::Int(Some(i64::from(a.aligned))),
+            text(&a.datum_ids),
+            text(&a.body_json),
+        ];
+        let rows = |id: i64| aligned.iter().map(|r| statement(ALIGNED_INSERT, aligned_values(id, r))).collect();
+        Ok(self.engine.insert_then(&statement(ALIGNMENT_INSERT, values), &rows).await?)
+    }
+
+    async fn put_aligned(&self, alignment_id: i64, aligned: &[AlignedRow]) -> Result<(), StoreError> {
+        for r in aligned {
+            self.engine.execute(&statement(ALIGNED_INSERT, aligned_values(alignment_id, r))).await?;
+        }
+        Ok(())
+    }
+
+    async fn alignment(&self, part: &str, part_serial: &str) -> Result<Option<StoredAlignment>, StoreError> {
+        let q = statement(
+            "SELECT id, part, part_serial, {ts:created_at}, aligned, datum_ids, body_json FROM alignments \
+             WHERE part = ? AND part_serial = ? ORDER BY id DESC LIMIT 1",
+            vec![text(part), text(part_serial)],
+        );
+        self.engine.rows(&q).await?.first().map(alignment_of_row).transpose()
+    }
+
+    async fn aligned_of(&self, inspection_ids: &[i64]) -> Result<Vec<StoredAligned>, StoreError> {
+        if inspection_ids.is_empty() {
+            return Ok(Vec::new());
+        }
+        let marks = vec!["?"; inspection_ids.len()].join(", ");
+        let ids = inspection_ids.iter().map(|&i| Value::Int(Some(i))).collect();
+        let q = statement(format!("{ALIGNED_SELECT}aligned.inspection_id IN ({marks})"), ids);
+        self.engine.rows(&q).await?.iter().map(aligned_of_row).collect()
+    }
+
+    async fn aligned_of_feature(&self, feature: &str) -> Result<Vec<StoredAligned>, StoreError> {
+        let q = statement(format!("{ALIGNED_SELECT}aligned.feature = ?"), vec![text(feature)]);
+        self.engine.rows(&q).await?.iter().map(aligned_of_row).collect()
+    }
+
     async fn make_partitions(&self, from: UtcTime) -> Result<(), StoreError> {
         self.engine.make_partitions(from).await
     }
 
     async fn drop_expired(&self, keep: std::time::Duration) -> Result<usize, StoreError> {
-        self.engine.drop_expired(keep).await
+        let dropped = self.engine.drop_expired(keep).await?;
+        // Ids grow with insertion and retention removes the oldest: the aligned judgements of
+        // the inspections dropped are those below the oldest kept.
+        self.engine
+            .execute(&Clauses::new(
+                "DELETE FROM aligned WHERE inspection_id < (SELECT COALESCE(MIN(id), 9223372036854775807) FROM inspections)",
+            ))
+            .await?;
+        Ok(dropped)
     }
 
     async fn close(&self) {

@@ -46,6 +46,9 @@ pub struct GaugeOptions {
     pub robot_error: Corrections,
     /// The seed `robot_error` was drawn with, for `robot-error.json`.
     pub robot_error_seed: Option<u64>,
+    /// The whole plan moved rigidly in the base frame, as a part that sits off its nominal in
+    /// the fixture (identity: where the plan says); applied after `changes`.
+    pub part_motion: Isometry3<f64>,
 }
 
 impl Default for GaugeOptions {
@@ -58,6 +61,7 @@ impl Default for GaugeOptions {
             seed_joints: vec![0.0, -1.40, 1.60, -1.77, -std::f64::consts::FRAC_PI_2, 0.0],
             robot_error: Corrections::new(),
             robot_error_seed: None,
+            part_motion: Isometry3::identity(),
         }
     }
 }
@@ -302,6 +306,16 @@ fn solve_pose(
     Err(best)
 }
 
+/// A rigid motion of a whole plan: a shift (mm) and turns about the base's x, y, z axes
+/// (roll, pitch, yaw, degrees) through the centroid of its holes.
+pub fn part_motion(plan: &FeaturePlan, shift_mm: [f64; 3], turn_deg: [f64; 3]) -> Isometry3<f64> {
+    let n = plan.features.len().max(1) as f64;
+    let centroid = plan.features.iter().fold(Vector3::zeros(), |a, f| a + f.center_in_base().coords) / n;
+    let [r, p, y] = turn_deg.map(f64::to_radians);
+    let turn = UnitQuaternion::from_euler_angles(r, p, y);
+    Translation3::from(centroid + Vector3::from(shift_mm)) * turn * Translation3::from(-centroid)
+}
+
 /// The true robot of a synthetic cell: the URDF with `options.robot_error` applied.
 fn true_robot(robot: &Robot, options: &GaugeOptions) -> Result<Robot, GaugeError> {
     if options.robot_error.is_empty() {
@@ -325,8 +339,8 @@ fn gauge_jobs(
     let mut jobs = Vec::new();
     for (f, feature) in plan.features.iter().enumerate() {
         let change = options.changes.get(&feature.id).cloned().unwrap_or_default();
-        let center = feature.center_in_base() + Vector3::from(change.displace_mm);
-        let normal = feature.normal_in_base();
+        let center = options.part_motion * (feature.center_in_base() + Vector3::from(change.displace_mm));
+        let normal = options.part_motion * feature.normal_in_base();
         let diameter = feature.diameter_mm + change.resize_mm;
         let mut anchors = [None, None];
         for k in 0..options.poses_per_hole {

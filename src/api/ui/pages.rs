@@ -268,7 +268,8 @@ pub(crate) async fn history_csv(
 ) -> Page {
     let (_, rows) = history_rows(&state, &headers, query, PAGE_ROWS).await?;
     let flags = state.inspector.spc_flags(&rows).await?;
-    Ok(with_type(to_csv(&rows, &flags), "text/csv; charset=utf-8"))
+    let aligned = state.inspector.aligned(&rows).await?;
+    Ok(with_type(to_csv(&rows, &flags, &aligned), "text/csv; charset=utf-8"))
 }
 
 /// A JSON object's fields as a table (numbers to 4 decimals, vectors joined).

@@ -1,0 +1,384 @@
+//! Part alignment (a reference point system, `feature-plan/2`): when every datum feature of
+//! a part serial has been measured, the part's actual `base_from_part` is found from the
+//! datums' measured centres (`geometry::rigid`), stored, and every inspection of that part's
+//! aligned features is judged again in the aligned part frame, beside the fixture frame. A
+//! datum that was refused leaves the part unaligned, and says so; one not measured yet leaves
+//! it pending.
+//!
+//! Which inspection of a datum counts: the newest one that was measured (a refused retry does
+//! not undo a measured datum); a datum with refusals only is refused. The alignment is a pure
+//! function of those inspections ([`compute`]); storing it and the aligned judgements is
+//! idempotent on the datum inspections it was computed from.
+
+use crate::geometry::rigid::place;
+use crate::inspect::{Check, Deviations, Verdict, aligned_deviations, judge};
+use crate::plan::{AlignmentMethod, Feature, FeaturePlan, Fix, Part, PlanPose};
+use crate::store::{
+    AlignedRow, Filter, InspectionStore, NewAlignment, Numbers, StoreError, StoredAligned, StoredInspection,
+    newest_aligned,
+};
+use crate::time::UtcTime;
+use nalgebra::{Isometry3, Point3, Unit, Vector3};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The inspections of one feature and part serial looked at, newest first.
+const MAX_ROWS: i64 = 100;
+
+/// Where a part serial's alignment stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AlignmentStatus {
+    /// Every datum measured: the part's placement is known.
+    Aligned,
+    /// A datum is not measured yet.
+    Pending,
+    /// A datum was refused (and none of its inspections measured): the part cannot be aligned.
+    Unaligned,
+}
+
+/// What a datum feature contributed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatumState {
+    /// The feature.
+    pub feature: String,
+    /// The directions it fixes, part frame.
+    pub fixes: Vec<Fix>,
+    /// `measured`, `refused` or `missing`.
+    pub state: String,
+    /// The inspection that counts (the newest measured, or the newest refused).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub inspection_id: Option<i64>,
+    /// Why it was refused (the refusal's kind and message).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub refusal: Option<String>,
+    /// Per direction fixed, the measured centre's deviation left after the alignment, mm
+    /// (zero for a reference point system; the misfit of a best fit).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub residuals_mm: Vec<f64>,
+}
+
+/// A part serial's alignment, as the API shows it (`Alignment` in `openapi.yaml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AlignmentView {
+    /// The stored alignment's id (absent while pending).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub id: Option<i64>,
+    /// The plan's part.
+    pub part: String,
+    /// The part serial.
+    pub part_serial: String,
+    /// Where it stands.
+    pub status: AlignmentStatus,
+    /// In words, with the datums that are missing or refused.
+    pub message: String,
+    /// `rps` or `best_fit`.
+    pub method: AlignmentMethod,
+    /// Where the fixture holds the part, nominally.
+    pub nominal_base_from_part: PlanPose,
+    /// Where the part is, from its datums (when aligned).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub base_from_part: Option<PlanPose>,
+    /// How far the part's origin lies from its nominal, base frame, mm (when aligned).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shift_mm: Option<[f64; 3]>,
+    /// The angle the part is turned by from its nominal, degrees (when aligned).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub turn_deg: Option<f64>,
+    /// RMS of the datums' residuals, mm (when aligned).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub residual_rms_mm: Option<f64>,
+    /// The datums.
+    pub datums: Vec<DatumState>,
+}
+
+/// An inspection judged in its part's aligned frame (`aligned` of an inspection).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AlignedView {
+    /// The centre in the part frame, mm.
+    pub center_in_part_mm: [f64; 3],
+    /// Deviations from nominal in the aligned frame (`center_in_base_mm`: measured minus
+    /// nominal with the part carried to its nominal place).
+    pub deviations: Deviations,
+    /// The verdict per tolerance, aligned.
+    pub checks: Vec<Check>,
+    /// The overall verdict, aligned.
+    pub verdict: Verdict,
+}
+
+/// A measured hole as a stored inspection holds it: centre and normal in the base frame,
+/// diameter.
+fn hole_of(row: &StoredInspection) -> Option<(Point3<f64>, Unit<Vector3<f64>>, f64)> {
+    let n = row.record.numbers?;
+    let body: serde_json::Value = serde_json::from_str(&row.response_json).ok()?;
+    let normal: [f64; 3] = serde_json::from_value(body["measurement"]["normal_in_base"].clone()).ok()?;
+    Some((Point3::from(n.center_in_base_mm), Unit::new_normalize(Vector3::from(normal)), n.diameter_mm))
+}
+
+/// The refusal of a stored inspection in a few words.
+fn refusal_of(row: &StoredInspection) -> String {
+    let body: serde_json::Value = serde_json::from_str(&row.response_json).unwrap_or_default();
+    let e = &body["error"];
+    format!("{}: {}", e["kind"].as_str().unwrap_or("refused"), e["message"].as_str().unwrap_or(""))
+}
+
+/// What the datums of a part serial are: per datum its state and, when measured, its centre.
+async fn datum_states(
+    store: &dyn InspectionStore,
+    part: &Part,
+    serial: &str,
+) -> Result<Vec<(DatumState, Option<Point3<f64>>)>, StoreError> {
+    let mut out = Vec::new();
+    for d in &part.datums {
+        let filter = Filter { feature: Some(d.feature.clone()), part_serial: Some(serial.into()), ..Filter::default() };
+        let rows = store.list(&filter, MAX_ROWS).await?;
+        let measured = rows.iter().find_map(|r| hole_of(r).map(|h| (r.id, h.0)));
+        let mut state = DatumState {
+            feature: d.feature.clone(),
+            fixes: d.directions().to_vec(),
+            state: "missing".into(),
+            inspection_id: None,
+            refusal: None,
+            residuals_mm: Vec::new(),
+        };
+        match (measured, rows.first()) {
+            (Some((id, _)), _) => (state.state, state.inspection_id) = ("measured".into(), Some(id)),
+            (None, Some(r)) => {
+                (state.state, state.inspection_id, state.refusal) = ("refused".into(), Some(r.id), Some(refusal_of(r)))
+            }
+            (None, None) => {}
+        }
+        out.push((state, measured.map(|m| m.1)));
+    }
+    Ok(out)
+}
+
+/// The alignment of a part serial from its datums' states and centres (pure).
+pub fn compute(
+    plan: &FeaturePlan,
+    part: &Part,
+    serial: &str,
+    datums: Vec<(DatumState, Option<Point3<f64>>)>,
+) -> (AlignmentView, Option<Isometry3<f64>>) {
+    let nominal = part.nominal_base_from_part();
+    let named = |state: &str| {
+        datums.iter().filter(|(d, _)| d.state == state).map(|(d, _)| d.feature.as_str()).collect::<Vec<_>>()
+    };
+    let (refused, missing) = (named("refused"), named("missing"));
+    let mut view = AlignmentView {
+        id: None,
+        part: part.id.clone(),
+        part_serial: serial.into(),
+        status: AlignmentStatus::Pending,
+        message: String::new(),
+        method: part.alignment,
+        nominal_base_from_part: part.base_from_part,
+        base_from_part: None,
+        shift_mm: None,
+        turn_deg: None,
+        residual_rms_mm: None,
+        datums: datums.iter().map(|(d, _)| d.clone()).collect(),
+    };
+    if !refused.is_empty() {
+        view.status = AlignmentStatus::Unaligned;
+        view.message = format!(
+            "part {serial} is not aligned: datum {} was refused{}; its aligned features are judged in the fixture frame only",
+            refused.join(", "),
+            if missing.is_empty() { String::new() } else { format!(" and {} is not measured yet", missing.join(", ")) }
+        );
+        return (view, None);
+    }
+    if !missing.is_empty() {
+        view.message = format!("part {serial} is not aligned yet: datum {} is not measured", missing.join(", "));
+        return (view, None);
+    }
+    let centres: BTreeMap<&str, Point3<f64>> =
+        datums.iter().filter_map(|(d, c)| c.map(|c| (d.feature.as_str(), c))).collect();
+    let constraints = part.constraints(plan);
+    let measured: Vec<Point3<f64>> = constraints.iter().map(|(f, _, _)| centres[f]).collect();
+    let cs: Vec<_> = constraints.iter().map(|(_, _, c)| *c).collect();
+    match place(&nominal, &cs, &measured) {
+        Ok(placed) => {
+            let t = placed.base_from_part;
+            let mut residuals = placed.residuals_mm.iter();
+            for d in &mut view.datums {
+                d.residuals_mm = d.fixes.iter().filter_map(|_| residuals.next().copied()).collect();
+            }
+            let n = placed.residuals_mm.len() as f64;
+            view.residual_rms_mm = Some((placed.residuals_mm.iter().map(|r| r * r).sum::<f64>() / n).sqrt());
+            view.status = AlignmentStatus::Aligned;
+            view.base_from_part = Some(PlanPose::of(&t));
+            view.shift_mm = Some((t.translation.vector - nominal.translation.vector).into());
+            view.turn_deg = Some((t.rotation * nominal.rotation.inverse()).angle().to_degrees());
+            view.message = format!(
+                "part {serial} aligned on {} datums: shifted {:.4} mm and turned {:.4} deg from the fixture's nominal",
+                view.datums.len(),
+                (t.translation.vector - nominal.translation.vector).norm(),
+                view.turn_deg.unwrap_or(0.0)
+            );
+            (view, Some(t))
+        }
+        Err(why) => {
+            view.status = AlignmentStatus::Unaligned;
+            view.message = format!("part {serial} is not aligned: {why}");
+            (view, None)
+        }
+    }
+}
+
+/// An inspection of an aligned feature judged in the aligned frame.
+fn judged_aligned(
+    feature: &Feature,
+    nominal: &Isometry3<f64>,
+    actual: &Isometry3<f64>,
+    row: &StoredInspection,
+) -> Option<AlignedRow> {
+    let (center, normal, diameter) = hole_of(row)?;
+    let (dev, center_in_part) = aligned_deviations(feature, nominal, actual, &center, &normal, diameter);
+    let (checks, verdict) = match &feature.tolerance {
+        Some(t) => judge(&dev, t),
+        None => (Vec::new(), Verdict::Pass),
+    };
+    let numbers = Numbers {
+        center_in_base_mm: center.coords.into(),
+        diameter_mm: diameter,
+        dev_x_mm: dev.dx_mm,
+        dev_y_mm: dev.dy_mm,
+        dev_normal_mm: dev.dn_mm,
+        true_position_mm: dev.true_position_mm,
+        diameter_dev_mm: dev.diameter_mm,
+        normal_dev_deg: dev.normal_deg,
+    };
+    let view = AlignedView { center_in_part_mm: center_in_part.coords.into(), deviations: dev, checks, verdict };
+    Some(AlignedRow {
+        inspection_id: row.id,
+        feature: feature.id.clone(),
+        part_serial: row.record.part_serial.clone()?,
+        verdict,
+        numbers,
+        body_json: serde_json::to_string(&view).ok()?,
+    })
+}
+
+/// What an alignment was computed from: its datum inspections, a refused one marked `x`.
+fn datum_key(view: &AlignmentView) -> String {
+    let key = |d: &DatumState| match (d.state.as_str(), d.inspection_id) {
+        ("measured", Some(id)) => id.to_string(),
+        (_, Some(id)) => format!("x{id}"),
+        _ => "-".into(),
+    };
+    view.datums.iter().map(key).collect::<Vec<_>>().join(",")
+}
+
+/// Aligns a part serial: computes its alignment from the stored datum inspections and, with
+/// `write`, stores it (once per set of datum inspections) and judges its aligned features'
+/// inspections in it (each once). Without `write` nothing is stored (the history's pages).
+///
+/// # Errors
+/// Storage errors.
+pub async fn align_part(
+    store: &dyn InspectionStore,
+    plan: &FeaturePlan,
+    part: &Part,
+    serial: &str,
+    write: bool,
+) -> Result<AlignmentView, StoreError> {
+    let datums = datum_states(store, part, serial).await?;
+    let (mut view, actual) = compute(plan, part, serial, datums);
+    if view.status == AlignmentStatus::Pending {
+        return Ok(view);
+    }
+    let key = datum_key(&view);
+    let stored = store.alignment(&part.id, serial).await?.filter(|s| s.alignment.datum_ids == key);
+    let Some(actual) = actual else {
+        view.id = match (stored, write) {
+            (Some(s), _) => Some(s.id),
+            (None, true) => Some(store.put_alignment(&new_alignment(&view, &key, false)?, &[]).await?),
+            (None, false) => None,
+        };
+        return Ok(view);
+    };
+    if !write {
+        view.id = stored.map(|s| s.id);
+        return Ok(view);
+    }
+    let nominal = part.nominal_base_from_part();
+    let mut rows = Vec::new();
+    for f in plan.features_of(part).filter(|f| f.in_part.as_ref().is_some_and(|p| p.aligned)) {
+        let filter = Filter { feature: Some(f.id.clone()), part_serial: Some(serial.into()), ..Filter::default() };
+        rows.extend(
+            store.list(&filter, MAX_ROWS).await?.iter().filter_map(|r| judged_aligned(f, &nominal, &actual, r)),
+        );
+    }
+    view.id = Some(match stored {
+        Some(s) => {
+            let ids: Vec<i64> = rows.iter().map(|r| r.inspection_id).collect();
+            let done = store.aligned_of(&ids).await?;
+            let done: std::collections::BTreeSet<i64> =
+                done.iter().filter(|a| a.alignment_id == s.id).map(|a| a.row.inspection_id).collect();
+            rows.retain(|r| !done.contains(&r.inspection_id));
+            store.put_aligned(s.id, &rows).await?;
+            s.id
+        }
+        None => store.put_alignment(&new_alignment(&view, &key, true)?, &rows).await?,
+    });
+    Ok(view)
+}
+
+fn new_alignment(view: &AlignmentView, key: &str, aligned: bool) -> Result<NewAlignment, StoreError> {
+    Ok(NewAlignment {
+        part: view.part.clone(),
+        part_serial: view.part_serial.clone(),
+        created_at: UtcTime::now(),
+        aligned,
+        datum_ids: key.into(),
+        body_json: serde_json::to_string(view).map_err(|e| StoreError::Body(format!("alignment: {e}")))?,
+    })
+}
+
+/// The body of an inspection as served: the stored body with its part's alignment and, for
+/// an aligned feature, its newest aligned judgement (`alignment_id` set).
+pub fn served_body(body_json: &str, alignment: Option<&AlignmentView>, aligned: Option<&StoredAligned>) -> String {
+    let Ok(mut body) = serde_json::from_str::<serde_json::Value>(body_json) else { return body_json.into() };
+    if let Some(a) = alignment {
+        body["alignment"] = serde_json::to_value(a).unwrap_or_default();
+    }
+    if let Some(a) = aligned {
+        let mut v: serde_json::Value = serde_json::from_str(&a.row.body_json).unwrap_or_default();
+        v["alignment_id"] = a.alignment_id.into();
+        body["aligned"] = v;
+    }
+    serde_json::to_string(&body).unwrap_or_else(|_| body_json.into())
+}
+
+/// The bodies of stored inspections as served ([`served_body`]): the rows of parts' features
+/// with their alignment (computed, not stored) and aligned judgements; the others as stored.
+///
+/// # Errors
+/// Storage errors.
+pub async fn served_bodies(
+    store: &dyn InspectionStore,
+    plan: &FeaturePlan,
+    rows: &[StoredInspection],
+) -> Result<Vec<String>, StoreError> {
+    fn of_part<'a>(plan: &'a FeaturePlan, r: &'a StoredInspection) -> Option<(&'a Part, &'a str)> {
+        let f = plan.feature(&r.record.feature)?;
+        Some((plan.part_of(f)?, r.record.part_serial.as_deref()?))
+    }
+    let ids: Vec<i64> = rows.iter().filter(|r| of_part(plan, r).is_some()).map(|r| r.id).collect();
+    let aligned = newest_aligned(store.aligned_of(&ids).await?);
+    let mut views: BTreeMap<(String, String), AlignmentView> = BTreeMap::new();
+    let mut out = Vec::with_capacity(rows.len());
+    for r in rows {
+        let Some((part, serial)) = of_part(plan, r) else {
+            out.push(r.response_json.clone());
+            continue;
+        };
+        let key = (part.id.clone(), serial.to_string());
+        if !views.contains_key(&key) {
+            views.insert(key.clone(), align_part(store, plan, part, serial, false).await?);
+        }
+        out.push(served_body(&r.response_json, views.get(&key), aligned.get(&r.id)));
+    }
+    Ok(out)
+}
