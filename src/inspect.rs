@@ -142,6 +142,14 @@ pub fn aligned_deviations(
     (deviations(feature, &center, &normal, diameter_mm), center_in_part)
 }
 
+/// The checks of a feature's tolerances and the overall verdict (pass without tolerances).
+pub fn judge_feature(feature: &Feature, dev: &Deviations) -> (Vec<Check>, Verdict) {
+    match &feature.tolerance {
+        Some(t) => judge(dev, t),
+        None => (Vec::new(), Verdict::Pass),
+    }
+}
+
 /// The checks of the tolerances and the overall verdict.
 pub fn judge(dev: &Deviations, tol: &Tolerances) -> (Vec<Check>, Verdict) {
     let check = |tolerance: ToleranceKind, value: f64, limit: f64, unit: CheckUnit, ok: bool| Check {

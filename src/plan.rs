@@ -3,7 +3,7 @@
 //! parts: a part's holes are given in the part's own frame, the fixture holds the part at a
 //! nominal `base_from_part`, and its datum features (a reference point system, 3-2-1, or a
 //! best-fit set) say how the part's actual placement is found from measured holes
-//! (`crate::align`). Once loaded, every feature's `center_mm`, `normal` and `x_axis` are in
+//! (`crate::geometry::rigid`). Once loaded, every feature's `center_mm`, `normal` and `x_axis` are in
 //! the base frame (a part's through its nominal placement), and [`Feature::in_part`] keeps
 //! the part-frame nominal.
 
@@ -375,8 +375,8 @@ fn check_feature(f: &Feature) -> Result<(), String> {
     Ok(())
 }
 
-/// What is wrong with a part's own values (its datums are checked against its holes by
-/// `crate::align::check_datums`), if anything.
+/// What is wrong with a part's own values (whether its datums fix it is checked by
+/// `place_parts`), if anything.
 fn check_part(part: &Part, plan: &FeaturePlan) -> Result<(), String> {
     let p = &part.base_from_part;
     if !(Vector3::from(p.translation_mm).norm() <= MAX_PLAN_MM && p.rpy_deg.iter().all(|a| a.abs() <= 360.0)) {

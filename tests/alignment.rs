@@ -158,6 +158,11 @@ fn displaced_part(backend: Backend) {
         assert!((in_part - nominal_in_part).norm() * 1000.0 < 5.0, "{}", f.id);
     }
 
+    // The inspection's page shows both frames.
+    let page = client.get(&format!("/ui/inspections/{ph002_id}"));
+    assert_eq!(page.status, 200);
+    assert!(page.text().contains("Deviations, aligned part frame") && page.text().contains("GB8"), "{}", page.text());
+
     // The CSV and the statistics use the aligned deviations.
     let csv = client.get("/v1/inspections?format=csv&part_serial=P-1").text();
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
@@ -192,8 +197,11 @@ fn displaced_part(backend: Backend) {
     let ph001 = &a["datums"][0];
     assert_eq!((ph001["state"].as_str(), ph001["feature"].as_str()), (Some("refused"), Some("PH001")));
     assert!(ph001["refusal"].as_str().unwrap().starts_with("laser_"), "{ph001}");
-    // P-2 is not aligned: PH002's aligned statistics still hold P-1 alone.
+    // P-2 is not aligned: PH002's aligned statistics and process control still hold P-1 alone
+    // (its fixture-frame inspection is left out).
     assert_eq!(client.get("/v1/features/PH002/stats").json()["n"], 1);
+    let spc = client.get("/v1/features/PH002/spc").json();
+    assert_eq!(spc["n"], 1, "{spc}");
     assert_eq!(client.get("/v1/alignments?part_serial=P-1").json()["alignments"][0]["status"], "aligned");
     assert_eq!(client.call("GET", "/v1/alignments", Some(common::client::VIEWER), None, &[]).status, 400);
     client.server.stop();

@@ -36,7 +36,7 @@ const ALLOWED: &[(&str, &[&str])] = &[
         "app",
         &[
             "numeric", "time", "spc", "calib", "robot", "plan", "inspect", "measure", "wire", "dataset", "store",
-            "vision",
+            "vision", "geometry",
         ],
     ),
     ("api", &["numeric", "time", "spc", "plan", "inspect", "store", "settings", "app"]),

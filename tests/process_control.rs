@@ -212,11 +212,14 @@ fn a_drift_and_a_calibration_shift_are_found_said_and_alerted() {
     // The CSV names the rules an inspection is involved in.
     let csv = client.get("/v1/inspections?feature=PH001&limit=1000&format=csv").text();
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
-    assert_eq!(header.last(), Some(&"spc"));
+    let spc = header.iter().position(|h| *h == "spc").expect("an spc column");
+    // PH001 is a hole of no part: its aligned columns are empty.
     assert!(
-        csv.lines()
-            .skip(1)
-            .any(|l| l.ends_with("dev_x_mm") || l.contains("nelson-1 dev_x_mm") || l.contains("we-1 dev_x_mm")),
+        csv.lines().skip(1).map(|l| l.split(',').collect::<Vec<_>>()).any(|f| {
+            let flags = f[spc];
+            (flags.ends_with("dev_x_mm") || flags.contains("nelson-1 dev_x_mm") || flags.contains("we-1 dev_x_mm"))
+                && f[spc + 1..].iter().all(|a| a.is_empty())
+        }),
         "{csv}"
     );
 

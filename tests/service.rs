@@ -621,7 +621,7 @@ fn a_database_of_a_newer_schema_is_refused_at_start_up() {
             .unwrap();
         pool.close().await;
     });
-    refused_as_newer(&config, &db.display().to_string(), 5);
+    refused_as_newer(&config, &db.display().to_string(), 6);
 }
 
 #[test]
@@ -636,7 +636,7 @@ fn a_postgres_database_of_a_newer_schema_is_refused_at_start_up() {
         "INSERT INTO _sqlx_migrations (version, description, success, checksum, execution_time) \
          VALUES (99, 'future', true, '\\x00', 0)",
     );
-    refused_as_newer(&config, &url, 1);
+    refused_as_newer(&config, &url, 2);
 }
 
 /// `serve` on a database a newer holesight migrated exits 2, naming both versions.

@@ -11,7 +11,7 @@
 //! idempotent on the datum inspections it was computed from.
 
 use crate::geometry::rigid::place;
-use crate::inspect::{Check, Deviations, Verdict, aligned_deviations, judge};
+use crate::inspect::{Check, Deviations, Verdict, aligned_deviations, judge_feature};
 use crate::plan::{AlignmentMethod, Feature, FeaturePlan, Fix, Part, PlanPose};
 use crate::store::{
     AlignedRow, Filter, InspectionStore, NewAlignment, Numbers, StoreError, StoredAligned, StoredInspection,
@@ -235,20 +235,8 @@ fn judged_aligned(
 ) -> Option<AlignedRow> {
     let (center, normal, diameter) = hole_of(row)?;
     let (dev, center_in_part) = aligned_deviations(feature, nominal, actual, &center, &normal, diameter);
-    let (checks, verdict) = match &feature.tolerance {
-        Some(t) => judge(&dev, t),
-        None => (Vec::new(), Verdict::Pass),
-    };
-    let numbers = Numbers {
-        center_in_base_mm: center.coords.into(),
-        diameter_mm: diameter,
-        dev_x_mm: dev.dx_mm,
-        dev_y_mm: dev.dy_mm,
-        dev_normal_mm: dev.dn_mm,
-        true_position_mm: dev.true_position_mm,
-        diameter_dev_mm: dev.diameter_mm,
-        normal_dev_deg: dev.normal_deg,
-    };
+    let (checks, verdict) = judge_feature(feature, &dev);
+    let numbers = Numbers::judged(center.coords.into(), diameter, &dev);
     let view = AlignedView { center_in_part_mm: center_in_part.coords.into(), deviations: dev, checks, verdict };
     Some(AlignedRow {
         inspection_id: row.id,

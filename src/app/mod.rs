@@ -19,7 +19,7 @@ pub use process::{FeatureSpc, SpcQuery};
 pub use request::{InspectionRequest, Meta, ValidRequest};
 
 use crate::calib::SensorCalibration;
-use crate::inspect::{Check, Deviations, Verdict, deviations, judge};
+use crate::inspect::{Check, Deviations, Verdict, deviations, judge_feature};
 use crate::measure::record::{Captured, HoleInBase, decode_capture, measure_decoded};
 use crate::measure::{ErrorKind, MeasureError, MeasureOptions, Method, QualityGates, Stage};
 use crate::plan::{Feature, FeaturePlan};
@@ -811,20 +811,8 @@ impl Judged {
         let in_base = c.in_base.clone().unwrap_or_else(|| HoleInBase::of(&c.measurement, frames));
         let (center_in_base, diameter_mm) = (in_base.center_in_base, c.measurement.hole.diameter_mm);
         let dev = deviations(feature, &center_in_base, &in_base.normal_in_base, diameter_mm);
-        let (checks, verdict) = match &feature.tolerance {
-            Some(t) => judge(&dev, t),
-            None => (Vec::new(), Verdict::Pass),
-        };
-        let numbers = Numbers {
-            center_in_base_mm: center_in_base.coords.into(),
-            diameter_mm,
-            dev_x_mm: dev.dx_mm,
-            dev_y_mm: dev.dy_mm,
-            dev_normal_mm: dev.dn_mm,
-            true_position_mm: dev.true_position_mm,
-            diameter_dev_mm: dev.diameter_mm,
-            normal_dev_deg: dev.normal_deg,
-        };
+        let (checks, verdict) = judge_feature(feature, &dev);
+        let numbers = Numbers::judged(center_in_base.coords.into(), diameter_mm, &dev);
         Self { verdict, deviations: Some(dev), checks, numbers: Some(numbers) }
     }
 }

@@ -175,6 +175,22 @@ pub struct Numbers {
     pub normal_dev_deg: f64,
 }
 
+impl Numbers {
+    /// The numbers of a measured hole judged with deviations `dev`.
+    pub fn judged(center_in_base_mm: [f64; 3], diameter_mm: f64, dev: &crate::inspect::Deviations) -> Self {
+        Self {
+            center_in_base_mm,
+            diameter_mm,
+            dev_x_mm: dev.dx_mm,
+            dev_y_mm: dev.dy_mm,
+            dev_normal_mm: dev.dn_mm,
+            true_position_mm: dev.true_position_mm,
+            diameter_dev_mm: dev.diameter_mm,
+            normal_dev_deg: dev.normal_deg,
+        }
+    }
+}
+
 /// A column of [`Numbers`]: its name, and how it is read.
 pub type NumberColumn = (&'static str, fn(&Numbers) -> f64);
 

@@ -297,7 +297,8 @@ fn fields_table(id: &str, value: &Value) -> Markup {
 pub(crate) async fn inspection(State(state): State<Arc<AppState>>, headers: HeaderMap, Path(id): Path<String>) -> Page {
     viewer(&state, &headers)?;
     let row = state.inspector.inspection(parse_id(&id)?).await?;
-    let body: Value = serde_json::from_str(&row.response_json).unwrap_or(Value::Null);
+    let served = state.inspector.served(std::slice::from_ref(&row)).await?.pop().unwrap_or_default();
+    let body: Value = serde_json::from_str(&served).unwrap_or(Value::Null);
     let r = &row.record;
     let page = html! {
         h1 { "Inspection " (row.id) " · " (verdict_cell(r.verdict)) }
@@ -330,9 +331,21 @@ pub(crate) async fn inspection(State(state): State<Arc<AppState>>, headers: Head
                 }
             }
         }
+        @if let Some(a) = body.get("alignment").filter(|a| a.is_object()) {
+            p #alignment {
+                "Part alignment (" (a["part"].as_str().unwrap_or("")) "): " strong { (a["status"].as_str().unwrap_or("")) } ". "
+                (a["message"].as_str().unwrap_or(""))
+            }
+        }
         div.grid {
             @if body["measurement"].is_object() { div { h2 { "Measurement" } (fields_table("measurement", &body["measurement"])) } }
-            @if body["deviations"].is_object() { div { h2 { "Deviations" } (fields_table("deviations", &body["deviations"])) } }
+            @if body["deviations"].is_object() { div { h2 { "Deviations, fixture frame" } (fields_table("deviations", &body["deviations"])) } }
+            @if body["aligned"].is_object() {
+                div {
+                    h2 { "Deviations, aligned part frame · " (body["aligned"]["verdict"].as_str().and_then(|v| v.parse::<Verdict>().ok()).map(verdict_cell).unwrap_or_default()) }
+                    (fields_table("aligned", &body["aligned"]["deviations"]))
+                }
+            }
         }
         h2 { "Images" }
         figure {
