@@ -466,16 +466,16 @@ components:
           description: 'a hole of a part (feature-plan/2) with a part_serial: where its part serial''s alignment stands now (computed from the stored datum inspections)'
         aligned:
           $ref: '#/components/schemas/Aligned'
-          description: 'a hole reported aligned, once its part serial is aligned: the deviations and verdict in the aligned part frame (`deviations`, `checks` and `verdict` above stay those of the fixture frame)'
+          description: 'a hole reported aligned (by default every hole of a part but its datums), once its part serial is aligned: the deviations and verdict in the aligned part frame (`deviations`, `checks` and `verdict` above stay those of the fixture frame)'
     Alignment:
       type: object
       additionalProperties: false
       required: [part, part_serial, status, message, method, nominal_base_from_part, datums]
       properties:
-        id: { type: integer, description: the stored alignment (absent while pending) }
+        id: { type: integer, description: 'the stored alignment of these datum inspections (absent while pending, and until one is stored)' }
         part: { type: string }
         part_serial: { type: string }
-        status: { type: string, enum: [aligned, pending, unaligned], description: 'aligned: every datum measured; pending: a datum not measured yet; unaligned: a datum refused (and never measured), or its directions do not fix the part' }
+        status: { type: string, enum: [aligned, pending, unaligned], description: 'aligned: every datum measured; pending: a datum not measured yet; unaligned: a datum refused (and never measured)' }
         message: { type: string, description: in words, naming the datums missing or refused }
         method: { type: string, enum: [rps, best_fit] }
         nominal_base_from_part: { $ref: '#/components/schemas/PlanPose' }
@@ -503,7 +503,7 @@ components:
       properties:
         alignment_id: { type: integer }
         center_in_part_mm: { $ref: '#/components/schemas/Vec3' }
-        deviations: { $ref: '#/components/schemas/Deviations' }
+        deviations: { $ref: '#/components/schemas/Deviations', description: 'in the aligned frame: the hole carried to where the fixture holds the part nominally, so center_in_base_mm is measured minus nominal along the base axes with the part at its nominal place' }
         checks: { type: array, items: { $ref: '#/components/schemas/Check' } }
         verdict: { $ref: '#/components/schemas/Verdict' }
     PlanPose:

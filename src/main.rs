@@ -95,6 +95,11 @@ struct DbCopyArgs {
     /// Image folder of the target (the same defaults).
     #[arg(long)]
     to_images: Option<PathBuf>,
+    /// A feature plan with parts (`feature-plan/2`): after the copy, every part serial of its
+    /// parts in the target is aligned again and its holes judged in the aligned frame
+    /// (alignments are computed from the inspections, not copied).
+    #[arg(long, value_name = "PLAN")]
+    features: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -1132,6 +1137,7 @@ fn run_db_copy(args: &DbCopyArgs) -> Result<ExitCode> {
     if from == to {
         bail!("--from and --to are the same database");
     }
+    let plan = args.features.as_deref().map(holesight::plan::FeaturePlan::load).transpose()?;
     let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     let summary = runtime.block_on(async {
         let (source, source_images) = open_history(&from, args.from_images.as_deref(), OpenMode::ReadOnly).await?;
@@ -1144,9 +1150,14 @@ fn run_db_copy(args: &DbCopyArgs) -> Result<ExitCode> {
         let summary =
             holesight::app::copy::copy((&*source, &source_images), (&*target, &target_images), &progress).await;
         source.close().await;
+        let realigned = match (&summary, &plan) {
+            (Ok(_), Some(plan)) => Some(holesight::app::alignment::realign_all(&*target, plan).await),
+            _ => None,
+        };
         target.close().await;
-        Ok::<_, anyhow::Error>(summary?)
+        Ok::<_, anyhow::Error>((summary?, realigned.transpose()?))
     })?;
+    let (summary, realigned) = summary;
     let s = &summary;
     println!(
         "{} inspections in the source: {} copied, {} already in the target; {} calibrations, {} images copied{}",
@@ -1165,6 +1176,9 @@ fn run_db_copy(args: &DbCopyArgs) -> Result<ExitCode> {
         "verified: {} inspections (record and body) and {} images (sha256) in the target",
         s.verified_inspections, s.verified_images
     );
+    if let Some((serials, aligned)) = realigned {
+        println!("part alignment: {serials} part serials in the target, {aligned} of them aligned");
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -214,7 +214,8 @@ pub struct Part {
     /// Its datum features.
     #[serde(rename = "datum")]
     pub datums: Vec<Datum>,
-    /// The features reported in the aligned frame (default: every hole of the part).
+    /// The features reported in the aligned frame (default: every hole of the part but its
+    /// datums).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub aligned: Option<Vec<String>>,
 }
@@ -467,7 +468,12 @@ impl FeaturePlan {
                 .find(|p| &p.id == id)
                 .ok_or_else(|| format!("feature {:?}: part {id:?} is not a [[part]] of the plan", f.id))?;
             let base_from_part = part.nominal_base_from_part();
-            let aligned = part.aligned.as_ref().is_none_or(|a| a.contains(&f.id));
+            let aligned = match &part.aligned {
+                Some(listed) => listed.contains(&f.id),
+                // A datum's fixed directions are met by construction: by default it is
+                // reported in the fixture frame only (where its placement shows).
+                None => !part.is_datum(&f.id),
+            };
             f.in_part = Some(InPart { part: id.clone(), center_mm: f.center_mm, normal: f.normal, aligned });
             f.center_mm = (base_from_part * Point3::from(f.center_mm)).coords.into();
             f.normal = (base_from_part.rotation * Vector3::from(f.normal)).into();
@@ -530,7 +536,8 @@ mod tests {
             // The part's x axis is the base's y (yaw 90 deg): its in-plane axes are turned.
             assert!((bx.cross(&by) - px.cross(&py)).norm() < 1e-6, "{}", b.id);
             let in_part = p.in_part.as_ref().unwrap();
-            assert!(in_part.aligned && in_part.part == "GB8");
+            let datum = ["PH001", "PH005", "PH006", "PH007"].contains(&b.id.as_str());
+            assert!(in_part.aligned != datum && in_part.part == "GB8", "{}", b.id);
         }
         assert_eq!(part.part("GB8").unwrap().constraints(&part).len(), 6);
         assert!(base.parts.is_empty() && base.features.iter().all(|f| f.in_part.is_none()));

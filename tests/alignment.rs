@@ -50,7 +50,8 @@ fn render(dir: &Path) -> (DatasetDir, Isometry3<f64>) {
 
 fn post(client: &Client, ds: &DatasetDir, c: &Capture, serial: &str, laser: Option<&[u8]>) -> common::http::Response {
     let meta = json!({
-        "request_id": format!("{}-{serial}", c.feature), "cell": "cell-A", "part_serial": serial,
+        "request_id": format!("{}-{serial}{}", c.feature, if laser.is_some() { "-dark" } else { "" }),
+        "cell": "cell-A", "part_serial": serial,
         "feature": c.feature, "joints": c.joints,
     });
     let own = common::read(&ds.path(&c.laser_image));
@@ -170,9 +171,16 @@ fn displaced_part(backend: Backend) {
     let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
     assert_eq!(rows.len(), 8);
     for r in &rows {
+        assert!(r[column("true_position_mm")].parse::<f64>().unwrap() > 0.3, "{r:?}");
+        if ["PH001", "PH005", "PH006", "PH007"].contains(&r[column("feature")]) {
+            // The datums are reported in the fixture frame only (their fixed directions are met
+            // by construction).
+            assert_eq!(r[column("aligned_verdict")], "", "{r:?}");
+            continue;
+        }
         assert_eq!(r[column("aligned_verdict")], "pass", "{r:?}");
         let tp: f64 = r[column("aligned_true_position_mm")].parse().unwrap();
-        assert!(tp < 0.008 && r[column("true_position_mm")].parse::<f64>().unwrap() > 0.3, "{r:?}");
+        assert!(tp < 0.008, "{r:?}");
     }
     let stats = client.get("/v1/features/PH002/stats").json();
     let aligned_dx = bodies[3]["aligned"]["deviations"]["dx_mm"].as_f64().unwrap();
@@ -202,7 +210,31 @@ fn displaced_part(backend: Backend) {
     assert_eq!(client.get("/v1/features/PH002/stats").json()["n"], 1);
     let spc = client.get("/v1/features/PH002/spc").json();
     assert_eq!(spc["n"], 1, "{spc}");
-    assert_eq!(client.get("/v1/alignments?part_serial=P-1").json()["alignments"][0]["status"], "aligned");
+    // A refused retry of a datum of P-1 does not undo its alignment: its measured inspection
+    // still counts.
+    let retry = post(&client, &ds, capture(&ds, "PH007"), "P-1", Some(&black));
+    assert_eq!(retry.status, 422);
+    let again = client.get("/v1/alignments?part_serial=P-1").json();
+    assert_eq!(again["alignments"][0]["status"], "aligned");
+    assert_eq!(again["alignments"][0]["id"], alignment["id"], "the same datum inspections: the same alignment");
     assert_eq!(client.call("GET", "/v1/alignments", Some(common::client::VIEWER), None, &[]).status, 400);
+    client.server.stop();
+
+    // The history copied to another database: the alignments are computed there again.
+    let copy = dir.join("copy/holesight.db");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_holesight"))
+        .args(["db", "copy", "--from", &db.arg, "--to"])
+        .arg(&copy)
+        .arg("--features")
+        .arg(plan_path())
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{said} {}", String::from_utf8_lossy(&out.stderr));
+    assert!(said.contains("part alignment: 2 part serials in the target, 1 of them aligned"), "{said}");
+    let client = Client::start(&dir, &copy, &format!("features = {:?}\n", plan_path()));
+    let stats = client.get("/v1/features/PH002/stats").json();
+    assert_eq!(stats["n"], 1);
+    assert!((stats["values"][0]["dev_x_mm"].as_f64().unwrap() - aligned_dx).abs() < 1e-12, "{stats}");
     client.server.stop();
 }

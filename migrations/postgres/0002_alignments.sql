@@ -7,10 +7,13 @@ CREATE TABLE alignments (
     part_serial text NOT NULL,
     created_at  timestamptz NOT NULL,
     aligned     bigint NOT NULL,       -- 1: aligned; 0: a datum failed
-    datum_ids   text NOT NULL,          -- the datum inspections it was computed from
+    datum_ids   text NOT NULL,          -- the part definition's hash and the datum inspections it was computed from
     body_json   text NOT NULL           -- the alignment as the API shows it
 );
 CREATE INDEX alignments_serial ON alignments (part, part_serial, id);
+-- One alignment per set of datum inspections (and part definition): two requests aligning the
+-- same part serial at once store it once.
+CREATE UNIQUE INDEX alignments_once ON alignments (part, part_serial, datum_ids);
 
 CREATE TABLE aligned (
     inspection_id    bigint NOT NULL,

@@ -15,7 +15,7 @@ use crate::inspect::{Check, Deviations, Verdict, aligned_deviations, judge_featu
 use crate::plan::{AlignmentMethod, Feature, FeaturePlan, Fix, Part, PlanPose};
 use crate::store::{
     AlignedRow, Filter, InspectionStore, NewAlignment, Numbers, StoreError, StoredAligned, StoredInspection,
-    newest_aligned,
+    by_inspection, sha256_hex,
 };
 use crate::time::UtcTime;
 use nalgebra::{Isometry3, Point3, Unit, Vector3};
@@ -248,14 +248,36 @@ fn judged_aligned(
     })
 }
 
-/// What an alignment was computed from: its datum inspections, a refused one marked `x`.
-fn datum_key(view: &AlignmentView) -> String {
+/// What an alignment was computed from: the part's definition (its placement, datums and
+/// holes, hashed: a plan edited makes a new alignment) and its datum inspections, a refused
+/// one marked `x`.
+fn datum_key(plan: &FeaturePlan, part: &Part, view: &AlignmentView) -> String {
+    let holes: Vec<_> =
+        plan.features_of(part).map(|f| (&f.id, f.in_part.as_ref().map(|p| (p.center_mm, p.normal)))).collect();
+    let definition = format!("{part:?}{holes:?}");
     let key = |d: &DatumState| match (d.state.as_str(), d.inspection_id) {
         ("measured", Some(id)) => id.to_string(),
         (_, Some(id)) => format!("x{id}"),
         _ => "-".into(),
     };
-    view.datums.iter().map(key).collect::<Vec<_>>().join(",")
+    let ids = view.datums.iter().map(key).collect::<Vec<_>>().join(",");
+    format!("{}:{ids}", &sha256_hex(&[definition.as_bytes()])[..16])
+}
+
+/// Stores a new alignment with its judgements; when a request alongside stored the same one
+/// first, adds the judgements to that one. Returns its id.
+async fn put_new(store: &dyn InspectionStore, new: &NewAlignment, rows: &[AlignedRow]) -> Result<i64, StoreError> {
+    match store.put_alignment(new, rows).await {
+        Err(StoreError::Conflict) => {
+            let stored = store.alignment(&new.part, &new.part_serial).await?;
+            let Some(s) = stored.filter(|s| s.alignment.datum_ids == new.datum_ids) else {
+                return Err(StoreError::Conflict);
+            };
+            store.put_aligned(s.id, rows).await?;
+            Ok(s.id)
+        }
+        other => other,
+    }
 }
 
 /// Aligns a part serial: computes its alignment from the stored datum inspections and, with
@@ -276,12 +298,12 @@ pub async fn align_part(
     if view.status == AlignmentStatus::Pending {
         return Ok(view);
     }
-    let key = datum_key(&view);
+    let key = datum_key(plan, part, &view);
     let stored = store.alignment(&part.id, serial).await?.filter(|s| s.alignment.datum_ids == key);
     let Some(actual) = actual else {
         view.id = match (stored, write) {
             (Some(s), _) => Some(s.id),
-            (None, true) => Some(store.put_alignment(&new_alignment(&view, &key, false)?, &[]).await?),
+            (None, true) => Some(put_new(store, &new_alignment(&view, &key, false)?, &[]).await?),
             (None, false) => None,
         };
         return Ok(view);
@@ -301,14 +323,14 @@ pub async fn align_part(
     view.id = Some(match stored {
         Some(s) => {
             let ids: Vec<i64> = rows.iter().map(|r| r.inspection_id).collect();
-            let done = store.aligned_of(&ids).await?;
+            let done = store.aligned_of(&ids, false).await?;
             let done: std::collections::BTreeSet<i64> =
                 done.iter().filter(|a| a.alignment_id == s.id).map(|a| a.row.inspection_id).collect();
             rows.retain(|r| !done.contains(&r.inspection_id));
             store.put_aligned(s.id, &rows).await?;
             s.id
         }
-        None => store.put_alignment(&new_alignment(&view, &key, true)?, &rows).await?,
+        None => put_new(store, &new_alignment(&view, &key, true)?, &rows).await?,
     });
     Ok(view)
 }
@@ -354,7 +376,7 @@ pub async fn served_bodies(
         Some((plan.part_of(f)?, r.record.part_serial.as_deref()?))
     }
     let ids: Vec<i64> = rows.iter().filter(|r| of_part(plan, r).is_some()).map(|r| r.id).collect();
-    let aligned = newest_aligned(store.aligned_of(&ids).await?);
+    let aligned = by_inspection(store.aligned_of(&ids, true).await?);
     let mut views: BTreeMap<(String, String), AlignmentView> = BTreeMap::new();
     let mut out = Vec::with_capacity(rows.len());
     for r in rows {
@@ -369,4 +391,34 @@ pub async fn served_bodies(
         out.push(served_body(&r.response_json, views.get(&key), aligned.get(&r.id)));
     }
     Ok(out)
+}
+
+/// Aligns again, in `store`, every part serial of the plan's parts that it holds inspections of
+/// (after a copy of a history: alignments are not copied, they are computed from the
+/// inspections). Returns how many part serials it looked at, and how many are aligned.
+///
+/// # Errors
+/// Storage errors.
+pub async fn realign_all(store: &dyn InspectionStore, plan: &FeaturePlan) -> Result<(usize, usize), StoreError> {
+    let mut serials = std::collections::BTreeSet::new();
+    let mut last = 0;
+    loop {
+        let page = store.after(last, 1000).await?;
+        let Some(end) = page.last().map(|r| r.id) else { break };
+        for r in &page {
+            let part = plan.feature(&r.record.feature).and_then(|f| plan.part_of(f));
+            if let (Some(part), Some(serial)) = (part, &r.record.part_serial) {
+                serials.insert((part.id.clone(), serial.clone()));
+            }
+        }
+        last = end;
+    }
+    let mut aligned = 0;
+    for (part, serial) in &serials {
+        let Some(part) = plan.part(part) else { continue };
+        if align_part(store, plan, part, serial, true).await?.status == AlignmentStatus::Aligned {
+            aligned += 1;
+        }
+    }
+    Ok((serials.len(), aligned))
 }

@@ -348,17 +348,34 @@ impl Inspector {
         let after = self.parts.limits.request_timeout;
         let outcome =
             tokio::time::timeout(after, self.submit_now(request)).await.unwrap_or(Err(InspectError::Timeout { after }));
+        let (outcome, part) = match outcome {
+            Ok((inspection, part)) => (Ok(inspection), part),
+            Err(e) => (Err(e), None),
+        };
         self.note_storage(&outcome);
-        outcome
+        match (outcome, part) {
+            // After the inspection is stored and outside its time limit: a failure to align
+            // never turns a stored inspection into an error.
+            (Ok(inspection), Some((part, serial))) => Ok(self.with_part(&part, &serial, inspection).await),
+            (outcome, _) => outcome,
+        }
     }
 
-    async fn submit_now(&self, request: InspectionRequest) -> Result<Inspection, InspectError> {
+    /// The part and part serial of a request for a hole of a part.
+    fn part_of(&self, valid: &ValidRequest) -> Option<(String, String)> {
+        let part = self.parts.plan.part_of(&valid.feature)?;
+        Some((part.id.clone(), valid.meta.part_serial.clone()?))
+    }
+
+    async fn submit_now(
+        &self,
+        request: InspectionRequest,
+    ) -> Result<(Inspection, Option<(String, String)>), InspectError> {
         let valid = ValidRequest::new(&request, &self.parts.plan, &self.parts.robot)?;
         // Dropped on every way out, a timeout included: the key is then free again.
         let _key = self.inflight.enter(valid.key.clone()).await;
         if let Some(existing) = self.parts.store.by_key(&valid.key).await? {
-            let again = answer_again(existing, &valid)?;
-            return self.with_part(&valid, again).await;
+            return Ok((answer_again(existing, &valid)?, self.part_of(&valid)));
         }
         let permit = Arc::clone(&self.pool)
             .try_acquire_owned()
@@ -397,34 +414,36 @@ impl Inspector {
                     body_json: stored.response_json,
                     replayed: false,
                 };
-                self.with_part(&valid, inspection).await
+                Ok((inspection, self.part_of(&valid)))
             }
             // Another instance on the same database stored this key meanwhile.
             Err(StoreError::Conflict) => match self.parts.store.by_key(&valid.key).await? {
-                Some(existing) => {
-                    let again = answer_again(existing, &valid)?;
-                    self.with_part(&valid, again).await
-                }
+                Some(existing) => Ok((answer_again(existing, &valid)?, self.part_of(&valid))),
                 None => Err(InspectError::Internal("conflict on a request key that is not stored".into())),
             },
             Err(e) => Err(e.into()),
         }
     }
 
-    /// An inspection of a part's feature with the part serial's alignment: the alignment is
-    /// brought up to date (a datum just measured aligns the part, and every aligned feature's
-    /// inspection of it is judged in the aligned frame) and the answer carries it. Others as
-    /// they are.
-    async fn with_part(&self, valid: &ValidRequest, mut inspection: Inspection) -> Result<Inspection, InspectError> {
-        let plan = &self.parts.plan;
-        let (Some(part), Some(serial)) = (plan.part_of(&valid.feature), valid.meta.part_serial.as_deref()) else {
-            return Ok(inspection);
+    /// A stored inspection of a part's hole with its part serial's alignment: the alignment
+    /// is brought up to date (a datum just measured aligns the part, and every aligned hole's
+    /// inspection of it is judged in the aligned frame) and the answer carries it. A storage
+    /// failure here is logged and the inspection answered as stored (the next inspection of
+    /// the part serial aligns it).
+    async fn with_part(&self, part: &str, serial: &str, mut inspection: Inspection) -> Inspection {
+        let (plan, store) = (&self.parts.plan, self.parts.store.as_ref());
+        let Some(part) = plan.part(part) else { return inspection };
+        let aligned = async {
+            let view = alignment::align_part(store, plan, part, serial, true).await?;
+            Ok::<_, StoreError>((view, store.aligned_of(&[inspection.id], true).await?.pop()))
         };
-        let store = self.parts.store.as_ref();
-        let view = alignment::align_part(store, plan, part, serial, true).await?;
-        let aligned = store::newest_aligned(store.aligned_of(&[inspection.id]).await?).remove(&inspection.id);
-        inspection.body_json = alignment::served_body(&inspection.body_json, Some(&view), aligned.as_ref());
-        Ok(inspection)
+        match aligned.await {
+            Ok((view, aligned)) => {
+                inspection.body_json = alignment::served_body(&inspection.body_json, Some(&view), aligned.as_ref());
+            }
+            Err(e) => tracing::warn!(part = %part.id, serial, error = %e, "the part serial could not be aligned"),
+        }
+        inspection
     }
 
     /// The bodies of stored inspections as served: with their part's alignment and aligned
@@ -445,7 +464,7 @@ impl Inspector {
         rows: &[StoredInspection],
     ) -> Result<BTreeMap<i64, store::StoredAligned>, InspectError> {
         let ids: Vec<i64> = rows.iter().map(|r| r.id).collect();
-        Ok(store::newest_aligned(self.parts.store.aligned_of(&ids).await?))
+        Ok(store::by_inspection(self.parts.store.aligned_of(&ids, false).await?))
     }
 
     /// The alignment of a part serial for each part of the plan (or the one named), computed

@@ -859,7 +859,8 @@ pub async fn stats_rows(
     if !feature.in_part.as_ref().is_some_and(|p| p.aligned) {
         return Ok(rows);
     }
-    let aligned = crate::store::newest_aligned(store.aligned_of_feature(&feature.id).await?);
+    let ids: Vec<i64> = rows.iter().map(|r| r.inspection_id).collect();
+    let aligned = crate::store::by_inspection(store.aligned_of(&ids, false).await?);
     Ok(rows
         .into_iter()
         .filter_map(|mut r| {

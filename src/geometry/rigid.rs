@@ -42,18 +42,23 @@ fn row(c: &Constraint, q: &Point3<f64>) -> SVector<f64, 6> {
     SVector::<f64, 6>::from_column_slice(&[w.x, w.y, w.z, -d.x, -d.y, -d.z])
 }
 
-/// The normal equations `JᵀJ` and the length that makes turns and shifts comparable (the RMS
-/// distance of the points from their centroid, at least 1 mm).
-fn normal_matrix(constraints: &[Constraint], points: &[Point3<f64>]) -> (Matrix6<f64>, f64) {
+/// The centroid of points, and the length that makes turns and shifts comparable (their RMS
+/// distance from it, at least 1 mm).
+fn centroid_and_spread(points: &[Point3<f64>]) -> (Vector3<f64>, f64) {
     let n = points.len().max(1) as f64;
     let centroid = points.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
     let spread = (points.iter().map(|p| (p.coords - centroid).norm_squared()).sum::<f64>() / n).sqrt().max(1.0);
+    (centroid, spread)
+}
+
+/// The normal equations `JᵀJ` of turns about the origin of `points`' frame.
+fn normal_matrix(constraints: &[Constraint], points: &[Point3<f64>]) -> Matrix6<f64> {
     let mut jtj = Matrix6::zeros();
     for (c, q) in constraints.iter().zip(points) {
         let r = row(c, q);
         jtj += r * r.transpose();
     }
-    (jtj, spread)
+    jtj
 }
 
 /// The motion the constraints leave free, in words, if any (fewer than six constraints, or
@@ -62,8 +67,12 @@ pub fn free_motion(constraints: &[Constraint]) -> Option<String> {
     if constraints.len() < 6 {
         return Some(format!("{} directions are fixed, a rigid part needs six", constraints.len()));
     }
+    // Turns about the points' centroid: the rank does not depend on where the part's origin
+    // lies, the conditioning would (a car body's origin may be metres away).
     let points: Vec<Point3<f64>> = constraints.iter().map(|c| c.point_in_part).collect();
-    let (jtj, spread) = normal_matrix(constraints, &points);
+    let (centroid, spread) = centroid_and_spread(&points);
+    let centred: Vec<Point3<f64>> = points.iter().map(|p| p - centroid).collect();
+    let jtj = normal_matrix(constraints, &centred);
     // Turns in radians times the spread: both columns in millimetres.
     let scale = Matrix6::from_diagonal(&Vector6::new(1.0 / spread, 1.0 / spread, 1.0 / spread, 1.0, 1.0, 1.0));
     let eig = (scale * jtj * scale).symmetric_eigen();
@@ -75,9 +84,12 @@ pub fn free_motion(constraints: &[Constraint]) -> Option<String> {
     }
     let v = eig.eigenvectors.column(k);
     let (turn, shift) = (Vector3::new(v[0], v[1], v[2]), Vector3::new(v[3], v[4], v[5]));
+    // The axis with its largest component positive, rounded, without negative zeros.
     let axis = |a: Vector3<f64>| {
         let a = a.normalize();
-        format!("({:.3}, {:.3}, {:.3})", a.x, a.y, a.z)
+        let a = if a[a.iamax()] < 0.0 { -a } else { a };
+        let r = a.map(|x| (x * 1000.0).round() / 1000.0 + 0.0);
+        format!("({:.3}, {:.3}, {:.3})", r.x, r.y, r.z)
     };
     Some(if turn.norm() >= shift.norm() {
         format!("a turn about the part's axis {} is not fixed by any datum direction", axis(turn))
@@ -109,16 +121,23 @@ pub fn place(
         let r = constraints.iter().zip(&q).map(|(c, q)| c.direction_in_part.dot(&(q - c.point_in_part))).collect();
         (q, r)
     };
+    let (_, spread) = centroid_and_spread(&constraints.iter().map(|c| c.point_in_part).collect::<Vec<_>>());
+    // The last step's largest motion of a point of the part, mm.
+    let mut moved_mm = f64::INFINITY;
     for _ in 0..20 {
         let (q, r) = residuals(&t);
-        let (jtj, _) = normal_matrix(constraints, &q);
+        let jtj = normal_matrix(constraints, &q);
         let jtr = constraints.iter().zip(&q).zip(&r).fold(Vector6::zeros(), |a, ((c, q), r)| a + row(c, q) * *r);
         let step = jtj.cholesky().ok_or("the datum directions do not determine the part")?.solve(&-jtr);
         let (omega, v) = (Vector3::new(step[0], step[1], step[2]), Vector3::new(step[3], step[4], step[5]));
         t *= Isometry3::from_parts(Translation3::from(v), UnitQuaternion::from_scaled_axis(omega));
-        if step.norm() < 1e-13 {
+        moved_mm = omega.norm() * (spread + t.translation.vector.norm()) + v.norm();
+        if moved_mm < 1e-10 {
             break;
         }
+    }
+    if !(moved_mm < 1e-6) {
+        return Err(format!("the placement did not converge (last step {moved_mm:.1e} mm)"));
     }
     let (_, residuals_mm) = residuals(&t);
     Ok(Placement { base_from_part: t, residuals_mm })

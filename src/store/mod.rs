@@ -342,18 +342,9 @@ pub struct StoredAligned {
     pub alignment_json: String,
 }
 
-/// Per inspection its newest aligned judgement, of rows in any order.
-pub fn newest_aligned(rows: Vec<StoredAligned>) -> std::collections::BTreeMap<i64, StoredAligned> {
-    let mut out = std::collections::BTreeMap::new();
-    for r in rows {
-        match out.get(&r.row.inspection_id) {
-            Some(StoredAligned { alignment_id, .. }) if *alignment_id > r.alignment_id => {}
-            _ => {
-                out.insert(r.row.inspection_id, r);
-            }
-        }
-    }
-    out
+/// The aligned judgements by inspection.
+pub fn by_inspection(rows: Vec<StoredAligned>) -> std::collections::BTreeMap<i64, StoredAligned> {
+    rows.into_iter().map(|r| (r.row.inspection_id, r)).collect()
 }
 
 /// A calibration as stored: the files' text.
@@ -633,7 +624,8 @@ pub trait InspectionStore: Send + Sync {
     /// returns its id.
     ///
     /// # Errors
-    /// Database errors.
+    /// [`StoreError::Conflict`] when an alignment of the same part serial and datum
+    /// inspections is stored (by a request alongside); database errors.
     async fn put_alignment(&self, alignment: &NewAlignment, aligned: &[AlignedRow]) -> Result<i64, StoreError>;
 
     /// Stores inspections judged in a stored alignment (a row already stored is kept as it is).
@@ -648,17 +640,14 @@ pub trait InspectionStore: Send + Sync {
     /// Database errors; [`StoreError::Corrupt`] for an unreadable row.
     async fn alignment(&self, part: &str, part_serial: &str) -> Result<Option<StoredAlignment>, StoreError>;
 
-    /// The aligned judgements of some inspections (every alignment's; see [`newest_aligned`]).
+    /// The aligned judgements of some inspections in force: those of their part serial's
+    /// newest alignment, when it is aligned (one per inspection at most; a part serial whose
+    /// newest alignment is not aligned has none). Without `bodies` their JSON is left empty
+    /// (statistics read numbers only).
     ///
     /// # Errors
     /// As [`InspectionStore::alignment`].
-    async fn aligned_of(&self, inspection_ids: &[i64]) -> Result<Vec<StoredAligned>, StoreError>;
-
-    /// The aligned judgements of a feature's inspections (every alignment's).
-    ///
-    /// # Errors
-    /// As [`InspectionStore::alignment`].
-    async fn aligned_of_feature(&self, feature: &str) -> Result<Vec<StoredAligned>, StoreError>;
+    async fn aligned_of(&self, inspection_ids: &[i64], bodies: bool) -> Result<Vec<StoredAligned>, StoreError>;
 
     /// Makes room for inspections from `from` on: PostgreSQL's monthly partitions from that
     /// month to a little ahead of now (run at start-up, by the service's upkeep and before a

@@ -490,9 +490,16 @@ const ALIGNED_INSERT: &str = "INSERT INTO aligned (inspection_id, alignment_id, 
     true_position_mm, diameter_dev_mm, normal_dev_deg, body_json) \
     VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (inspection_id, alignment_id) DO NOTHING";
 
-/// An aligned judgement with its alignment's body (`WHERE` follows).
-const ALIGNED_SELECT: &str = "SELECT aligned.*, alignments.body_json AS alignment_json FROM aligned \
-    JOIN alignments ON alignments.id = aligned.alignment_id WHERE ";
+/// The aligned judgements in force (of the newest alignment of their part serial, when it is
+/// aligned), with their alignment's body or without (`{bodies}`), of the inspections `IN`
+/// the list that follows.
+const ALIGNED_SELECT: &str = "SELECT aligned.inspection_id, aligned.alignment_id, aligned.feature, \
+    aligned.part_serial, aligned.verdict, aligned.center_x_base_mm, aligned.center_y_base_mm, \
+    aligned.center_z_base_mm, aligned.diameter_mm, aligned.dev_x_mm, aligned.dev_y_mm, aligned.dev_normal_mm, \
+    aligned.true_position_mm, aligned.diameter_dev_mm, aligned.normal_dev_deg, {bodies} FROM aligned \
+    JOIN alignments ON alignments.id = aligned.alignment_id WHERE alignments.aligned = 1 AND alignments.id = \
+    (SELECT MAX(a.id) FROM alignments a WHERE a.part = alignments.part AND a.part_serial = alignments.part_serial) \
+    AND aligned.inspection_id IN ";
 
 fn aligned_values(alignment_id: i64, a: &AlignedRow) -> Vec<Value> {
     let mut v = vec![
@@ -762,6 +769,10 @@ impl<E: Engine> InspectionStore for SqlStore<E> {
     }
 
     async fn put_alignment(&self, a: &NewAlignment, aligned: &[AlignedRow]) -> Result<i64, StoreError> {
+        let conflict = |e: sqlx::Error| match e {
+            sqlx::Error::Database(d) if d.is_unique_violation() => StoreError::Conflict,
+            e => StoreError::Database(e),
+        };
         let values = vec![
             text(&a.part),
             text(&a.part_serial),
@@ -771,7 +782,7 @@ impl<E: Engine> InspectionStore for SqlStore<E> {
             text(&a.body_json),
         ];
         let rows = |id: i64| aligned.iter().map(|r| statement(ALIGNED_INSERT, aligned_values(id, r))).collect();
-        Ok(self.engine.insert_then(&statement(ALIGNMENT_INSERT, values), &rows).await?)
+        self.engine.insert_then(&statement(ALIGNMENT_INSERT, values), &rows).await.map_err(conflict)
     }
 
     async fn put_aligned(&self, alignment_id: i64, aligned: &[AlignedRow]) -> Result<(), StoreError> {
@@ -790,19 +801,24 @@ impl<E: Engine> InspectionStore for SqlStore<E> {
         self.engine.rows(&q).await?.first().map(alignment_of_row).transpose()
     }
 
-    async fn aligned_of(&self, inspection_ids: &[i64]) -> Result<Vec<StoredAligned>, StoreError> {
-        if inspection_ids.is_empty() {
-            return Ok(Vec::new());
+    async fn aligned_of(&self, inspection_ids: &[i64], bodies: bool) -> Result<Vec<StoredAligned>, StoreError> {
+        let columns = if bodies {
+            "aligned.body_json, alignments.body_json AS alignment_json"
+        } else {
+            "'' AS body_json, '' AS alignment_json"
+        };
+        let select = ALIGNED_SELECT.replace("{bodies}", columns);
+        let mut out = Vec::new();
+        // A bounded number of placeholders per query (SQLite's default limit is 32 766).
+        for chunk in inspection_ids.chunks(1000) {
+            let marks = vec!["?"; chunk.len()].join(", ");
+            let ids = chunk.iter().map(|&i| Value::Int(Some(i))).collect();
+            let q = statement(format!("{select}({marks})"), ids);
+            for r in self.engine.rows(&q).await? {
+                out.push(aligned_of_row(&r)?);
+            }
         }
-        let marks = vec!["?"; inspection_ids.len()].join(", ");
-        let ids = inspection_ids.iter().map(|&i| Value::Int(Some(i))).collect();
-        let q = statement(format!("{ALIGNED_SELECT}aligned.inspection_id IN ({marks})"), ids);
-        self.engine.rows(&q).await?.iter().map(aligned_of_row).collect()
-    }
-
-    async fn aligned_of_feature(&self, feature: &str) -> Result<Vec<StoredAligned>, StoreError> {
-        let q = statement(format!("{ALIGNED_SELECT}aligned.feature = ?"), vec![text(feature)]);
-        self.engine.rows(&q).await?.iter().map(aligned_of_row).collect()
+        Ok(out)
     }
 
     async fn make_partitions(&self, from: UtcTime) -> Result<(), StoreError> {
@@ -811,11 +827,10 @@ impl<E: Engine> InspectionStore for SqlStore<E> {
 
     async fn drop_expired(&self, keep: std::time::Duration) -> Result<usize, StoreError> {
         let dropped = self.engine.drop_expired(keep).await?;
-        // Ids grow with insertion and retention removes the oldest: the aligned judgements of
-        // the inspections dropped are those below the oldest kept.
+        // The aligned judgements of the inspections dropped.
         self.engine
             .execute(&Clauses::new(
-                "DELETE FROM aligned WHERE inspection_id < (SELECT COALESCE(MIN(id), 9223372036854775807) FROM inspections)",
+                "DELETE FROM aligned WHERE NOT EXISTS (SELECT 1 FROM inspections i WHERE i.id = aligned.inspection_id)",
             ))
             .await?;
         Ok(dropped)
