@@ -105,6 +105,14 @@ impl Gray {
         if !self.can_sample(pixel) {
             return None;
         }
+        Some(self.sample_inside(pixel))
+    }
+
+    /// [`Gray::sample`] at a position the caller knows [`Gray::can_sample`] (for the points
+    /// between two that can be sampled: the image's rectangle is convex). Outside it, a grey
+    /// level of some pixel nearby, or a panic on an index out of bounds: never undefined.
+    #[inline(always)]
+    pub fn sample_inside(&self, pixel: Point2<f64>) -> f32 {
         // Sizes as i32: its conversions to and from f64 are one instruction each, those of
         // usize are not (this runs some hundred thousand times a capture).
         let (w, h) = (self.width as i32, self.height as i32);
@@ -115,7 +123,7 @@ impl Gray {
         let (fx, fy) = ((x - f64::from(x0)) as f32, (y - f64::from(y0)) as f32);
         let i = y0 as usize * self.width + x0 as usize;
         let (a, b, c, d) = (self.data[i], self.data[i + 1], self.data[i + self.width], self.data[i + self.width + 1]);
-        Some((a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy)
+        (a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy
     }
 
     /// Decodes PNG or TIFF bytes (8 or 16 bit; colour read as luminance). An 8- or 16-bit

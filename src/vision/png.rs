@@ -134,19 +134,25 @@ fn unfilter(filter: u8, line: &mut [u8], previous: &[u8], bpp: usize) -> Option<
                 *x = x.wrapping_add(up);
             }
         }
-        (1 | 3 | 4, 1) => unfilter_with_left::<1>(filter, line, previous),
-        (1 | 3 | 4, 2) => unfilter_with_left::<2>(filter, line, previous),
+        (1, 1) => unfilter_with_left::<1, 1>(line, previous),
+        (3, 1) => unfilter_with_left::<1, 3>(line, previous),
+        (4, 1) => unfilter_with_left::<1, 4>(line, previous),
+        (1, 2) => unfilter_with_left::<2, 1>(line, previous),
+        (3, 2) => unfilter_with_left::<2, 3>(line, previous),
+        (4, 2) => unfilter_with_left::<2, 4>(line, previous),
         _ => return None,
     }
     Some(())
 }
 
-/// Sub (1), Average (3) or Paeth (4) of pixels of `BPP` bytes.
-fn unfilter_with_left<const BPP: usize>(filter: u8, line: &mut [u8], previous: &[u8]) {
+/// Sub (`FILTER` 1), Average (3) or Paeth (4) of pixels of `BPP` bytes: one loop per filter
+/// (the filter chosen once a row, not once a byte; a row of a noisy image is mostly Paeth,
+/// whose byte depends on the one left of it).
+fn unfilter_with_left<const BPP: usize, const FILTER: u8>(line: &mut [u8], previous: &[u8]) {
     let (mut left, mut upper_left) = ([0u8; BPP], [0u8; BPP]);
     for (x, up) in line.chunks_exact_mut(BPP).zip(previous.chunks_exact(BPP)) {
         for k in 0..BPP {
-            let predicted = match filter {
+            let predicted = match FILTER {
                 1 => left[k],
                 3 => ((u16::from(left[k]) + u16::from(up[k])) / 2) as u8,
                 _ => paeth(left[k], up[k], upper_left[k]),

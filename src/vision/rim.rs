@@ -117,7 +117,8 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
     for k in 0..options.rays {
         let angle = std::f64::consts::TAU * k as f64 / options.rays as f64;
         let dir = Vector2::new(angle.cos(), angle.sin());
-        let at = |r: f64| img.sample(search.inside_px + dir * r).expect("a radius inside the image");
+        // Only radii checked below are read.
+        let at = |r: f64| img.sample_inside(search.inside_px + dir * r);
         // The coarse profile at 1 px from the smallest to the largest radius, or to where the
         // ray leaves the image. Its samples are read only where the search below looks: the
         // outer quarter, and from the inside out to the rim.
@@ -280,42 +281,69 @@ pub fn subpixel_rise(
     step: f64,
 ) -> Option<f64> {
     // Fine profile from 2 px before to 2 px after the peak window, plus 1 px for the
-    // central difference.
+    // central difference: the distances first (accumulated step by step), then, both ends
+    // inside the image (and so every point between), the samples, without a check each.
     let (r_from, r_to) = (peak_from - 2.0, peak_to + 2.0);
-    let mut fine = Vec::with_capacity(64);
-    let mut s = r_from - 1.0;
-    while s <= r_to + 1.0 + 1e-9 {
-        fine.push(img.sample(origin + dir * s)?);
+    let (first, end) = (r_from - 1.0, r_to + 1.0 + 1e-9);
+    let mut n = 0usize;
+    let mut s = first;
+    let mut last = first;
+    while s <= end {
+        last = s;
+        n += 1;
         s += step;
     }
-    // Central difference over +-1 px; grad[j] is at r_from + j * step.
+    if n == 0 || !img.can_sample(origin + dir * first) || !img.can_sample(origin + dir * last) {
+        return None;
+    }
+    let mut stack = [0f32; FINE_ON_STACK];
+    let mut heap = Vec::new();
+    let fine: &mut [f32] = if n <= FINE_ON_STACK {
+        &mut stack[..n]
+    } else {
+        heap.resize(n, 0.0);
+        &mut heap
+    };
+    let mut s = first;
+    for v in fine.iter_mut() {
+        *v = img.sample_inside(origin + dir * s);
+        s += step;
+    }
+    // Central difference over +-1 px; grad(j) is at r_from + j * step.
     let half = (1.0 / step).round() as usize;
-    let grad: Vec<f32> = (half..fine.len() - half).map(|i| fine[i + half] - fine[i - half]).collect();
+    if fine.len() <= 2 * half {
+        return None;
+    }
+    let len = fine.len() - 2 * half;
+    let grad = |j: usize| fine[j + 2 * half] - fine[j];
     let radius_of = |j: usize| r_from + j as f64 * step;
     let j_lo = ((peak_from - r_from) / step).round().max(0.0) as usize;
-    let j_hi = (((peak_to - r_from) / step).round() as usize).min(grad.len() - 1);
-    let j_peak = (j_lo..=j_hi).max_by(|&a, &b| grad[a].total_cmp(&grad[b]))?;
-    let peak = grad[j_peak];
+    let j_hi = (((peak_to - r_from) / step).round() as usize).min(len - 1);
+    let j_peak = (j_lo..=j_hi).max_by(|&a, &b| grad(a).total_cmp(&grad(b)))?;
+    let peak = grad(j_peak);
     if !(peak > 0.0) {
         return None;
     }
     let floor = 0.1 * peak;
     let mut lo = j_peak;
-    while lo > 0 && grad[lo - 1] > floor && grad[lo - 1] <= grad[lo] {
+    while lo > 0 && grad(lo - 1) > floor && grad(lo - 1) <= grad(lo) {
         lo -= 1;
     }
     let mut hi = j_peak;
-    while hi + 1 < grad.len() && grad[hi + 1] > floor && grad[hi + 1] <= grad[hi] {
+    while hi + 1 < len && grad(hi + 1) > floor && grad(hi + 1) <= grad(hi) {
         hi += 1;
     }
     let (mut sw, mut swr) = (0f64, 0f64);
-    for (j, &g) in grad.iter().enumerate().take(hi + 1).skip(lo) {
-        let w = f64::from(g - floor);
+    for j in lo..=hi {
+        let w = f64::from(grad(j) - floor);
         sw += w;
         swr += w * radius_of(j);
     }
     (sw > 0.0).then(|| swr / sw)
 }
+
+/// Fine samples of one edge kept on the stack (a window of up to 30 px at 0.25 px).
+const FINE_ON_STACK: usize = 128;
 
 #[cfg(test)]
 mod tests {
