@@ -200,6 +200,27 @@ fn under_a_film(span_deg: f64) -> RenderedCapture {
 }
 
 #[test]
+fn a_rim_partly_hidden_by_a_dark_oil_film_is_measured_on_the_rest() {
+    // Up to 40 % of the rim may be hidden: the film's arc is left out, sector by sector, and
+    // what is left is measured as well as a clean rim is. (Before the bore fit restarted from
+    // a circle the film's arc cannot pull, an 80° film was refused with half the rim left out.)
+    let truth = taught().center_in_sensor();
+    for span_deg in [80.0, 120.0] {
+        let m = measure_rendered(&under_a_film(span_deg)).unwrap_or_else(|e| panic!("{span_deg}°: {e}"));
+        let error_um = common::dist_um(m.center_in_sensor_mm, [truth.x, truth.y, truth.z]);
+        let hidden = m.diagnostics.rim_hidden_fraction;
+        eprintln!(
+            "film over {span_deg}°: centre {error_um:.2} µm, diameter {:+.2} µm, {:.0} % of the rim left out",
+            (m.diameter_mm - taught().diameter_mm) * 1000.0,
+            hidden * 100.0
+        );
+        assert!(error_um < 1.0, "{span_deg}°: {error_um} µm");
+        assert!(((m.diameter_mm - taught().diameter_mm) * 1000.0).abs() < 1.0, "{span_deg}°: {}", m.diameter_mm);
+        assert!(hidden >= span_deg / 360.0 - 0.03 && hidden <= span_deg / 360.0 + 0.12, "{span_deg}°: {hidden}");
+    }
+}
+
+#[test]
 fn a_rim_hidden_by_a_dark_oil_film_is_refused_for_its_rim() {
     // Over 200° the film's edge is what the tracer finds: not one circle with the rest of the
     // rim. Refused for the rim, not as a robot that moved (the laser gap disagrees too).

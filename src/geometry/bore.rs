@@ -282,16 +282,45 @@ fn start_bore(rays: &[RimRay]) -> Option<Bore> {
 pub fn fit_bore_robust(rays: &[RimRay], options: &CircleFitOptions, start: Option<Bore>) -> Option<BoreFit> {
     let mut fit = fit_bore_trimmed(rays, options, start, &vec![false; rays.len()])?;
     let mut hidden = [false; 36];
+    let mut restarted = false;
     for _ in 0..12 {
         let (medians, tolerance) = sector_medians(rays, &fit.bore);
+        // Sectors off the rim: the first fit may be pulled towards what was traced there (an arc
+        // of a film's edge pulls the whole circle), so that good sectors look off too. Start
+        // again, once, from a circle such an arc cannot pull, and leave out what lies off it.
+        let off_rim = (0..36).any(|s| !hidden[s] && medians[s].is_some_and(|m| m.abs() > tolerance));
+        if off_rim && !restarted {
+            restarted = true;
+            if let Some(circle) = sector_lmeds_circle(rays, fit.bore.circle.center) {
+                let start = Bore { circle, depth_mm: fit.bore.depth_mm };
+                let (at_start, _) = sector_medians(rays, &start);
+                let unpulled: [bool; 36] = std::array::from_fn(|s| at_start[s].is_some_and(|m| m.abs() > tolerance));
+                let banned: Vec<bool> = rays.iter().map(|r| unpulled[sector_of(&r.on_top, &start)]).collect();
+                if unpulled.iter().filter(|h| **h).count() < hidden.len() / 2 {
+                    if let Some(next) = fit_bore_trimmed(rays, options, Some(start), &banned) {
+                        (fit, hidden) = (next, unpulled);
+                        continue;
+                    }
+                }
+            }
+        }
         let open = |s: usize| if hidden[s] { None } else { medians[s] };
         let worst = (0..36).filter_map(open).fold(0f64, |w, m| w.max(m.abs()));
-        if worst <= tolerance || hidden.iter().filter(|h| **h).count() > 18 {
+        // A sector left out while the fit was still pulled towards what hid the rim comes
+        // back once it lies on the rim fitted without it.
+        let back: Vec<usize> =
+            (0..36).filter(|&s| hidden[s] && medians[s].is_some_and(|m| m.abs() <= tolerance)).collect();
+        let too_many = hidden.iter().filter(|h| **h).count() > 18;
+        if back.is_empty() && (worst <= tolerance || too_many) {
             break;
         }
-        let off: Vec<usize> =
-            (0..36).filter(|&s| open(s).is_some_and(|m| m.abs() > tolerance.max(0.5 * worst))).collect();
+        let off: Vec<usize> = if worst <= tolerance || too_many {
+            Vec::new()
+        } else {
+            (0..36).filter(|&s| open(s).is_some_and(|m| m.abs() > tolerance.max(0.5 * worst))).collect()
+        };
         off.into_iter().for_each(|s| hidden[s] = true);
+        back.into_iter().for_each(|s| hidden[s] = false);
         let banned: Vec<bool> = rays.iter().map(|r| hidden[sector_of(&r.on_top, &fit.bore)]).collect();
         // Too few points left to fit: the rim is hidden, and the last fit says how much.
         match fit_bore_trimmed(rays, options, Some(fit.bore), &banned) {
@@ -301,6 +330,68 @@ pub fn fit_bore_robust(rays: &[RimRay], options: &CircleFitOptions, start: Optio
     }
     fit.hidden_sectors = hidden.iter().filter(|h| **h).count();
     Some(fit)
+}
+
+/// The crossings of one sector, and its top-rim crossings.
+type SectorPoints = (Vec<Point2<f64>>, Vec<Point2<f64>>);
+
+/// A circle that an arc traced off the rim cannot pull: per 10° sector (about `center`) one
+/// point, the median of its top-rim crossings where it has two, else of all its crossings (as
+/// [`sector_medians`]), and of the circles through three of them the one with the least
+/// median distance of them all to it (least median of squares over every triple: nearly half
+/// of the sectors may be anywhere).
+fn sector_lmeds_circle(rays: &[RimRay], center: Point2<f64>) -> Option<Circle> {
+    let mut by_sector: [SectorPoints; 36] = std::array::from_fn(|_| (Vec::new(), Vec::new()));
+    for r in rays {
+        let d = r.on_top - center;
+        let (all, top) = &mut by_sector[sector_at(d.y.atan2(d.x))];
+        all.push(r.on_top);
+        if r.kind == RimKind::Top {
+            top.push(r.on_top);
+        }
+    }
+    let representative = |points: &[Point2<f64>]| {
+        let (mut xs, mut ys): (Vec<f64>, Vec<f64>) = points.iter().map(|p| (p.x, p.y)).unzip();
+        Point2::new(median(&mut xs), median(&mut ys))
+    };
+    let points: Vec<Point2<f64>> = by_sector
+        .iter()
+        .filter_map(|(all, top)| match top.len() {
+            2.. => Some(representative(top)),
+            _ => (all.len() >= 3).then(|| representative(all)),
+        })
+        .collect();
+    if points.len() < 6 {
+        return None;
+    }
+    let mut best: Option<(f64, Circle)> = None;
+    let mut distances = Vec::with_capacity(points.len());
+    for i in 0..points.len() {
+        for j in i + 1..points.len() {
+            for k in j + 1..points.len() {
+                let Some(circle) = circle_through(points[i], points[j], points[k]) else { continue };
+                distances.clear();
+                distances.extend(points.iter().map(|p| ((p - circle.center).norm() - circle.radius_mm).abs()));
+                let score = median(&mut distances);
+                if best.is_none_or(|(b, _)| score < b) {
+                    best = Some((score, circle));
+                }
+            }
+        }
+    }
+    best.map(|(_, c)| c)
+}
+
+/// The circle through three points, if they are not (nearly) on a line.
+fn circle_through(a: Point2<f64>, b: Point2<f64>, c: Point2<f64>) -> Option<Circle> {
+    let (ab, ac) = (b - a, c - a);
+    let cross = ab.x * ac.y - ab.y * ac.x;
+    if cross.abs() < 1e-9 * ab.norm_squared().max(ac.norm_squared()) {
+        return None;
+    }
+    let (bb, cc) = (ab.norm_squared(), ac.norm_squared());
+    let offset = Vector2::new(ac.y * bb - ab.y * cc, ab.x * cc - ac.x * bb) / (2.0 * cross);
+    Some(Circle { center: a + offset, radius_mm: offset.norm() })
 }
 
 /// The 10° sector (around the bore's centre) of a point's crossing of the surface plane.
@@ -437,6 +528,28 @@ mod tests {
     use super::*;
     use crate::geometry::circle::fit_circle_robust;
     use nalgebra::Unit;
+
+    #[test]
+    fn a_circle_through_three_points_and_one_no_arc_can_pull() {
+        let c = circle_through(Point2::new(3.0, 2.0), Point2::new(1.0, 4.0), Point2::new(-1.0, 2.0)).unwrap();
+        assert!((c.center - Point2::new(1.0, 2.0)).norm() < 1e-12 && (c.radius_mm - 2.0).abs() < 1e-12, "{c:?}");
+        assert!(circle_through(Point2::new(0.0, 0.0), Point2::new(1.0, 1.0), Point2::new(2.0, 2.0)).is_none());
+        // A rim of radius 4 mm whose arc over 120° was traced 1 mm outside it (a film's edge):
+        // the least-median circle is the rim's (to the sag of a sector's median point: a start).
+        let rays: Vec<RimRay> = (0..360)
+            .map(|k| {
+                let a = (k as f64).to_radians();
+                let r = if k < 120 { 5.0 } else { 4.0 };
+                RimRay {
+                    on_top: Point2::new(0.3 + r * a.cos(), -0.2 + r * a.sin()),
+                    per_depth: Vector2::zeros(),
+                    kind: RimKind::Outline,
+                }
+            })
+            .collect();
+        let c = sector_lmeds_circle(&rays, Point2::new(0.8, 0.3)).unwrap();
+        assert!((c.center - Point2::new(0.3, -0.2)).norm() < 0.03 && (c.radius_mm - 4.0).abs() < 0.03, "{c:?}");
+    }
 
     /// A bore of radius 4 mm, 3 mm deep, in a plate through (0, 0, 100) mm tilted `tilt_deg`
     /// about the y axis: the outline and top-rim points a camera at the origin sees, as rays
