@@ -506,6 +506,16 @@ components:
         deviations: { $ref: '#/components/schemas/Deviations', description: 'in the aligned frame: the hole carried to where the fixture holds the part nominally, so center_in_base_mm is measured minus nominal along the base axes with the part at its nominal place' }
         checks: { type: array, items: { $ref: '#/components/schemas/Check' } }
         verdict: { $ref: '#/components/schemas/Verdict' }
+        uncertainty:
+          type: object
+          description: "standard uncertainties (k = 1) of the aligned centre, µm, when the datums state theirs: the hole's own and the placement's (the datums' stated uncertainties along the directions they fix, through the alignment), and their root sum of squares"
+          additionalProperties: false
+          required: [center_inplane_um, center_along_normal_um, placement_inplane_um, placement_along_normal_um]
+          properties:
+            center_inplane_um: { type: number, description: 'in total, per in-plane coordinate' }
+            center_along_normal_um: { type: number, description: in total }
+            placement_inplane_um: { type: number }
+            placement_along_normal_um: { type: number }
     PlanPose:
       type: object
       additionalProperties: false

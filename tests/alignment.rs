@@ -154,6 +154,22 @@ fn displaced_part(backend: Backend) {
         assert!(fixture_um.norm() > 300.0, "{}", f.id);
         assert!(aligned_um.norm() < 5.0, "{}: aligned {aligned_um:?} µm", f.id);
         assert_eq!((b["verdict"].as_str(), b["aligned"]["verdict"].as_str()), (Some("fail"), Some("pass")), "{}", f.id);
+        // The aligned deviation within three of its stated standard uncertainties, the
+        // placement's share (three datums' uncertainties carried through the 3-2-1 system) of
+        // the size of the hole's own.
+        let u = &b["aligned"]["uncertainty"];
+        let (dx, dy, dn) = (
+            b["aligned"]["deviations"]["dx_mm"].as_f64().unwrap() * 1000.0,
+            b["aligned"]["deviations"]["dy_mm"].as_f64().unwrap() * 1000.0,
+            b["aligned"]["deviations"]["dn_mm"].as_f64().unwrap() * 1000.0,
+        );
+        let (u_in, u_n) = (u["center_inplane_um"].as_f64().unwrap(), u["center_along_normal_um"].as_f64().unwrap());
+        let placement = u["placement_inplane_um"].as_f64().unwrap();
+        eprintln!(
+            "  aligned ({dx:+.2}, {dy:+.2}, {dn:+.2}) µm, u in-plane {u_in:.2} (placement {placement:.2}), along the normal {u_n:.2} µm"
+        );
+        assert!(dx.abs().max(dy.abs()) <= 3.0 * u_in && dn.abs() <= 3.0 * u_n, "{}: {u}", f.id);
+        assert!(placement > 0.01 && placement < 5.0 && u_in > placement, "{}: {u}", f.id);
         let in_part = Point3::from(vec3(&b["aligned"]["center_in_part_mm"]));
         let nominal_in_part = Point3::from(f.in_part.as_ref().unwrap().center_mm);
         assert!((in_part - nominal_in_part).norm() * 1000.0 < 5.0, "{}", f.id);

@@ -10,7 +10,7 @@
 //! function of those inspections ([`compute`]); storing it and the aligned judgements is
 //! idempotent on the datum inspections it was computed from.
 
-use crate::geometry::rigid::place;
+use crate::geometry::rigid::{place, placement_covariance, point_covariance};
 use crate::inspect::{Check, Deviations, Verdict, aligned_deviations, judge_feature};
 use crate::plan::{AlignmentMethod, Feature, FeaturePlan, Fix, Part, PlanPose};
 use crate::store::{
@@ -104,15 +104,52 @@ pub struct AlignedView {
     pub checks: Vec<Check>,
     /// The overall verdict, aligned.
     pub verdict: Verdict,
+    /// Standard uncertainties (k = 1) of the aligned centre, when the datums state theirs.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<AlignedUncertainty>,
 }
 
-/// A measured hole as a stored inspection holds it: centre and normal in the base frame,
-/// diameter.
-fn hole_of(row: &StoredInspection) -> Option<(Point3<f64>, Unit<Vector3<f64>>, f64)> {
+/// The aligned centre's standard uncertainties (k = 1), µm: the hole's own and the
+/// placement's (the datums' stated uncertainties carried through the alignment), and their
+/// root sum of squares.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AlignedUncertainty {
+    /// In-plane, per coordinate (the root of the mean of the two variances), in total.
+    pub center_inplane_um: f64,
+    /// Along the nominal normal, in total.
+    pub center_along_normal_um: f64,
+    /// The placement's share in-plane, per coordinate.
+    pub placement_inplane_um: f64,
+    /// The placement's share along the normal.
+    pub placement_along_normal_um: f64,
+}
+
+/// A measured hole as a stored inspection holds it, base frame.
+struct StoredHole {
+    center: Point3<f64>,
+    normal: Unit<Vector3<f64>>,
+    diameter_mm: f64,
+    /// Its stated standard uncertainty, in-plane (per coordinate) and along the normal, mm:
+    /// in the base frame with the pose's share where the robot states one.
+    stated_mm: Option<(f64, f64)>,
+}
+
+fn hole_of(row: &StoredInspection) -> Option<StoredHole> {
     let n = row.record.numbers?;
     let body: serde_json::Value = serde_json::from_str(&row.response_json).ok()?;
-    let normal: [f64; 3] = serde_json::from_value(body["measurement"]["normal_in_base"].clone()).ok()?;
-    Some((Point3::from(n.center_in_base_mm), Unit::new_normalize(Vector3::from(normal)), n.diameter_mm))
+    let m = &body["measurement"];
+    let normal: [f64; 3] = serde_json::from_value(m["normal_in_base"].clone()).ok()?;
+    let u = if m["uncertainty"]["in_base"].is_object() { &m["uncertainty"]["in_base"] } else { &m["uncertainty"] };
+    let stated_mm = match (u["center_inplane_um"].as_f64(), u["center_along_normal_um"].as_f64()) {
+        (Some(a), Some(b)) => Some((a / 1000.0, b / 1000.0)),
+        _ => None,
+    };
+    Some(StoredHole {
+        center: Point3::from(n.center_in_base_mm),
+        normal: Unit::new_normalize(Vector3::from(normal)),
+        diameter_mm: n.diameter_mm,
+        stated_mm,
+    })
 }
 
 /// The refusal of a stored inspection in a few words.
@@ -122,17 +159,16 @@ fn refusal_of(row: &StoredInspection) -> String {
     format!("{}: {}", e["kind"].as_str().unwrap_or("refused"), e["message"].as_str().unwrap_or(""))
 }
 
-/// What the datums of a part serial are: per datum its state and, when measured, its centre.
-async fn datum_states(
-    store: &dyn InspectionStore,
-    part: &Part,
-    serial: &str,
-) -> Result<Vec<(DatumState, Option<Point3<f64>>)>, StoreError> {
+/// A datum's state and, when measured, its hole.
+type DatumOf = (DatumState, Option<StoredHole>);
+
+/// What the datums of a part serial are: per datum its state and, when measured, its hole.
+async fn datum_states(store: &dyn InspectionStore, part: &Part, serial: &str) -> Result<Vec<DatumOf>, StoreError> {
     let mut out = Vec::new();
     for d in &part.datums {
         let filter = Filter { feature: Some(d.feature.clone()), part_serial: Some(serial.into()), ..Filter::default() };
         let rows = store.list(&filter, MAX_ROWS).await?;
-        let measured = rows.iter().find_map(|r| hole_of(r).map(|h| (r.id, h.0)));
+        let measured = rows.iter().find_map(|r| hole_of(r).map(|h| (r.id, h)));
         let mut state = DatumState {
             feature: d.feature.clone(),
             fixes: d.directions().to_vec(),
@@ -141,8 +177,8 @@ async fn datum_states(
             refusal: None,
             residuals_mm: Vec::new(),
         };
-        match (measured, rows.first()) {
-            (Some((id, _)), _) => (state.state, state.inspection_id) = ("measured".into(), Some(id)),
+        match (&measured, rows.first()) {
+            (Some((id, _)), _) => (state.state, state.inspection_id) = ("measured".into(), Some(*id)),
             (None, Some(r)) => {
                 (state.state, state.inspection_id, state.refusal) = ("refused".into(), Some(r.id), Some(refusal_of(r)))
             }
@@ -153,13 +189,15 @@ async fn datum_states(
     Ok(out)
 }
 
-/// The alignment of a part serial from its datums' states and centres (pure).
-pub fn compute(
-    plan: &FeaturePlan,
-    part: &Part,
-    serial: &str,
-    datums: Vec<(DatumState, Option<Point3<f64>>)>,
-) -> (AlignmentView, Option<Isometry3<f64>>) {
+/// A part's placement and its covariance (of `T ← T exp(ξ)`, part frame), when the datums
+/// state their uncertainties.
+struct Placed {
+    base_from_part: Isometry3<f64>,
+    covariance: Option<nalgebra::Matrix6<f64>>,
+}
+
+/// The alignment of a part serial from its datums' states and holes (pure).
+fn compute(plan: &FeaturePlan, part: &Part, serial: &str, datums: Vec<DatumOf>) -> (AlignmentView, Option<Placed>) {
     let nominal = part.nominal_base_from_part();
     let named = |state: &str| {
         datums.iter().filter(|(d, _)| d.state == state).map(|(d, _)| d.feature.as_str()).collect::<Vec<_>>()
@@ -192,14 +230,24 @@ pub fn compute(
         view.message = format!("part {serial} is not aligned yet: datum {} is not measured", missing.join(", "));
         return (view, None);
     }
-    let centres: BTreeMap<&str, Point3<f64>> =
-        datums.iter().filter_map(|(d, c)| c.map(|c| (d.feature.as_str(), c))).collect();
+    let holes: BTreeMap<&str, &StoredHole> =
+        datums.iter().filter_map(|(d, h)| h.as_ref().map(|h| (d.feature.as_str(), h))).collect();
     let constraints = part.constraints(plan);
-    let measured: Vec<Point3<f64>> = constraints.iter().map(|(f, _, _)| centres[f]).collect();
+    let measured: Vec<Point3<f64>> = constraints.iter().map(|(f, _, _)| holes[f].center).collect();
     let cs: Vec<_> = constraints.iter().map(|(_, _, c)| *c).collect();
     match place(&nominal, &cs, &measured) {
         Ok(placed) => {
             let t = placed.base_from_part;
+            // Each datum's stated uncertainty along the direction it fixes.
+            let sigmas: Option<Vec<f64>> = constraints
+                .iter()
+                .map(|(f, _, c)| {
+                    let (inplane, along) = holes[f].stated_mm?;
+                    let cos = (t.rotation * c.direction_in_part.into_inner()).dot(&holes[f].normal);
+                    Some((inplane * inplane * (1.0 - cos * cos) + along * along * cos * cos).sqrt())
+                })
+                .collect();
+            let covariance = sigmas.and_then(|s| placement_covariance(&placed, &cs, &s));
             let mut residuals = placed.residuals_mm.iter();
             for d in &mut view.datums {
                 d.residuals_mm = d.fixes.iter().filter_map(|_| residuals.next().copied()).collect();
@@ -216,7 +264,7 @@ pub fn compute(
                 (t.translation.vector - nominal.translation.vector).norm(),
                 view.turn_deg.unwrap_or(0.0)
             );
-            (view, Some(t))
+            (view, Some(Placed { base_from_part: t, covariance }))
         }
         Err(why) => {
             view.status = AlignmentStatus::Unaligned;
@@ -230,14 +278,35 @@ pub fn compute(
 fn judged_aligned(
     feature: &Feature,
     nominal: &Isometry3<f64>,
-    actual: &Isometry3<f64>,
+    placed: &Placed,
     row: &StoredInspection,
 ) -> Option<AlignedRow> {
-    let (center, normal, diameter) = hole_of(row)?;
-    let (dev, center_in_part) = aligned_deviations(feature, nominal, actual, &center, &normal, diameter);
+    let hole = hole_of(row)?;
+    let (center, diameter) = (hole.center, hole.diameter_mm);
+    let actual = &placed.base_from_part;
+    let (dev, center_in_part) = aligned_deviations(feature, nominal, actual, &center, &hole.normal, diameter);
+    let uncertainty = match (placed.covariance, hole.stated_mm) {
+        (Some(cov), Some((own_inplane, own_along))) => {
+            let c = point_covariance(&cov, &center_in_part);
+            // The hole's nominal axes in the part frame.
+            let (x, y) = feature.in_plane_axes();
+            let n = feature.normal_in_base().into_inner();
+            let [x, y, n] = [x, y, n].map(|a| nominal.rotation.inverse() * a);
+            let var = |a: &Vector3<f64>| (a.transpose() * c * a)[0].max(0.0);
+            let (inplane, along) = (((var(&x) + var(&y)) / 2.0).sqrt(), var(&n).sqrt());
+            Some(AlignedUncertainty {
+                center_inplane_um: own_inplane.hypot(inplane) * 1000.0,
+                center_along_normal_um: own_along.hypot(along) * 1000.0,
+                placement_inplane_um: inplane * 1000.0,
+                placement_along_normal_um: along * 1000.0,
+            })
+        }
+        _ => None,
+    };
     let (checks, verdict) = judge_feature(feature, &dev);
     let numbers = Numbers::judged(center.coords.into(), diameter, &dev);
-    let view = AlignedView { center_in_part_mm: center_in_part.coords.into(), deviations: dev, checks, verdict };
+    let view =
+        AlignedView { center_in_part_mm: center_in_part.coords.into(), deviations: dev, checks, verdict, uncertainty };
     Some(AlignedRow {
         inspection_id: row.id,
         feature: feature.id.clone(),
@@ -300,7 +369,7 @@ pub async fn align_part(
     }
     let key = datum_key(plan, part, &view);
     let stored = store.alignment(&part.id, serial).await?.filter(|s| s.alignment.datum_ids == key);
-    let Some(actual) = actual else {
+    let Some(placed) = actual else {
         view.id = match (stored, write) {
             (Some(s), _) => Some(s.id),
             (None, true) => Some(put_new(store, &new_alignment(&view, &key, false)?, &[]).await?),
@@ -317,7 +386,7 @@ pub async fn align_part(
     for f in plan.features_of(part).filter(|f| f.in_part.as_ref().is_some_and(|p| p.aligned)) {
         let filter = Filter { feature: Some(f.id.clone()), part_serial: Some(serial.into()), ..Filter::default() };
         rows.extend(
-            store.list(&filter, MAX_ROWS).await?.iter().filter_map(|r| judged_aligned(f, &nominal, &actual, r)),
+            store.list(&filter, MAX_ROWS).await?.iter().filter_map(|r| judged_aligned(f, &nominal, &placed, r)),
         );
     }
     view.id = Some(match stored {

@@ -143,6 +143,34 @@ pub fn place(
     Ok(Placement { base_from_part: t, residuals_mm })
 }
 
+/// The covariance of a placement's increment `ξ = (ω, v)` (part frame, `T ← T exp(ξ)`) from
+/// the standard uncertainties of the measured points along their directions (mm),
+/// `(Jᵀ W J)⁻¹` with `W = diag(1/σ²)`; `None` when a σ is not positive or the directions do
+/// not determine the part.
+pub fn placement_covariance(placed: &Placement, constraints: &[Constraint], sigmas_mm: &[f64]) -> Option<Matrix6<f64>> {
+    if sigmas_mm.len() != constraints.len() || !sigmas_mm.iter().all(|s| *s > 0.0 && s.is_finite()) {
+        return None;
+    }
+    let mut jtwj = Matrix6::zeros();
+    for ((c, r), s) in constraints.iter().zip(&placed.residuals_mm).zip(sigmas_mm) {
+        // The measured point in the part frame at the solution: its nominal plus its residual
+        // along the direction (what the other directions hold does not enter the row).
+        let q = c.point_in_part + c.direction_in_part.into_inner() * *r;
+        let j = row(c, &q);
+        jtwj += j * j.transpose() / (s * s);
+    }
+    jtwj.try_inverse()
+}
+
+/// The covariance (mm²) that a placement's uncertainty `cov_xi` gives a point `q` of the part
+/// carried into the part frame by it: `δq = q × ω − v`.
+pub fn point_covariance(cov_xi: &Matrix6<f64>, q: &Point3<f64>) -> nalgebra::Matrix3<f64> {
+    let mut j = nalgebra::Matrix3x6::zeros();
+    j.fixed_view_mut::<3, 3>(0, 0).copy_from(&q.coords.cross_matrix());
+    j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-nalgebra::Matrix3::identity()));
+    j * cov_xi * j.transpose()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -180,6 +208,24 @@ mod tests {
         assert!(error.translation.vector.norm() < 1e-9, "{error:?}");
         assert!(error.rotation.angle() < 1e-12, "{error:?}");
         assert!(placed.residuals_mm.iter().all(|r| r.abs() < 1e-9), "{:?}", placed.residuals_mm);
+    }
+
+    #[test]
+    fn the_placement_carries_the_datums_uncertainties_to_the_part() {
+        // 3-2-1: only the main hole's x direction fixes the shift along x, so a point at the
+        // main hole varies along x exactly as that measurement does; a point 100 mm along x
+        // varies along y as the second hole's y measurement does (the turn about z pivots on
+        // the main hole, whose y is known to its own sigma).
+        let constraints = rps();
+        let measured: Vec<Point3<f64>> = constraints.iter().map(|c| c.point_in_part).collect();
+        let placed = place(&Isometry3::identity(), &constraints, &measured).unwrap();
+        let sigmas = [0.001, 0.002, 0.003, 0.004, 0.005, 0.006];
+        let cov = placement_covariance(&placed, &constraints, &sigmas).unwrap();
+        let at_main = point_covariance(&cov, &Point3::origin());
+        assert!((at_main[(0, 0)].sqrt() - 0.001).abs() < 1e-12 && (at_main[(1, 1)].sqrt() - 0.002).abs() < 1e-12);
+        let at_second = point_covariance(&cov, &Point3::new(100.0, 0.0, 0.0));
+        assert!((at_second[(1, 1)].sqrt() - 0.004).abs() < 1e-12, "{at_second}");
+        assert!(placement_covariance(&placed, &constraints, &[0.0; 6]).is_none());
     }
 
     #[test]
