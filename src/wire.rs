@@ -214,6 +214,15 @@ impl UncertaintyJson {
 
 /// The sensor budget's fields, then, with a pose share, `pose_in_base` (`center_um` per
 /// coordinate, `normal_deg` per axis) and `in_base` (the totals with it).
+/// The stated standard uncertainties of a measurement object read back from its JSON, in
+/// the base frame of its other numbers: `uncertainty.in_base` (with the pose's share) where
+/// the robot states one, the sensor's totals otherwise (`Null` for an answer stored before
+/// uncertainties were stated).
+pub fn stated_uncertainty(measurement: &serde_json::Value) -> &serde_json::Value {
+    let stated = &measurement["uncertainty"];
+    if stated["in_base"].is_object() { &stated["in_base"] } else { stated }
+}
+
 impl Serialize for UncertaintyJson {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         #[derive(Serialize)]

@@ -304,8 +304,7 @@ pub const CSV_COLUMNS: [&str; 30] = [
 /// answer stored before uncertainties were stated.
 fn uncertainty_fields(response_json: &str) -> [String; 4] {
     let value: serde_json::Value = serde_json::from_str(response_json).unwrap_or_default();
-    let stated = &value["measurement"]["uncertainty"];
-    let u = if stated["in_base"].is_object() { &stated["in_base"] } else { stated };
+    let u = crate::app::body::stated_uncertainty(&value["measurement"]);
     ["center_inplane_um", "center_along_normal_um", "diameter_um", "normal_deg"]
         .map(|k| u[k].as_f64().map(|v| format!("{v:.6}")).unwrap_or_default())
 }

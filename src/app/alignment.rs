@@ -139,7 +139,7 @@ fn hole_of(row: &StoredInspection) -> Option<StoredHole> {
     let body: serde_json::Value = serde_json::from_str(&row.response_json).ok()?;
     let m = &body["measurement"];
     let normal: [f64; 3] = serde_json::from_value(m["normal_in_base"].clone()).ok()?;
-    let u = if m["uncertainty"]["in_base"].is_object() { &m["uncertainty"]["in_base"] } else { &m["uncertainty"] };
+    let u = crate::wire::stated_uncertainty(m);
     let stated_mm = match (u["center_inplane_um"].as_f64(), u["center_along_normal_um"].as_f64()) {
         (Some(a), Some(b)) => Some((a / 1000.0, b / 1000.0)),
         _ => None,
@@ -382,20 +382,27 @@ pub async fn align_part(
         return Ok(view);
     }
     let nominal = part.nominal_base_from_part();
-    let mut rows = Vec::new();
+    let mut inspections = Vec::new();
     for f in plan.features_of(part).filter(|f| f.in_part.as_ref().is_some_and(|p| p.aligned)) {
         let filter = Filter { feature: Some(f.id.clone()), part_serial: Some(serial.into()), ..Filter::default() };
-        rows.extend(
-            store.list(&filter, MAX_ROWS).await?.iter().filter_map(|r| judged_aligned(f, &nominal, &placed, r)),
-        );
+        inspections.extend(store.list(&filter, MAX_ROWS).await?.into_iter().map(|r| (f, r)));
     }
+    // Under an alignment already stored, only the inspections not yet judged in it.
+    if let Some(s) = &stored {
+        let ids: Vec<i64> = inspections.iter().map(|(_, r)| r.id).collect();
+        let done: std::collections::BTreeSet<i64> = store
+            .aligned_of(&ids, false)
+            .await?
+            .iter()
+            .filter(|a| a.alignment_id == s.id)
+            .map(|a| a.row.inspection_id)
+            .collect();
+        inspections.retain(|(_, r)| !done.contains(&r.id));
+    }
+    let rows: Vec<AlignedRow> =
+        inspections.iter().filter_map(|(f, r)| judged_aligned(f, &nominal, &placed, r)).collect();
     view.id = Some(match stored {
         Some(s) => {
-            let ids: Vec<i64> = rows.iter().map(|r| r.inspection_id).collect();
-            let done = store.aligned_of(&ids, false).await?;
-            let done: std::collections::BTreeSet<i64> =
-                done.iter().filter(|a| a.alignment_id == s.id).map(|a| a.row.inspection_id).collect();
-            rows.retain(|r| !done.contains(&r.inspection_id));
             store.put_aligned(s.id, &rows).await?;
             s.id
         }

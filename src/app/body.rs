@@ -9,6 +9,10 @@ use crate::store::InspectionRecord;
 use crate::wire::MeasurementRecord;
 use serde::Serialize;
 
+/// The stated uncertainties of a stored body's measurement (for the front ends, which read
+/// stored bodies but not the wire module).
+pub use crate::wire::stated_uncertainty;
+
 /// Why a capture was not measured, with what was seen up to the failing stage.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Refusal {
