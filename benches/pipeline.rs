@@ -22,6 +22,13 @@ fn decode_pair(laser_png: &[u8], led_png: &[u8]) -> (Gray, Gray) {
     )
 }
 
+/// `f` on one core: in a pool of one thread, where the measurement's halves (rays, rim
+/// points, laser lines) run one after the other.
+fn on_one_core<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    static POOL: std::sync::OnceLock<rayon::ThreadPool> = std::sync::OnceLock::new();
+    POOL.get_or_init(|| rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap()).install(f)
+}
+
 fn time<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, f64) {
     let mut samples = Vec::with_capacity(runs);
     for _ in 0..runs {
@@ -48,8 +55,8 @@ fn mitsuba(dir: &Path) {
     };
     let calib = SensorCalibration::load(&set.path(&set.dataset.sensor)).unwrap();
     println!("{} ({} captures, {RUNS} runs each), ms:", set.dataset.name, set.dataset.captures.len());
-    println!("  capture    decode  measure |  laser   hole    rim  plane    fit");
-    let mut rows: Vec<[f64; 7]> = Vec::new();
+    println!("  capture    decode  measure |  laser   hole    rim  plane    fit | 2 threads");
+    let mut rows: Vec<[f64; 8]> = Vec::new();
     for c in &set.dataset.captures {
         let (laser_png, led_png) =
             (std::fs::read(set.path(&c.laser_image)).unwrap(), std::fs::read(set.path(&c.led_image)).unwrap());
@@ -67,7 +74,9 @@ fn mitsuba(dir: &Path) {
         let (decode_s, _) = time(RUNS, decode);
         let (laser, led) = decode();
         let options = MeasureOptions::default();
-        let runs: Vec<_> = (0..RUNS).map(|_| measure(&calib, &laser, &led, &options).unwrap().timings).collect();
+        let measure_runs = || (0..RUNS).map(|_| measure(&calib, &laser, &led, &options).unwrap().timings).collect();
+        let runs: Vec<_> = on_one_core(measure_runs);
+        let two_threads: Vec<holesight::measure::Timings> = measure_runs();
         let med = |f: fn(&holesight::measure::Timings) -> f64| median_of(runs.iter().map(f).collect());
         let row = [
             decode_s * 1e3,
@@ -77,20 +86,21 @@ fn mitsuba(dir: &Path) {
             med(|t| t.rim_ms),
             med(|t| t.plane_ms),
             med(|t| t.fit_ms),
+            median_of(two_threads.iter().map(|t| t.total_ms).collect()),
         ];
         println!(
-            "  {:9} {:7.2} {:8.2} | {:6.2} {:6.2} {:6.2} {:6.2} {:6.2}",
-            c.id, row[0], row[1], row[2], row[3], row[4], row[5], row[6]
+            "  {:9} {:7.2} {:8.2} | {:6.2} {:6.2} {:6.2} {:6.2} {:6.2} | {:6.2}",
+            c.id, row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7]
         );
         rows.push(row);
         if std::env::var_os("STAGES").is_some() {
             stages(&calib, &laser, &led);
         }
     }
-    let m: Vec<f64> = (0..7).map(|k| median_of(rows.iter().map(|r| r[k]).collect())).collect();
+    let m: Vec<f64> = (0..8).map(|k| median_of(rows.iter().map(|r| r[k]).collect())).collect();
     println!(
-        "  median    {:7.2} {:8.2} | {:6.2} {:6.2} {:6.2} {:6.2} {:6.2}",
-        m[0], m[1], m[2], m[3], m[4], m[5], m[6]
+        "  median    {:7.2} {:8.2} | {:6.2} {:6.2} {:6.2} {:6.2} {:6.2} | {:6.2}",
+        m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7]
     );
 }
 
@@ -129,7 +139,7 @@ fn profile(dir: &Path) {
         let (laser_png, led_png) =
             (std::fs::read(set.path(&c.laser_image)).unwrap(), std::fs::read(set.path(&c.led_image)).unwrap());
         let (laser, led) = decode_pair(&laser_png, &led_png);
-        let (t, _) = time(runs, || measure(&calib, &laser, &led, &MeasureOptions::default()).unwrap());
+        let (t, _) = on_one_core(|| time(runs, || measure(&calib, &laser, &led, &MeasureOptions::default()).unwrap()));
         println!("  {}: measure median {:.2} ms", c.id, t * 1e3);
     }
 }
@@ -146,7 +156,7 @@ fn synth(root: &Path) {
         let (laser_png, led_png) = (r.laser.to_png_8bit(), r.led.to_png_8bit());
         let (decode, _) = time(30, || decode_pair(&laser_png, &led_png));
         let options = MeasureOptions::default();
-        let (m, p90) = time(30, || measure(&calib, &r.laser, &r.led, &options).unwrap());
+        let (m, p90) = on_one_core(|| time(30, || measure(&calib, &r.laser, &r.led, &options).unwrap()));
         println!(
             "  {}: measure median {:6.2} ms (p90 {:6.2} ms), decode of both PNGs {:6.2} ms",
             case.id,
@@ -216,4 +226,14 @@ fn stages(calib: &SensorCalibration, laser: &Gray, led: &Gray) {
     }
     let (t, _) = time(20, || hole::find_dark_blobs(led, 1000.0));
     println!("    find_dark_blobs {:.2} ms", t * 1e3);
+    let measure_options = MeasureOptions::default();
+    let lines = holesight::measure::laser_stage::find_laser_lines(calib, laser, &options).unwrap();
+    let first = holesight::measure::plane_stage::fit_first_plane(&lines).unwrap();
+    let expected = nalgebra::Point2::new(calib.camera.cx, calib.camera.cy);
+    let hole =
+        holesight::measure::hole_stage::locate_hole(calib, led, &first.plane, expected, &measure_options).unwrap();
+    let rim = || holesight::vision::rim::trace_rim(led, &hole.search, &measure_options.rim);
+    let (one, _) = on_one_core(|| time(20, rim));
+    let (two, _) = time(20, rim);
+    println!("    trace_rim one core {:.2} ms, two threads {:.2} ms", one * 1e3, two * 1e3);
 }

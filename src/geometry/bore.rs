@@ -19,7 +19,7 @@
 
 use super::Plane;
 use super::circle::{Circle, CircleFitOptions};
-use crate::numeric::median;
+use crate::numeric::{median, median_at_least};
 use nalgebra::{Matrix3, Matrix4, Point2, Point3, Vector2, Vector3, Vector4};
 
 /// What a rim point is known to be.
@@ -372,6 +372,10 @@ fn sector_lmeds_circle(rays: &[RimRay], center: Point2<f64>) -> Option<Circle> {
                 let Some(circle) = circle_through(points[i], points[j], points[k]) else { continue };
                 distances.clear();
                 distances.extend(points.iter().map(|p| ((p - circle.center).norm() - circle.radius_mm).abs()));
+                // Most triples lose, which a count settles without the selection.
+                if best.is_some_and(|(b, _)| median_at_least(&distances, b)) {
+                    continue;
+                }
                 let score = median(&mut distances);
                 if best.is_none_or(|(b, _)| score < b) {
                     best = Some((score, circle));
@@ -402,7 +406,16 @@ fn sector_of(on_top: &Point2<f64>, bore: &Bore) -> usize {
 
 /// The 10° sector of an angle about a bore's centre, rad.
 fn sector_at(angle: f64) -> usize {
-    ((angle.to_degrees().rem_euclid(360.0) / 10.0) as usize).min(35)
+    // `rem_euclid(360.0)`, without its `fmod` for the angles of `atan2` (within ±180°).
+    let d = angle.to_degrees();
+    let degrees = if (-360.0..0.0).contains(&d) {
+        d + 360.0
+    } else if (0.0..360.0).contains(&d) {
+        d
+    } else {
+        d.rem_euclid(360.0)
+    };
+    ((degrees / 10.0) as usize).min(35)
 }
 
 /// [`fit_bore_robust`] before the sectors' test, the `banned` points never used (nor counted
@@ -471,6 +484,9 @@ fn fit_bore_trimmed(
 /// Unselects the bottom-rim points in the 10° sectors (around the centre) where the top rim
 /// is seen: at least two top-rim points kept there.
 fn drop_bottom_where_top_is_seen(rays: &[RimRay], branches: &[RimBranch], keep: &mut [bool], bore: &Bore) {
+    if !branches.contains(&RimBranch::Bottom) {
+        return;
+    }
     let sector = |p: Point2<f64>| sector_of(&p, bore);
     let mut top = [0usize; 36];
     for ((ray, branch), k) in rays.iter().zip(branches).zip(keep.iter()) {

@@ -3,8 +3,8 @@
 //! fit (eigenvector of the smallest eigenvalue of the centred scatter) with robust
 //! rejection of off-plane points (least-median-of-squares start, then iterative trimming).
 
-use crate::numeric::median;
 use crate::numeric::rng::SplitMix64;
+use crate::numeric::{median, median_at_least};
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Unit, Vector3};
 
 /// A plane `normal . p = offset_mm`, with a unit normal.
@@ -241,10 +241,9 @@ fn least_median_start(points: &[Point3<f64>], groups: Option<&[usize]>, candidat
         for group in &scored {
             residuals.clear();
             residuals.extend(group.iter().map(|p| candidate.signed_distance(p).abs()));
-            // The median (the element of rank n / 2) is at least the best score when no more
-            // than n / 2 residuals are below it: the candidate loses, and no median is needed.
+            // A median at least the best score loses, and needs no selection.
             if let Some((s, _)) = &best
-                && residuals.iter().filter(|r| *r < s).count() <= residuals.len() / 2
+                && median_at_least(&residuals, *s)
             {
                 score = *s;
                 break;

@@ -236,68 +236,104 @@ fn refine_bore(
     span_dn: f32,
     options: &MeasureOptions,
 ) -> (Vec<RimEdgel>, usize) {
-    const REACH_PX: f64 = 2.5;
     let n = options.rim.refine_points;
-    let clip = led.full_scale - 0.5;
     let depth = bore.depth_mm;
     let at = |k: usize| {
         let a = std::f64::consts::TAU * k as f64 / n as f64;
         bore.circle.center + Vector2::new(a.cos(), a.sin()) * bore.circle.radius_mm
     };
     let project = |p: &Point3<f64>| calib.camera.project(p);
-    let top_px: Vec<Option<Point2<f64>>> = (0..n).map(|k| project(&frame.point(&at(k), 0.0))).collect();
-    let bottom_px: Vec<Option<Point2<f64>>> =
-        (0..n).map(|k| depth.and_then(|d| project(&frame.point(&at(k), d)))).collect();
-    let inside = |p: Point2<f64>| (p - bore.circle.center).norm() < bore.circle.radius_mm;
-    let mut edgels = Vec::with_capacity(2 * n);
-    let mut angles_found = 0;
+    // The two rims' points, then each half of the angles, on two threads where a core is free
+    // (every angle is on its own; the edgels come in angle order either way).
+    let (top_px, bottom_px): (Vec<Option<Point2<f64>>>, Vec<Option<Point2<f64>>>) = rayon::join(
+        || (0..n).map(|k| project(&frame.point(&at(k), 0.0))).collect(),
+        || (0..n).map(|k| depth.and_then(|d| project(&frame.point(&at(k), d)))).collect(),
+    );
     let (top_centroid, bottom_centroid) = (centroid(&top_px), centroid(&bottom_px));
-    for k in 0..n {
-        let before = edgels.len();
-        'angle: {
-            let (Some(top), Some(normal)) = (top_px[k], outward_normal(&top_px, k, top_centroid)) else { break 'angle };
-            let rise = |from: &Point2<f64>, dir: Vector2<f64>, lo: f64, hi: f64| {
-                subpixel_rise(led, *from, dir, lo, hi, options.rim.fine_step_px)
-            };
-            let edgel = |from: &Point2<f64>, dir: Vector2<f64>, r: f64, kind| {
-                edgel_at(led, *from, dir, r, dir.y.atan2(dir.x), clip, kind)
-            };
-            // The top point's ray at the bottom rim's depth: inside the bottom disc, no wall is
-            // in view there and the top rim is the outline.
-            let ray = calib.camera.ray_in_sensor(top).and_then(|d| frame.ray(&d, RimKind::Outline));
-            let wall_px = match (depth, bottom_px[k], ray) {
-                (Some(d), Some(bottom), Some(ray)) if !inside(ray.at_depth(d)) => (bottom - top).dot(&normal).abs(),
-                _ => 0.0,
-            };
-            if wall_px < SAME_EDGE_PX {
-                if let Some(r) = rise(&top, normal, -REACH_PX, REACH_PX) {
-                    edgels.push(edgel(&top, normal, r, RimEdgeKind::Outline));
+    let pass =
+        SecondPass { calib, led, frame, bore, span_dn, options, top_px, bottom_px, top_centroid, bottom_centroid };
+    let ((mut edgels, found), (rest, found_rest)) = rayon::join(|| pass.angles(0..n / 2), || pass.angles(n / 2..n));
+    edgels.extend(rest);
+    (edgels, found + found_rest)
+}
+
+/// What the second rim pass reads: the fitted bore, its rims' points in the image per angle
+/// (px) and their centroids.
+struct SecondPass<'a> {
+    calib: &'a SensorCalibration,
+    led: &'a Gray,
+    frame: &'a PlaneFrame,
+    bore: &'a Bore,
+    span_dn: f32,
+    options: &'a MeasureOptions,
+    top_px: Vec<Option<Point2<f64>>>,
+    bottom_px: Vec<Option<Point2<f64>>>,
+    top_centroid: Vector2<f64>,
+    bottom_centroid: Vector2<f64>,
+}
+
+impl SecondPass<'_> {
+    /// [`refine_bore`] at the angles numbered `angles`: their edgels and how many gave one.
+    fn angles(&self, angles: std::ops::Range<usize>) -> (Vec<RimEdgel>, usize) {
+        const REACH_PX: f64 = 2.5;
+        let SecondPass { calib, led, frame, bore, span_dn, options, top_px, bottom_px, top_centroid, bottom_centroid } =
+            self;
+        let (span_dn, top_centroid, bottom_centroid) = (*span_dn, *top_centroid, *bottom_centroid);
+        let clip = led.full_scale - 0.5;
+        let depth = bore.depth_mm;
+        let inside = |p: Point2<f64>| (p - bore.circle.center).norm() < bore.circle.radius_mm;
+        let mut edgels = Vec::with_capacity(2 * angles.len());
+        let mut angles_found = 0;
+        for k in angles {
+            let before = edgels.len();
+            'angle: {
+                let (Some(top), Some(normal)) = (top_px[k], outward_normal(&top_px, k, top_centroid)) else {
+                    break 'angle;
+                };
+                let rise = |from: &Point2<f64>, dir: Vector2<f64>, lo: f64, hi: f64| {
+                    subpixel_rise(led, *from, dir, lo, hi, options.rim.fine_step_px)
+                };
+                let edgel = |from: &Point2<f64>, dir: Vector2<f64>, r: f64, kind| {
+                    edgel_at(led, *from, dir, r, dir.y.atan2(dir.x), clip, kind)
+                };
+                // The top point's ray at the bottom rim's depth: inside the bottom disc, no wall is
+                // in view there and the top rim is the outline.
+                let ray = calib.camera.ray_in_sensor(top).and_then(|d| frame.ray(&d, RimKind::Outline));
+                let wall_px = match (depth, bottom_px[k], ray) {
+                    (Some(d), Some(bottom), Some(ray)) if !inside(ray.at_depth(d)) => (bottom - top).dot(&normal).abs(),
+                    _ => 0.0,
+                };
+                if wall_px < SAME_EDGE_PX {
+                    if let Some(r) = rise(&top, normal, -REACH_PX, REACH_PX) {
+                        edgels.push(edgel(&top, normal, r, RimEdgeKind::Outline));
+                    }
+                    break 'angle;
                 }
-                break 'angle;
-            }
-            let half = (wall_px / 2.0).min(REACH_PX);
-            if let Some(r) = rise(&top, normal, -half, REACH_PX) {
-                let e = edgel(&top, normal, r, RimEdgeKind::Top);
-                let wall = led.sample(top + normal * (r - wall_px / 2.0)).unwrap_or(0.0);
-                if e.outer_level - wall >= options.rim.top_contrast_fraction * span_dn {
-                    edgels.push(e);
+                let half = (wall_px / 2.0).min(REACH_PX);
+                if let Some(r) = rise(&top, normal, -half, REACH_PX) {
+                    let e = edgel(&top, normal, r, RimEdgeKind::Top);
+                    let wall = led.sample(top + normal * (r - wall_px / 2.0)).unwrap_or(0.0);
+                    if e.outer_level - wall >= options.rim.top_contrast_fraction * span_dn {
+                        edgels.push(e);
+                    }
+                }
+                // The bottom rim where it is the outline: its ray crosses the surface inside the top disc.
+                let (Some(bottom), Some(bottom_normal)) =
+                    (bottom_px[k], outward_normal(&bottom_px, k, bottom_centroid))
+                else {
+                    break 'angle;
+                };
+                let bottom_ray = calib.camera.ray_in_sensor(bottom).and_then(|d| frame.ray(&d, RimKind::Outline));
+                if bottom_ray.is_some_and(|r| inside(r.on_top)) {
+                    if let Some(r) = rise(&bottom, bottom_normal, -REACH_PX, half) {
+                        edgels.push(edgel(&bottom, bottom_normal, r, RimEdgeKind::Outline));
+                    }
                 }
             }
-            // The bottom rim where it is the outline: its ray crosses the surface inside the top disc.
-            let (Some(bottom), Some(bottom_normal)) = (bottom_px[k], outward_normal(&bottom_px, k, bottom_centroid))
-            else {
-                break 'angle;
-            };
-            let bottom_ray = calib.camera.ray_in_sensor(bottom).and_then(|d| frame.ray(&d, RimKind::Outline));
-            if bottom_ray.is_some_and(|r| inside(r.on_top)) {
-                if let Some(r) = rise(&bottom, bottom_normal, -REACH_PX, half) {
-                    edgels.push(edgel(&bottom, bottom_normal, r, RimEdgeKind::Outline));
-                }
-            }
+            angles_found += usize::from(edgels.len() > before);
         }
-        angles_found += usize::from(edgels.len() > before);
+        (edgels, angles_found)
     }
-    (edgels, angles_found)
 }
 
 /// The centroid of a polyline's points, px (the origin without points).

@@ -111,11 +111,9 @@ pub fn find_laser_lines(
         let run = line_run(calib, id);
         triangulate_line(calib, id, run, &keep_continuous(raw, run, options.continuity_px))
     };
-    Ok(LaserLines {
-        lines: [triangulate(LaserId::X, raw_x), triangulate(LaserId::Y, raw_y)],
-        image_clipped_px: scan.clipped_pixels,
-        detect_level_dn: detect_level,
-    })
+    // The two lines on two threads where a core is free.
+    let (x, y) = rayon::join(|| triangulate(LaserId::X, raw_x), || triangulate(LaserId::Y, raw_y));
+    Ok(LaserLines { lines: [x, y], image_clipped_px: scan.clipped_pixels, detect_level_dn: detect_level })
 }
 
 /// The stripe centres of one line whose rays meet its laser sheet, with those points.

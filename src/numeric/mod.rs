@@ -19,6 +19,13 @@ pub fn median(values: &mut [f64]) -> f64 {
     *m
 }
 
+/// Whether [`median`] of `values` would be at least `bound`, by counting instead of
+/// selecting: the median, the element of rank n / 2, is at least `bound` exactly when no more
+/// than n / 2 values are below it (a least-median search rejects most candidates so).
+pub fn median_at_least(values: &[f64], bound: f64) -> bool {
+    values.iter().filter(|v| **v < bound).count() <= values.len() / 2
+}
+
 /// [`median`] of owned values (for a median of values collected on the spot).
 pub fn median_of(mut values: Vec<f64>) -> f64 {
     median(&mut values)

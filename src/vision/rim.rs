@@ -107,14 +107,28 @@ pub struct RimTrace {
     pub rays_without_edge: usize,
 }
 
-/// Traces the rim along `options.rays` rays.
+/// Traces the rim along `options.rays` rays: each half of them on its own thread where a
+/// core is free (the rays are independent; the edgels come in ray order either way).
 pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTrace {
+    let half = options.rays / 2;
+    let (mut trace, rest) = rayon::join(
+        || trace_rays(img, search, options, 0..half),
+        || trace_rays(img, search, options, half..options.rays),
+    );
+    trace.edgels.extend(rest.edgels);
+    trace.rays_leaving_image += rest.rays_leaving_image;
+    trace.rays_without_edge += rest.rays_without_edge;
+    trace
+}
+
+/// [`trace_rim`] along the rays numbered `rays` (of `options.rays` round the circle).
+fn trace_rays(img: &Gray, search: &RimSearch, options: &RimOptions, rays: std::ops::Range<usize>) -> RimTrace {
     let span = search.surface_level - search.dark_level;
     let clip = img.full_scale - 0.5;
     let mut trace = RimTrace { edgels: Vec::with_capacity(options.rays), rays_leaving_image: 0, rays_without_edge: 0 };
     let (mut radii, mut coarse, mut outer): (Vec<f64>, Vec<f32>, Vec<f32>) =
         (Vec::with_capacity(1024), Vec::with_capacity(1024), Vec::with_capacity(256));
-    for k in 0..options.rays {
+    for k in rays {
         let angle = std::f64::consts::TAU * k as f64 / options.rays as f64;
         let dir = Vector2::new(angle.cos(), angle.sin());
         // Only radii checked below are read.
@@ -124,14 +138,18 @@ pub fn trace_rim(img: &Gray, search: &RimSearch, options: &RimOptions) -> RimTra
         // outer quarter, and from the inside out to the rim.
         radii.clear();
         let mut r = search.min_radius_px;
-        let mut left = false;
         while r <= search.max_radius_px {
-            if !img.can_sample(search.inside_px + dir * r) {
-                left = true;
-                break;
-            }
             radii.push(r);
             r += 1.0;
+        }
+        // The ray's points inside the image are a prefix of them (the image's rectangle is
+        // convex, and each coordinate of `inside + dir * r` is monotone in r as rounded too):
+        // cut where it leaves, found by bisection instead of a check at every radius.
+        let inside = |r: f64| img.can_sample(search.inside_px + dir * r);
+        let left = radii.first().is_some_and(|&r| !inside(r)) || radii.last().is_some_and(|&r| !inside(r));
+        if left {
+            let cut = if inside(radii[0]) { radii.partition_point(|&r| inside(r)) } else { 0 };
+            radii.truncate(cut);
         }
         let ray_surface = ray_surface_level(&mut outer, &radii, &at, search, span);
         let rise_level = search.dark_level + options.outline_fraction * (ray_surface - search.dark_level);
