@@ -245,7 +245,7 @@ fn refine_bore(
     let project = |p: &Point3<f64>| calib.camera.project(p);
     // The two rims' points, then each half of the angles, on two threads where a core is free
     // (every angle is on its own; the edgels come in angle order either way).
-    let (top_px, bottom_px): (Vec<Option<Point2<f64>>>, Vec<Option<Point2<f64>>>) = rayon::join(
+    let (top_px, bottom_px): (Polyline, Polyline) = rayon::join(
         || (0..n).map(|k| project(&frame.point(&at(k), 0.0))).collect(),
         || (0..n).map(|k| depth.and_then(|d| project(&frame.point(&at(k), d)))).collect(),
     );
@@ -257,6 +257,9 @@ fn refine_bore(
     (edgels, found + found_rest)
 }
 
+/// A rim's points in the image, px, one per angle (`None` where it does not project).
+type Polyline = Vec<Option<Point2<f64>>>;
+
 /// What the second rim pass reads: the fitted bore, its rims' points in the image per angle
 /// (px) and their centroids.
 struct SecondPass<'a> {
@@ -266,8 +269,8 @@ struct SecondPass<'a> {
     bore: &'a Bore,
     span_dn: f32,
     options: &'a MeasureOptions,
-    top_px: Vec<Option<Point2<f64>>>,
-    bottom_px: Vec<Option<Point2<f64>>>,
+    top_px: Polyline,
+    bottom_px: Polyline,
     top_centroid: Vector2<f64>,
     bottom_centroid: Vector2<f64>,
 }
@@ -287,7 +290,7 @@ impl SecondPass<'_> {
         for k in angles {
             let before = edgels.len();
             'angle: {
-                let (Some(top), Some(normal)) = (top_px[k], outward_normal(&top_px, k, top_centroid)) else {
+                let (Some(top), Some(normal)) = (top_px[k], outward_normal(top_px, k, top_centroid)) else {
                     break 'angle;
                 };
                 let rise = |from: &Point2<f64>, dir: Vector2<f64>, lo: f64, hi: f64| {
@@ -318,8 +321,7 @@ impl SecondPass<'_> {
                     }
                 }
                 // The bottom rim where it is the outline: its ray crosses the surface inside the top disc.
-                let (Some(bottom), Some(bottom_normal)) =
-                    (bottom_px[k], outward_normal(&bottom_px, k, bottom_centroid))
+                let (Some(bottom), Some(bottom_normal)) = (bottom_px[k], outward_normal(bottom_px, k, bottom_centroid))
                 else {
                     break 'angle;
                 };
