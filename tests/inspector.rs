@@ -222,6 +222,29 @@ async fn a_full_pool_answers_503_with_retry_after_at_once_and_reads_go_on() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_workers_measure_one_per_core_at_once_and_the_others_wait_their_turn() {
+    let cores = std::thread::available_parallelism().map_or(1, NonZeroUsize::get);
+    let held = Arc::new(Held::default());
+    let app = app("cores", Setup { workers: cores + 1, measurer: held.clone(), ..Setup::default() }).await;
+    let posts: Vec<_> = (0..=cores)
+        .map(|k| {
+            let router = app.router.clone();
+            tokio::spawn(async move { call(&router, post(&format!("core-{k}"), k % common::captures::POSES)).await })
+        })
+        .collect();
+    held.until_entered(cores).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(held.entered(), cores, "one measurement per core computes at once; the one beyond waits, not refused");
+    held.release();
+    for p in posts {
+        let answer = p.await.unwrap();
+        assert_eq!(answer.status, StatusCode::CREATED, "{}", String::from_utf8_lossy(&answer.body));
+    }
+    assert_eq!(held.entered(), cores + 1);
+    assert_eq!(stored(&app).await, cores + 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn beyond_two_requests_per_worker_a_request_is_refused_before_its_body_is_read() {
     let held = Arc::new(Held::default());
     let app = app("admission", Setup { workers: 1, measurer: held.clone(), ..Setup::default() }).await;

@@ -228,6 +228,9 @@ pub struct Inspector {
     parts: InspectorParts,
     measurer: Arc<dyn CaptureMeasurer>,
     pool: Arc<tokio::sync::Semaphore>,
+    /// Decodes and measurements computing at once: one per core (at most `workers`), taken in
+    /// the order asked (see [`Inspector::measure`]).
+    cores: Arc<tokio::sync::Semaphore>,
     /// Requests admitted at once (see [`Inspector::admit`]).
     admission: Arc<tokio::sync::Semaphore>,
     inflight: inflight::Inflight,
@@ -270,9 +273,11 @@ impl Inspector {
     /// An inspector measuring with another measurer (tests).
     pub fn with_measurer(parts: InspectorParts, measurer: Arc<dyn CaptureMeasurer>) -> Self {
         let pool = Arc::new(tokio::sync::Semaphore::new(parts.limits.workers.get()));
+        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+        let cores = Arc::new(tokio::sync::Semaphore::new(cores.min(parts.limits.workers.get())));
         let admission = Arc::new(tokio::sync::Semaphore::new(ADMITTED_PER_WORKER * parts.limits.workers.get()));
         let (inflight, storage_fault) = (inflight::Inflight::default(), Default::default());
-        Self { parts, measurer, pool, admission, inflight, storage_fault }
+        Self { parts, measurer, pool, cores, admission, inflight, storage_fault }
     }
 
     /// Admits one inspection request, before its body is read: held until its answer is made.
@@ -504,6 +509,11 @@ impl Inspector {
     /// Decodes and measures on a blocking thread, holding the pool permit until done (also
     /// when the request timed out meanwhile), and says on `decoded` when both images decoded.
     /// A decode failure is the request's fault.
+    ///
+    /// The workers' measurements compute one per core at once, the others waiting their turn
+    /// in order (a fair semaphore): more measurements than cores at once would each take as
+    /// much longer, and their answers would come in a random order, which lengthens the slowest
+    /// answers (the p99) without answering more.
     async fn measure(
         &self,
         permit: tokio::sync::OwnedSemaphorePermit,
@@ -514,8 +524,12 @@ impl Inspector {
     ) -> Result<Result<Captured, MeasureError>, InspectError> {
         let (measurer, calib, frames) = (Arc::clone(&self.measurer), self.parts.calib.clone(), *frames);
         let (laser, led, max_pixels) = (laser.clone(), led.clone(), self.parts.limits.max_image_pixels);
+        let core = Arc::clone(&self.cores)
+            .acquire_owned()
+            .await
+            .map_err(|_| InspectError::Internal("the measurement cores' semaphore is closed".into()))?;
         let result = blocking(move || {
-            let _permit = permit;
+            let (_permit, _core) = (permit, core);
             let decoded = std::sync::Mutex::new(Some(decoded));
             let on_decoded = || {
                 if let Some(tx) = decoded.lock().ok().and_then(|mut d| d.take()) {

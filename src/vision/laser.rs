@@ -273,8 +273,10 @@ pub fn scan_stripes(img: &Gray, bg: &BackgroundLevel, options: &StripeOptions) -
 
 /// The largest of some grey levels (0 for none or for all negative). Eight lanes of maxima,
 /// so that the compiler vectorises it (a single running maximum is a chain it may not
-/// reorder).
-#[inline(always)]
+/// reorder). Not inlined: inlined for a block of known length, the loop was unrolled and
+/// vectorised across its chunks instead of along them (a gather of single lanes, some 140
+/// instructions a block of 64 pixels instead of some 30).
+#[inline(never)]
 fn max_of(levels: &[f32]) -> f32 {
     let mut lanes = [0f32; 8];
     let chunks = levels.chunks_exact(8);
