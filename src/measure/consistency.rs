@@ -119,10 +119,11 @@ fn on_plane_stripe(line: &LaserLine, plane: &Plane, plane_rms_mm: f64) -> Vec<(f
 fn gap_mismatch(on_plane: &[(f64, f64)], line: &ImageLine, other: Option<&ImageLine>, rim: &RimShape) -> Option<f64> {
     let r_max = rim.max_radius_px();
     let (ca, _) = ImageLine::split(line.run, &rim.center_px);
-    // Does the predicted line pass through the LED rim over more than 8 px?
+    // Does the predicted line pass through the LED rim over more than 8 px? (Known once 8 px
+    // inside are counted.)
     let mut a = ca - 1.2 * r_max;
     let mut inside_len = 0.0;
-    while a <= ca + 1.2 * r_max {
+    while a <= ca + 1.2 * r_max && inside_len < 8.0 {
         let (d, r) = rim.polar(&line.point_at(a));
         if d < r {
             inside_len += 0.25;

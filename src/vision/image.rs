@@ -122,9 +122,7 @@ impl Gray {
         let (x0, y0) = (x.min(f64::from(w - 2)) as i32, y.min(f64::from(h - 2)) as i32);
         let (fx, fy) = ((x - f64::from(x0)) as f32, (y - f64::from(y0)) as f32);
         let i = y0 as usize * self.width + x0 as usize;
-        // One bounds check for the four pixels.
-        let quad = &self.data[i..i + self.width + 2];
-        let (a, b, c, d) = (quad[0], quad[1], quad[self.width], quad[self.width + 1]);
+        let (a, b, c, d) = (self.data[i], self.data[i + 1], self.data[i + self.width], self.data[i + self.width + 1]);
         (a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy
     }
 
