@@ -19,7 +19,7 @@
 
 use super::Plane;
 use super::circle::{Circle, CircleFitOptions};
-use crate::numeric::{median, median_at_least};
+use crate::numeric::{degrees_in_turn, median, median_at_least};
 use nalgebra::{Matrix3, Matrix4, Point2, Point3, Vector2, Vector3, Vector4};
 
 /// What a rim point is known to be.
@@ -406,16 +406,7 @@ fn sector_of(on_top: &Point2<f64>, bore: &Bore) -> usize {
 
 /// The 10° sector of an angle about a bore's centre, rad.
 fn sector_at(angle: f64) -> usize {
-    // `rem_euclid(360.0)`, without its `fmod` for the angles of `atan2` (within ±180°).
-    let d = angle.to_degrees();
-    let degrees = if (-360.0..0.0).contains(&d) {
-        d + 360.0
-    } else if (0.0..360.0).contains(&d) {
-        d
-    } else {
-        d.rem_euclid(360.0)
-    };
-    ((degrees / 10.0) as usize).min(35)
+    ((degrees_in_turn(angle) / 10.0) as usize).min(35)
 }
 
 /// [`fit_bore_robust`] before the sectors' test, the `banned` points never used (nor counted

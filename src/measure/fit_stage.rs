@@ -13,7 +13,7 @@ use crate::geometry::bore::{
 };
 use crate::geometry::circle::CircleFitOptions;
 use crate::geometry::conic::fit_ellipse_paper;
-use crate::numeric::rms;
+use crate::numeric::{degrees_in_turn, rms};
 use crate::vision::Gray;
 use crate::vision::rim::{RimEdgeKind, RimEdgel, SAME_EDGE_PX, edgel_at, subpixel_rise};
 use nalgebra::{Point2, Point3, Vector2, Vector3};
@@ -392,7 +392,7 @@ fn sector_coverage(plane: &Plane, center: &Point3<f64>, rim: &[Point3<f64>], use
     let mut sectors = [false; 36];
     for (p, _) in rim.iter().zip(used).filter(|(_, u)| **u) {
         let d = p - center;
-        let a = d.dot(&e2).atan2(d.dot(&e1)).to_degrees().rem_euclid(360.0);
+        let a = degrees_in_turn(d.dot(&e2).atan2(d.dot(&e1)));
         sectors[((a / 10.0) as usize).min(35)] = true;
     }
     sectors.iter().filter(|s| **s).count() as f64 / 36.0

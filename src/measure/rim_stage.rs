@@ -4,7 +4,7 @@
 
 use super::hole_stage::HoleCandidate;
 use super::{ErrorKind, MeasureError, Stage};
-use crate::numeric::median_of;
+use crate::numeric::{degrees_in_turn, median_of};
 use crate::vision::Gray;
 use crate::vision::rim::{RimEdgeKind, RimEdgel, RimOptions, trace_rim};
 use nalgebra::Point2;
@@ -116,7 +116,7 @@ impl RimShape {
         let mut bins: Vec<Vec<f64>> = vec![Vec::new(); 360];
         for p in points {
             let d = p - center_px;
-            let deg = (d.y.atan2(d.x).to_degrees().rem_euclid(360.0) as usize).min(359);
+            let deg = (degrees_in_turn(d.y.atan2(d.x)) as usize).min(359);
             bins[deg].push(d.norm());
         }
         let mut radius: Vec<f64> =
@@ -147,7 +147,7 @@ impl RimShape {
     /// between bins), px.
     pub fn polar(&self, pixel: &Point2<f64>) -> (f64, f64) {
         let d = pixel - self.center_px;
-        let deg = d.y.atan2(d.x).to_degrees().rem_euclid(360.0);
+        let deg = degrees_in_turn(d.y.atan2(d.x));
         let i = (deg as usize).min(359);
         let j = (i + 1) % 360;
         let f = deg - i as f64;

@@ -26,6 +26,20 @@ pub fn median_at_least(values: &[f64], bound: f64) -> bool {
     values.iter().filter(|v| **v < bound).count() <= values.len() / 2
 }
 
+/// An angle in degrees within [0, 360): `angle_rad.to_degrees().rem_euclid(360.0)`, bit for bit,
+/// without its `fmod` for the angles of `atan2` (within ±180°), which every rim point takes.
+#[inline]
+pub fn degrees_in_turn(angle_rad: f64) -> f64 {
+    let d = angle_rad.to_degrees();
+    if (-360.0..0.0).contains(&d) {
+        d + 360.0
+    } else if (0.0..360.0).contains(&d) {
+        d
+    } else {
+        d.rem_euclid(360.0)
+    }
+}
+
 /// [`median`] of owned values (for a median of values collected on the spot).
 pub fn median_of(mut values: Vec<f64>) -> f64 {
     median(&mut values)
@@ -56,6 +70,17 @@ pub fn mean(values: impl IntoIterator<Item = f64>) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn degrees_in_turn_is_rem_euclid_of_the_degrees_bit_for_bit() {
+        let mut rng = rng::SplitMix64::new(7);
+        let specials = [0.0, -0.0, std::f64::consts::PI, -std::f64::consts::PI, 1e-300, -1e-300, 7.0, -7.0, 1e3];
+        let random = (0..100_000).map(|_| (rng.uniform() - 0.5) * 2.0 * std::f64::consts::PI);
+        for a in specials.into_iter().chain(random) {
+            let expected = a.to_degrees().rem_euclid(360.0);
+            assert_eq!(degrees_in_turn(a).to_bits(), expected.to_bits(), "{a}");
+        }
+    }
 
     #[test]
     fn median_takes_the_upper_middle_and_is_zero_when_empty() {
