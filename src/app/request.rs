@@ -147,8 +147,8 @@ impl ValidRequest {
         let frames = robot
             .frames(&meta.pose()?)
             .map_err(|e| InspectError::bad(super::BadRequestKind::BadPose, format!("meta: {e}")))?;
-        // Side by side where a core is free: half a millisecond each for a PNG pair.
-        let (laser_sha256, led_sha256) = rayon::join(|| sha256_hex(&[&request.laser]), || sha256_hex(&[&request.led]));
+        let laser_sha256 = sha256_hex(&[&request.laser]);
+        let led_sha256 = sha256_hex(&[&request.led]);
         let meta_sha256 = sha256_hex(&[&request.meta_json]);
         let content_hash = sha256_hex(&[laser_sha256.as_bytes(), led_sha256.as_bytes(), meta_sha256.as_bytes()]);
         Ok(Self {

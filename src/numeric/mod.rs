@@ -21,17 +21,20 @@ pub fn median(values: &mut [f64]) -> f64 {
 
 /// Whether [`median`] of `values` would be at least `bound`, by counting instead of
 /// selecting: the median, the element of rank n / 2, is at least `bound` exactly when no more
-/// than n / 2 values are below it (a least-median search rejects most candidates so).
+/// than n / 2 values are below it (a least-median search rejects most candidates so). For a
+/// non-empty slice without negative NaNs (residuals, distances); an empty one answers true.
 pub fn median_at_least(values: &[f64], bound: f64) -> bool {
     values.iter().filter(|v| **v < bound).count() <= values.len() / 2
 }
 
 /// An angle in degrees within [0, 360): `angle_rad.to_degrees().rem_euclid(360.0)`, bit for bit,
-/// without its `fmod` for the angles of `atan2` (within ±180°), which every rim point takes.
+/// without its `fmod` for the angles within one turn either way (those of `atan2`, which every
+/// rim point takes).
 #[inline]
 pub fn degrees_in_turn(angle_rad: f64) -> f64 {
     let d = angle_rad.to_degrees();
-    if (-360.0..0.0).contains(&d) {
+    // -360 itself is left to `rem_euclid`, which gives -0 for it.
+    if d > -360.0 && d < 0.0 {
         d + 360.0
     } else if (0.0..360.0).contains(&d) {
         d
@@ -74,7 +77,8 @@ mod tests {
     #[test]
     fn degrees_in_turn_is_rem_euclid_of_the_degrees_bit_for_bit() {
         let mut rng = rng::SplitMix64::new(7);
-        let specials = [0.0, -0.0, std::f64::consts::PI, -std::f64::consts::PI, 1e-300, -1e-300, 7.0, -7.0, 1e3];
+        let (pi, tau) = (std::f64::consts::PI, std::f64::consts::TAU);
+        let specials = [0.0, -0.0, pi, -pi, tau, -tau, 1e-300, -1e-300, 7.0, -7.0, 1e3, -1e3, f64::INFINITY];
         let random = (0..100_000).map(|_| (rng.uniform() - 0.5) * 2.0 * std::f64::consts::PI);
         for a in specials.into_iter().chain(random) {
             let expected = a.to_degrees().rem_euclid(360.0);
