@@ -212,8 +212,6 @@ impl UncertaintyJson {
     }
 }
 
-/// The sensor budget's fields, then, with a pose share, `pose_in_base` (`center_um` per
-/// coordinate, `normal_deg` per axis) and `in_base` (the totals with it).
 /// The stated standard uncertainties of a measurement object read back from its JSON, in
 /// the base frame of its other numbers: `uncertainty.in_base` (with the pose's share) where
 /// the robot states one, the sensor's totals otherwise (`Null` for an answer stored before
@@ -223,6 +221,8 @@ pub fn stated_uncertainty(measurement: &serde_json::Value) -> &serde_json::Value
     if stated["in_base"].is_object() { &stated["in_base"] } else { stated }
 }
 
+/// The sensor budget's fields, then, with a pose share, `pose_in_base` (`center_um` per
+/// coordinate, `normal_deg` per axis) and `in_base` (the totals with it).
 impl Serialize for UncertaintyJson {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         #[derive(Serialize)]

@@ -110,8 +110,7 @@ fn sector_medians(rays: &[RimRay], bore: &Bore) -> ([Option<f64>; 36], f64) {
         by_angle.windows(2).filter(|w| w[0].0 == w[1].0).map(|w| (w[1].2 - w[0].2).abs()).collect();
     let noise = if steps.is_empty() { 0.0 } else { 1.4826 * median(&mut steps) / std::f64::consts::SQRT_2 };
     let tolerance_mm = SECTOR_OFF_MM.max(8.0 * noise);
-    // Per sector its top-rim points where it has two (as in the fit, the outline there is the
-    // bottom rim, which the fit leaves out), else all its points.
+    // Per sector the residuals of the points that stand for it ([`standing_for_sector`]).
     let mut by_sector: [(Vec<f64>, Vec<f64>); 36] = std::array::from_fn(|_| (Vec::new(), Vec::new()));
     for (kind, angle, residual) in by_angle {
         let (all, top) = &mut by_sector[sector_at(angle)];
@@ -120,11 +119,18 @@ fn sector_medians(rays: &[RimRay], bore: &Bore) -> ([Option<f64>; 36], f64) {
             top.push(residual);
         }
     }
-    let medians = by_sector.map(|(mut all, mut top)| match top.len() {
-        2.. => Some(median(&mut top)),
-        _ => (all.len() >= 3).then(|| median(&mut all)),
-    });
+    let medians = by_sector.map(|(mut all, mut top)| standing_for_sector(&mut all, &mut top).map(median));
     (medians, tolerance_mm)
+}
+
+/// The points that stand for a 10° sector: its top-rim points where it has two (the outline
+/// there is the bottom rim, which the fit leaves out), else all its points where it has three;
+/// `None` for a sector with too few.
+fn standing_for_sector<'a, T>(all: &'a mut [T], top: &'a mut [T]) -> Option<&'a mut [T]> {
+    match top.len() {
+        2.. => Some(top),
+        _ => (all.len() >= 3).then_some(all),
+    }
 }
 
 /// The largest median residual of a 10° sector of the points about `bore` ([`sector_medians`]),
@@ -336,8 +342,7 @@ pub fn fit_bore_robust(rays: &[RimRay], options: &CircleFitOptions, start: Optio
 type SectorPoints = (Vec<Point2<f64>>, Vec<Point2<f64>>);
 
 /// A circle that an arc traced off the rim cannot pull: per 10° sector (about `center`) one
-/// point, the median of its top-rim crossings where it has two, else of all its crossings (as
-/// [`sector_medians`]), and of the circles through three of them the one with the least
+/// point, the median of the crossings that stand for it ([`standing_for_sector`]), and of the circles through three of them the one with the least
 /// median distance of them all to it (least median of squares over every triple: nearly half
 /// of the sectors may be anywhere).
 fn sector_lmeds_circle(rays: &[RimRay], center: Point2<f64>) -> Option<Circle> {
@@ -355,11 +360,8 @@ fn sector_lmeds_circle(rays: &[RimRay], center: Point2<f64>) -> Option<Circle> {
         Point2::new(median(&mut xs), median(&mut ys))
     };
     let points: Vec<Point2<f64>> = by_sector
-        .iter()
-        .filter_map(|(all, top)| match top.len() {
-            2.. => Some(representative(top)),
-            _ => (all.len() >= 3).then(|| representative(all)),
-        })
+        .iter_mut()
+        .filter_map(|(all, top)| standing_for_sector(all, top).map(|s| representative(s)))
         .collect();
     if points.len() < 6 {
         return None;

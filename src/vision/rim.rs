@@ -146,11 +146,9 @@ fn trace_rays(img: &Gray, search: &RimSearch, options: &RimOptions, rays: std::o
         // convex, and each coordinate of `inside + dir * r` is monotone in r as rounded too):
         // cut where it leaves, found by bisection instead of a check at every radius.
         let inside = |r: f64| img.can_sample(search.inside_px + dir * r);
-        let left = radii.first().is_some_and(|&r| !inside(r)) || radii.last().is_some_and(|&r| !inside(r));
-        if left {
-            let cut = if inside(radii[0]) { radii.partition_point(|&r| inside(r)) } else { 0 };
-            radii.truncate(cut);
-        }
+        let cut = if radii.first().is_some_and(|&r| inside(r)) { radii.partition_point(|&r| inside(r)) } else { 0 };
+        let left = cut < radii.len();
+        radii.truncate(cut);
         let ray_surface = ray_surface_level(&mut outer, &radii, &at, search, span);
         let rise_level = search.dark_level + options.outline_fraction * (ray_surface - search.dark_level);
         // The first place where three consecutive samples leave the dark is the outline; go
